@@ -1,0 +1,1 @@
+"""hexapod.controller: not implemented yet (see the project's issues)."""

@@ -1,0 +1,1 @@
+"""hexapod.design: not implemented yet (see the project's issues)."""

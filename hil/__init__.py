@@ -1,0 +1,1 @@
+"""hexapod.hil: not implemented yet (see the project's issues)."""

@@ -1,0 +1,1 @@
+"""hexapod.planner: not implemented yet (see the project's issues)."""
