@@ -1,0 +1,1 @@
+"""hexapod.cli: the hexapod command."""

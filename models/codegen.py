@@ -1,0 +1,147 @@
+"""The compiled path: CasADi code generation, compiled by the system C compiler.
+
+A ``casadi.Function`` is turned into C with ``casadi.CodeGenerator``; a small batch driver is
+appended that evaluates the function on N inputs stored pose after pose (numpy's row-major
+layout), so a batch call is one foreign call with no copies. The shared object is cached on
+disk under a key made of the generated source, the compiler and its flags, so a second process
+(or a later run) loads it without compiling. Files are written under a temporary name and
+renamed, so concurrent processes never see half a library.
+
+Cache folder: ``$HEXAPOD_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/hexapod-mpc``, else
+``~/.cache/hexapod-mpc``. Compiler: ``$CC`` if set, else ``cc`` or ``gcc`` on the PATH. With no
+working compiler, :func:`compile_function` raises
+:class:`~hexapod.models.exceptions.CompilerUnavailable` and :mod:`hexapod.models.model` falls
+back to CasADi's virtual machine with one warning per process.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .exceptions import CompilerUnavailable
+
+DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
+
+_BATCH_DRIVER = """
+#include <stdlib.h>
+/* hexapod-mpc batch driver: evaluate {name} on n inputs laid out one after another. */
+CASADI_SYMBOL_EXPORT int {name}_batch(long long n, const casadi_real** ins, casadi_real** outs) {{
+  static const long long nnz_in[] = {{{nnz_in}}};
+  static const long long nnz_out[] = {{{nnz_out}}};
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  const casadi_real** arg = (const casadi_real**) malloc(sizeof(casadi_real*) * (sz_arg + 1));
+  casadi_real** res = (casadi_real**) malloc(sizeof(casadi_real*) * (sz_res + 1));
+  casadi_int* iw = (casadi_int*) malloc(sizeof(casadi_int) * (sz_iw + 1));
+  casadi_real* w = (casadi_real*) malloc(sizeof(casadi_real) * (sz_w + 1));
+  int flag = 0;
+  if (!arg || !res || !iw || !w) flag = -1;
+  for (long long p = 0; p < n && flag == 0; ++p) {{
+    for (int k = 0; k < {n_in}; ++k) arg[k] = ins[k] + p * nnz_in[k];
+    for (int k = 0; k < {n_out}; ++k) res[k] = outs[k] + p * nnz_out[k];
+    flag = {name}(arg, res, iw, w, 0);
+  }}
+  free(arg); free(res); free(iw); free(w);
+  return flag;
+}}
+"""
+
+
+def cache_dir() -> Path:
+    """The on-disk cache of compiled functions (read from the environment at call time)."""
+    explicit = os.environ.get("HEXAPOD_CACHE_DIR")
+    if explicit:
+        return Path(explicit)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "hexapod-mpc"
+
+
+def find_compiler() -> str:
+    """Path of the C compiler, or raise CompilerUnavailable."""
+    requested = os.environ.get("CC")
+    candidates = [requested] if requested else ["cc", "gcc", "clang"]
+    for name in candidates:
+        path = shutil.which(name)
+        if path:
+            return path
+    raise CompilerUnavailable(f"no C compiler found (tried {', '.join(candidates)})")
+
+
+def generate_source(f: ca.Function) -> str:
+    """C source of ``f`` plus the batch driver ``<name>_batch``."""
+    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False, "casadi_int": "long long int"})
+    cg.add(f)
+    driver = _BATCH_DRIVER.format(
+        name=f.name(),
+        n_in=f.n_in(),
+        n_out=f.n_out(),
+        nnz_in=", ".join(str(f.nnz_in(k)) for k in range(f.n_in())) or "0",
+        nnz_out=", ".join(str(f.nnz_out(k)) for k in range(f.n_out())) or "0",
+    )
+    return cg.dump() + driver
+
+
+class CompiledFunction:
+    """A compiled ``casadi.Function`` with dense inputs and outputs, evaluated in batches."""
+
+    def __init__(self, f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS):
+        for k in range(f.n_in()):
+            if not f.sparsity_in(k).is_dense():
+                raise ValueError(f"{f.name()}: input {f.name_in(k)} must be dense")
+        for k in range(f.n_out()):
+            if not f.sparsity_out(k).is_dense():
+                raise ValueError(f"{f.name()}: output {f.name_out(k)} must be dense")
+        self.function = f
+        self.name = f.name()
+        compiler = find_compiler()
+        source = generate_source(f)
+        key = hashlib.sha256("\0".join([source, compiler, *flags]).encode()).hexdigest()[:24]
+        folder = cache_dir()
+        self.path = folder / f"{self.name}-{key}.so"
+        self.compiled_now = False
+        if not self.path.exists():
+            self._compile(source, compiler, flags, folder)
+            self.compiled_now = True
+        self._lib = ctypes.CDLL(str(self.path))
+        self._batch = getattr(self._lib, f"{self.name}_batch")
+        self._batch.restype = ctypes.c_int
+        self._batch.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p]
+        self.nnz_in = [f.nnz_in(k) for k in range(f.n_in())]
+        self.nnz_out = [f.nnz_out(k) for k in range(f.n_out())]
+
+    def _compile(self, source: str, compiler: str, flags: tuple[str, ...], folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
+            c_file = Path(tmp) / f"{self.name}.c"
+            c_file.write_text(source)
+            so_tmp = Path(tmp) / f"{self.name}.so"
+            cmd = [compiler, *flags, "-o", str(so_tmp), str(c_file), "-lm"]
+            try:
+                proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            except (OSError, subprocess.TimeoutExpired) as err:
+                raise CompilerUnavailable(f"{compiler} could not be run: {err}") from err
+            if proc.returncode != 0:
+                raise CompilerUnavailable(
+                    f"{compiler} failed on {self.name} (exit {proc.returncode}): {proc.stderr.strip()[:400]}"
+                )
+            os.replace(so_tmp, self.path)
+
+    def __call__(self, inputs: list[np.ndarray], n: int) -> list[np.ndarray]:
+        """Evaluate on ``n`` points; ``inputs[k]`` is C-contiguous float64 of shape (n, nnz_in[k])."""
+        outs = [np.empty((n, m)) for m in self.nnz_out]
+        ins = [np.ascontiguousarray(x, dtype=np.float64) for x in inputs]
+        in_ptrs = (ctypes.c_void_p * max(len(ins), 1))(*[x.ctypes.data for x in ins])
+        out_ptrs = (ctypes.c_void_p * max(len(outs), 1))(*[y.ctypes.data for y in outs])
+        flag = self._batch(n, in_ptrs, out_ptrs)
+        if flag != 0:
+            raise RuntimeError(f"{self.name}: generated code returned {flag}")
+        return outs

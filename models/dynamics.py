@@ -1,0 +1,105 @@
+"""Lagrangian dynamics (Eqs. 11-13), with gravity and slider masses.
+
+Two independent routes to the same model:
+
+- Actuator space (the paper's Eq. 11): with E_c the wrench matrix about the platform's centre
+  of mass and G = diag(e_zi), the twist at the centre of mass is xi_c = E_c^-1 G dtheta/dt, so
+  T = 1/2 dtheta^T M_theta dtheta + ..., M_theta = G^T E_c^-T M E_c^-1 G + m_s I,
+  M = diag(m, m, m, J_base). Lagrange (Eq. 12): d/dt(dT/d dtheta) - dT/dtheta + dV/dtheta = Q.
+- Pose space (what the controller integrates): T = 1/2 m |v_c|^2 + 1/2 omega^T J_base omega
+  + 1/2 m_s |J_theta dq|^2 with v_c, omega from the pose rates, and
+  M_q(q) ddq + h(q, dq) = J_theta(q)^T Q, J_theta = d theta / d q.
+
+V = -m g . p_c - m_s g_z sum(theta_i): platform and sliders in gravity (links massless).
+Every derivative is taken by CasADi's automatic differentiation.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from .geometry import Geometry
+from .kinematics import angular_velocity_map, leg_heights, platform_points, rotation_matrix, slider_points
+from .machine import MassProperties
+from .screws import det_and_adjugate, shift_moment_origin, wrench_rows
+
+
+def _theta(q: ca.SX, geometry: Geometry) -> ca.SX:
+    theta, _ = leg_heights(platform_points(q, geometry), geometry)
+    return ca.vertcat(*theta)
+
+
+def centre_of_mass(q: ca.SX, geometry: Geometry) -> ca.SX:
+    """p_c = p + R c (base frame)."""
+    return q[0:3] + ca.mtimes(rotation_matrix(q[3:6]), ca.DM(geometry.com))
+
+
+def inertia_base(q: ca.SX, mass: MassProperties) -> ca.SX:
+    """J_base = R diag(J) R^T."""
+    R = rotation_matrix(q[3:6])
+    return ca.mtimes(ca.mtimes(R, ca.diag(ca.DM(mass.J))), R.T)
+
+
+def potential_energy(q: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
+    g = ca.DM(mass.gravity)
+    return -mass.m * ca.dot(g, centre_of_mass(q, geometry)) - mass.m_s * g[2] * ca.sum1(_theta(q, geometry))
+
+
+def kinetic_energy_pose(q: ca.SX, dq: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
+    """T from the pose rates: 1/2 m |v_c|^2 + 1/2 omega^T J_base omega + 1/2 m_s |dtheta|^2."""
+    v_c = ca.jtimes(centre_of_mass(q, geometry), q, dq)
+    omega = ca.mtimes(angular_velocity_map(q[3:6]), dq[3:6])
+    dtheta = ca.jtimes(_theta(q, geometry), q, dq)
+    return (
+        0.5 * mass.m * ca.dot(v_c, v_c)
+        + 0.5 * ca.dot(omega, ca.mtimes(inertia_base(q, mass), omega))
+        + 0.5 * mass.m_s * ca.dot(dtheta, dtheta)
+    )
+
+
+def actuator_mass_matrix(q: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
+    """M_theta(q) = G^T E_c^-T M E_c^-1 G + m_s I (Eq. 11 in matrix form)."""
+    A = platform_points(q, geometry)
+    theta, _ = leg_heights(A, geometry)
+    rows = wrench_rows(A, slider_points(theta, geometry), geometry.l)
+    rows_c = shift_moment_origin(rows, centre_of_mass(q, geometry))
+    det, adj = det_and_adjugate(rows_c)
+    E_inv = ca.vertcat(*[ca.horzcat(*r) for r in adj]) / det
+    G = ca.diag(ca.vertcat(*[r[2] for r in rows]))
+    M = ca.diagcat(mass.m * ca.SX.eye(3), inertia_base(q, mass))
+    X = ca.mtimes(E_inv, G)
+    return ca.mtimes(ca.mtimes(X.T, M), X) + mass.m_s * ca.SX.eye(6)
+
+
+def kinetic_energy_actuator(q: ca.SX, dtheta: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
+    """T of Eq. 11 from the actuator rates at pose q."""
+    return 0.5 * ca.dot(dtheta, ca.mtimes(actuator_mass_matrix(q, geometry, mass), dtheta))
+
+
+def pose_dynamics(q: ca.SX, dq: ca.SX, geometry: Geometry, mass: MassProperties):
+    """(M_q, h, J_theta) with M_q ddq + h = J_theta^T Q."""
+    T = kinetic_energy_pose(q, dq, geometry, mass)
+    V = potential_energy(q, geometry, mass)
+    M_q = ca.hessian(T, dq)[0]
+    p = ca.mtimes(M_q, dq)
+    h = ca.mtimes(ca.jacobian(p, q), dq) - ca.gradient(T, q) + ca.gradient(V, q)
+    J_theta = ca.jacobian(_theta(q, geometry), q)
+    return M_q, h, J_theta
+
+
+def actuator_inverse_dynamics(
+    q: ca.SX, dtheta: ca.SX, ddtheta: ca.SX, geometry: Geometry, mass: MassProperties
+) -> ca.SX:
+    """Q from Eq. 12 in actuator space: M_theta ddtheta + dM_theta/dt dtheta - dT/dtheta + dV/dtheta."""
+    M_th = actuator_mass_matrix(q, geometry, mass)
+    J_theta = ca.jacobian(_theta(q, geometry), q)
+    dq = ca.solve(J_theta, dtheta)  # pose rates that produce dtheta
+    w = ca.SX.sym("w", 6)  # dtheta held fixed while differentiating with respect to q
+    p_w = ca.mtimes(M_th, w)
+    T_w = 0.5 * ca.dot(w, p_w)
+    V = potential_energy(q, geometry, mass)
+    dM_dtheta = ca.substitute(ca.jtimes(p_w, q, dq), w, dtheta)
+    dT_dq = ca.substitute(ca.gradient(T_w, q), w, dtheta)
+    dT_dtheta = ca.solve(J_theta.T, dT_dq)
+    dV_dtheta = ca.solve(J_theta.T, ca.gradient(V, q))
+    return ca.mtimes(M_th, ddtheta) + dM_dtheta - dT_dtheta + dV_dtheta

@@ -1,0 +1,113 @@
+"""Geometry of the 6-PUS manipulator: design parameters H1..H4 and the joint layout (Fig. 2a).
+
+Conventions (DESIGN.md section 2): joint k = 0..5 (leg k+1 of the paper) lies at the angle
+``120 deg * (k // 2) - psi/2`` for even k and ``120 deg * (k // 2) + psi/2`` for odd k on a
+circle of radius R. The platform uses (R_p, psi_p), the base (R_b, psi_b). Rails are vertical
+through B_i = (x_Bi, y_Bi, 0); the slider C_i = (x_Bi, y_Bi, theta_i).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .exceptions import InputError
+
+N_LEGS = 6
+
+
+def joint_layout(radius: float, psi: float) -> np.ndarray:
+    """The six joint centres of Fig. 2a on a circle of ``radius`` (m); ``psi`` in rad.
+
+    Returns a (6, 3) array with z = 0, row k = joint of leg k+1.
+    """
+    k = np.arange(N_LEGS)
+    angle = np.deg2rad(120.0) * (k // 2) + np.where(k % 2 == 0, -0.5, 0.5) * psi
+    return np.column_stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros(N_LEGS)])
+
+
+@dataclass(frozen=True)
+class Design:
+    """The design of Section 3: H1 = l, H2 = psi_p, H3 = psi_b, H4 = R_p / R_b."""
+
+    l: float
+    """Link length A_i C_i, m (H1)."""
+    psi_p: float
+    """Angle between the two platform joints of a pair, rad (H2)."""
+    psi_b: float
+    """Angle between the two base rails of a pair, rad (H3)."""
+    R_p: float
+    """Radius of the platform joint circle, m."""
+    R_b: float
+    """Radius of the base rail circle, m (fixed in a study)."""
+
+    def __post_init__(self) -> None:
+        for name in ("l", "R_p", "R_b"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"design {name} = {value!r}: expected a finite length > 0 m")
+        for name in ("psi_p", "psi_b"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 <= value < 2 * math.pi / 3):
+                raise InputError(
+                    f"design {name} = {math.degrees(value)!r} deg: expected 0 <= {name} < 120 deg"
+                )
+
+    @property
+    def H(self) -> tuple[float, float, float, float]:
+        """(H1, H2, H3, H4) = (l, psi_p, psi_b, R_p / R_b)."""
+        return (self.l, self.psi_p, self.psi_b, self.R_p / self.R_b)
+
+    @property
+    def ratio(self) -> float:
+        """H4 = R_p / R_b."""
+        return self.R_p / self.R_b
+
+    @classmethod
+    def from_H(cls, l: float, psi_p: float, psi_b: float, ratio: float, R_b: float) -> Design:
+        """Build a design from (H1..H4) and the base radius."""
+        return cls(l=l, psi_p=psi_p, psi_b=psi_b, R_p=ratio * R_b, R_b=R_b)
+
+    def geometry(self) -> Geometry:
+        """Joint positions of this design (equal link lengths)."""
+        return Geometry(
+            a=joint_layout(self.R_p, self.psi_p),
+            b=joint_layout(self.R_b, self.psi_b),
+            l=np.full(N_LEGS, self.l),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Geometry:
+    """Joint positions: the general form every model function is built from.
+
+    A design gives equal link lengths and planar joint circles; the paper's Section 4 example
+    gives its own points and per-leg lengths. Both are a ``Geometry``.
+    """
+
+    a: np.ndarray
+    """(6, 3) platform joint centres A_i in the platform frame, m."""
+    b: np.ndarray
+    """(6, 3) rail foot points B_i in the base frame (z = 0), m."""
+    l: np.ndarray
+    """(6,) link lengths A_i C_i, m."""
+    com: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """(3,) centre of mass of the platform in the platform frame, m."""
+
+    def __post_init__(self) -> None:
+        for name, shape in (("a", (6, 3)), ("b", (6, 3)), ("l", (6,)), ("com", (3,))):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != shape:
+                raise InputError(f"geometry {name}: expected shape {shape}, got {value.shape}")
+            bad = np.argwhere(~np.isfinite(value))
+            if bad.size:
+                raise InputError(f"geometry {name}{list(bad[0])} = {value[tuple(bad[0])]}: not finite")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        for i, li in enumerate(self.l):
+            if li <= 0:
+                raise InputError(f"geometry l[{i}] (leg {i + 1}) = {li}: expected > 0 m")
+        if np.any(self.b[:, 2] != 0):
+            raise InputError("geometry b: rail foot points must lie in the base plane z = 0")

@@ -1,0 +1,80 @@
+"""Kinematics: platform joints A_i(q), inverse kinematics (Eqs. 1-4), forward kinematics.
+
+Pose q = (x, y, z, roll, pitch, yaw); R = Rz(yaw) Ry(pitch) Rx(roll) about fixed axes;
+A_i = p + R a_i. Inverse kinematics with the slider below its platform joint:
+
+    g_i^2   = (x_Ai - x_Bi)^2 + (y_Ai - y_Bi)^2          (Eqs. 1-2)
+    h_i     = sqrt(l_i^2 - g_i^2)                         (Eq. 3)
+    theta_i = z_Ai - h_i                                   (Eq. 4)
+
+The reach margin l_i^2 - g_i^2 is > 0 exactly when leg i can reach. The builders here take
+CasADi SX expressions and return SX expressions; :mod:`hexapod.models.model` wraps them into
+``casadi.Function`` objects.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .geometry import N_LEGS, Geometry
+
+
+def rotation_matrix(angles: ca.SX) -> ca.SX:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for angles = (roll, pitch, yaw), SX 3x3."""
+    r, p, y = angles[0], angles[1], angles[2]
+    cr, sr, cp, sp, cy, sy = ca.cos(r), ca.sin(r), ca.cos(p), ca.sin(p), ca.cos(y), ca.sin(y)
+    return ca.vertcat(
+        ca.horzcat(cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        ca.horzcat(sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        ca.horzcat(-sp, cp * sr, cp * cr),
+    )
+
+
+def rotation_matrix_np(angles: np.ndarray) -> np.ndarray:
+    """Plain numpy R = Rz(yaw) Ry(pitch) Rx(roll) (used for validation, not the hot path)."""
+    r, p, y = angles
+    Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def angular_velocity_map(angles: ca.SX) -> ca.SX:
+    """W(angles) with omega = W * d(roll, pitch, yaw)/dt, omega in the base frame.
+
+    omega = yaw_dot z + pitch_dot Rz y + roll_dot Rz Ry x (fixed-axis X-Y-Z convention).
+    """
+    p, y = angles[1], angles[2]
+    return ca.vertcat(
+        ca.horzcat(ca.cos(y) * ca.cos(p), -ca.sin(y), 0),
+        ca.horzcat(ca.sin(y) * ca.cos(p), ca.cos(y), 0),
+        ca.horzcat(-ca.sin(p), 0, 1),
+    )
+
+
+def platform_points(q: ca.SX, geometry: Geometry) -> list[ca.SX]:
+    """A_i = p + R a_i for the six legs: a list of six SX 3-vectors (base frame)."""
+    R = rotation_matrix(q[3:6])
+    p = q[0:3]
+    return [p + ca.mtimes(R, ca.DM(geometry.a[i])) for i in range(N_LEGS)]
+
+
+def leg_heights(A: list[ca.SX], geometry: Geometry) -> tuple[list[ca.SX], list[ca.SX]]:
+    """(theta_i, reach margin l_i^2 - g_i^2) for joint positions A (Eqs. 1-4).
+
+    theta_i is NaN where the margin is negative (the leg cannot reach).
+    """
+    theta, margin = [], []
+    for i in range(N_LEGS):
+        dx = A[i][0] - geometry.b[i, 0]
+        dy = A[i][1] - geometry.b[i, 1]
+        m = geometry.l[i] ** 2 - (dx * dx + dy * dy)
+        margin.append(m)
+        theta.append(A[i][2] - ca.sqrt(m))
+    return theta, margin
+
+
+def slider_points(theta: list[ca.SX], geometry: Geometry) -> list[ca.SX]:
+    """C_i = (x_Bi, y_Bi, theta_i)."""
+    return [ca.vertcat(geometry.b[i, 0], geometry.b[i, 1], theta[i]) for i in range(N_LEGS)]

@@ -1,0 +1,451 @@
+"""The model of one machine: every quantity as a ``casadi.Function`` and as a numpy callable.
+
+>>> from hexapod.models import Model, load_machine
+>>> model = Model(load_machine())
+>>> model.sym.analysis            # casadi.Function: symbolic, differentiable
+>>> model.num.analysis(q)         # dict of numpy arrays; q of shape (6,) or (N, 6)
+
+``sym`` holds the symbolic functions (for optimizers); ``num`` evaluates the same functions
+on one numpy point or a batch, through compiled C (:mod:`hexapod.models.codegen`) or CasADi's
+virtual machine. Functions are built on first use.
+
+Functions (inputs -> outputs; q = pose (x, y, z, roll, pitch, yaw), dq its rates):
+
+========================== =========================== =========================================
+name                       inputs                      outputs
+========================== =========================== =========================================
+platform_points            q                           A (6x3, row i = joint of leg i+1)
+ik                         q                           theta (6), reach_margin (6)
+wrench                     q                           E (6x6), det_E, e_z (6)
+pressure                   q                           alpha (6), alpha_excess (6)
+analysis                   q                           theta, reach_margin, det_E, alpha, e_z
+jacobian_theta             q                           J_theta (6x6) = d theta / d q
+det_gradient_ik            q                           grad (6): sliders following IK
+det_gradient_locked        q                           grad (6): sliders locked (paper's example)
+decoupling                 q                           D (6x6), coupling_index
+kinetic_energy_pose        q, dq                       T
+kinetic_energy_actuator    q, dtheta                   T (Eq. 11)
+potential_energy           q                           V
+mass_matrix_pose           q                           M_q (6x6)
+mass_matrix_actuator       q                           M_theta (6x6)
+inverse_dynamics_pose      q, dq, ddq                  Q (6)
+inverse_dynamics_actuator  q, dtheta, ddtheta          Q (6)
+forward_dynamics           q, dq, Q                    ddq (6)
+gravity_compensation       q                           Q (6)
+========================== =========================== =========================================
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import decoupling, dynamics, pressure, screws, singularity
+from .codegen import CompiledFunction
+from .exceptions import CompilerUnavailable, ForwardKinematicsError, PoseInputError
+from .geometry import Geometry
+from .kinematics import leg_heights, platform_points, rotation_matrix, slider_points
+from .machine import Machine
+
+POSE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
+BACKENDS = ("auto", "compiled", "vm")
+
+_warned_no_compiler = False
+
+
+def _warn_no_compiler(err: Exception) -> None:
+    global _warned_no_compiler
+    if not _warned_no_compiler:
+        warnings.warn(
+            f"hexapod-mpc: {err}; falling back to the CasADi virtual machine (slower, same numbers)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        _warned_no_compiler = True
+
+
+def _rows_to_sx(rows: list[list[ca.SX]]) -> ca.SX:
+    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
+
+
+class SymbolicModel:
+    """Builds the ``casadi.Function`` of each quantity for one geometry and mass model."""
+
+    def __init__(self, geometry: Geometry, mass, limits):
+        self.geometry = geometry
+        self.mass = mass
+        self.limits = limits
+        self._cache: dict[str, ca.Function] = {}
+        self._builders: dict[str, Callable[[], ca.Function]] = {
+            name[len("_build_"):]: getattr(self, name) for name in dir(self) if name.startswith("_build_")
+        }
+
+    @property
+    def names(self) -> list[str]:
+        return sorted(self._builders)
+
+    def __getattr__(self, name: str) -> ca.Function:
+        builders = self.__dict__.get("_builders", {})
+        if name not in builders:
+            raise AttributeError(f"no model function {name!r}; available: {', '.join(sorted(builders))}")
+        if name not in self._cache:
+            self._cache[name] = builders[name]()
+        return self._cache[name]
+
+    # -- shared pieces ---------------------------------------------------------------------
+    def _pose(self):
+        q = ca.SX.sym("q", 6)
+        A = platform_points(q, self.geometry)
+        theta, margin = leg_heights(A, self.geometry)
+        C = slider_points(theta, self.geometry)
+        rows = screws.wrench_rows(A, C, self.geometry.l)
+        return q, A, theta, margin, rows
+
+    # -- kinematics and screws -------------------------------------------------------------
+    def _build_platform_points(self) -> ca.Function:
+        q, A, *_ = self._pose()
+        return ca.Function("platform_points", [q], [ca.horzcat(*A).T], ["q"], ["A"])
+
+    def _build_ik(self) -> ca.Function:
+        q, _, theta, margin, _ = self._pose()
+        return ca.Function("ik", [q], [ca.vertcat(*theta), ca.vertcat(*margin)], ["q"], ["theta", "reach_margin"])
+
+    def _build_wrench(self) -> ca.Function:
+        q, _, _, _, rows = self._pose()
+        det = screws.determinant(rows)
+        e_z = ca.vertcat(*[r[2] for r in rows])
+        return ca.Function("wrench", [q], [_rows_to_sx(rows), det, e_z], ["q"], ["E", "det_E", "e_z"])
+
+    def _build_pressure(self) -> ca.Function:
+        q, A, _, _, rows = self._pose()
+        det, adj = screws.det_and_adjugate(rows)
+        alpha = pressure.pressure_angles(rows, adj, A)
+        excess = pressure.pressure_excess(det, adj, A, self.limits.alpha_kp)
+        return ca.Function("pressure", [q], [ca.vertcat(*alpha), ca.vertcat(*excess)], ["q"], ["alpha", "alpha_excess"])
+
+    def _build_analysis(self) -> ca.Function:
+        q, A, theta, margin, rows = self._pose()
+        det, adj = screws.det_and_adjugate(rows)
+        alpha = pressure.pressure_angles(rows, adj, A)
+        e_z = ca.vertcat(*[r[2] for r in rows])
+        return ca.Function(
+            "analysis",
+            [q],
+            [ca.vertcat(*theta), ca.vertcat(*margin), det, ca.vertcat(*alpha), e_z],
+            ["q"],
+            ["theta", "reach_margin", "det_E", "alpha", "e_z"],
+        )
+
+    def _build_jacobian_theta(self) -> ca.Function:
+        q, _, theta, _, _ = self._pose()
+        return ca.Function("jacobian_theta", [q], [ca.jacobian(ca.vertcat(*theta), q)], ["q"], ["J_theta"])
+
+    def _gradient(self, leg_model: str) -> ca.Function:
+        q, A, *_ = self._pose()
+        grad = singularity.det_gradient(A, self.geometry, leg_model)
+        return ca.Function(f"det_gradient_{leg_model}", [q], [grad], ["q"], ["grad"])
+
+    def _build_det_gradient_ik(self) -> ca.Function:
+        return self._gradient("ik")
+
+    def _build_det_gradient_locked(self) -> ca.Function:
+        return self._gradient("locked")
+
+    def _build_decoupling(self) -> ca.Function:
+        q, _, _, _, rows = self._pose()
+        rows_c = screws.shift_moment_origin(rows, dynamics.centre_of_mass(q, self.geometry))
+        G = ca.diag(ca.vertcat(*[r[2] for r in rows]))
+        R = rotation_matrix(q[3:6])
+        J_sqrt = ca.mtimes(ca.mtimes(R, ca.diag(ca.sqrt(ca.DM(self.mass.J)))), R.T)
+        D = decoupling.decoupling_matrix(rows_c, G, self.mass.m, J_sqrt)
+        return ca.Function("decoupling", [q], [D, decoupling.coupling_index(D)], ["q"], ["D", "coupling_index"])
+
+    # -- dynamics --------------------------------------------------------------------------
+    def _build_kinetic_energy_pose(self) -> ca.Function:
+        q, dq = ca.SX.sym("q", 6), ca.SX.sym("dq", 6)
+        T = dynamics.kinetic_energy_pose(q, dq, self.geometry, self.mass)
+        return ca.Function("kinetic_energy_pose", [q, dq], [T], ["q", "dq"], ["T"])
+
+    def _build_kinetic_energy_actuator(self) -> ca.Function:
+        q, w = ca.SX.sym("q", 6), ca.SX.sym("dtheta", 6)
+        T = dynamics.kinetic_energy_actuator(q, w, self.geometry, self.mass)
+        return ca.Function("kinetic_energy_actuator", [q, w], [T], ["q", "dtheta"], ["T"])
+
+    def _build_potential_energy(self) -> ca.Function:
+        q = ca.SX.sym("q", 6)
+        return ca.Function("potential_energy", [q], [dynamics.potential_energy(q, self.geometry, self.mass)], ["q"], ["V"])
+
+    def _build_mass_matrix_pose(self) -> ca.Function:
+        q, dq = ca.SX.sym("q", 6), ca.SX.sym("dq", 6)
+        M_q, _, _ = dynamics.pose_dynamics(q, dq, self.geometry, self.mass)
+        return ca.Function("mass_matrix_pose", [q], [ca.densify(M_q)], ["q"], ["M_q"])
+
+    def _build_mass_matrix_actuator(self) -> ca.Function:
+        q = ca.SX.sym("q", 6)
+        M = dynamics.actuator_mass_matrix(q, self.geometry, self.mass)
+        return ca.Function("mass_matrix_actuator", [q], [ca.densify(M)], ["q"], ["M_theta"])
+
+    def _build_inverse_dynamics_pose(self) -> ca.Function:
+        q, dq, ddq = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("ddq", 6)
+        M_q, h, J = dynamics.pose_dynamics(q, dq, self.geometry, self.mass)
+        Q = ca.solve(J.T, ca.mtimes(M_q, ddq) + h)
+        return ca.Function("inverse_dynamics_pose", [q, dq, ddq], [Q], ["q", "dq", "ddq"], ["Q"])
+
+    def _build_inverse_dynamics_actuator(self) -> ca.Function:
+        q, w, dw = ca.SX.sym("q", 6), ca.SX.sym("dtheta", 6), ca.SX.sym("ddtheta", 6)
+        Q = dynamics.actuator_inverse_dynamics(q, w, dw, self.geometry, self.mass)
+        return ca.Function("inverse_dynamics_actuator", [q, w, dw], [Q], ["q", "dtheta", "ddtheta"], ["Q"])
+
+    def _build_forward_dynamics(self) -> ca.Function:
+        q, dq, Q = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("Q", 6)
+        M_q, h, J = dynamics.pose_dynamics(q, dq, self.geometry, self.mass)
+        ddq = ca.solve(M_q, ca.mtimes(J.T, Q) - h)
+        return ca.Function("forward_dynamics", [q, dq, Q], [ddq], ["q", "dq", "Q"], ["ddq"])
+
+    def _build_gravity_compensation(self) -> ca.Function:
+        q = ca.SX.sym("q", 6)
+        _, h, J = dynamics.pose_dynamics(q, ca.DM.zeros(6), self.geometry, self.mass)
+        return ca.Function("gravity_compensation", [q], [ca.solve(J.T, h)], ["q"], ["Q"])
+
+
+class NumericFunction:
+    """A ``casadi.Function`` evaluated on numpy input: one point or a batch.
+
+    Each input is given with its own shape (a 6-vector as (6,), a matrix as (r, c)) for one
+    point, or with a leading batch axis ((N, 6), (N, r, c)). Outputs follow the same rule and
+    come back as a dict keyed by output name. Inputs are checked: wrong shapes and non-finite
+    entries raise :class:`PoseInputError` naming the input, the index and the value.
+    """
+
+    VM_CHUNK = 256
+
+    def __init__(self, f: ca.Function, backend: str = "auto", flags: tuple[str, ...] | None = None):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend = {backend!r}: expected one of {BACKENDS}")
+        self.function = f
+        self.in_shapes = [self._shape(f.size_in(k)) for k in range(f.n_in())]
+        self.out_shapes = [self._shape(f.size_out(k)) for k in range(f.n_out())]
+        self.out_names = f.name_out()
+        self._compiled: CompiledFunction | None = None
+        self._vm_map: ca.Function | None = None
+        self.backend = "vm"
+        if backend in ("auto", "compiled"):
+            try:
+                dense = self._densified(f)
+                self._compiled = CompiledFunction(dense, **({"flags": flags} if flags else {}))
+                self.backend = "compiled"
+            except CompilerUnavailable as err:
+                if backend == "compiled":
+                    raise
+                _warn_no_compiler(err)
+
+    @staticmethod
+    def _shape(size: tuple[int, int]) -> tuple[int, ...]:
+        r, c = size
+        return (r,) if c == 1 else (r, c)
+
+    @staticmethod
+    def _densified(f: ca.Function) -> ca.Function:
+        if all(f.sparsity_out(k).is_dense() for k in range(f.n_out())) and all(
+            f.sparsity_in(k).is_dense() for k in range(f.n_in())
+        ):
+            return f
+        args = [ca.SX.sym(f.name_in(k), *f.size_in(k)) for k in range(f.n_in())]
+        outs = [ca.densify(o) for o in f.call(args)]
+        return ca.Function(f.name(), args, outs, f.name_in(), f.name_out())
+
+    def _prepare(self, args: tuple[Any, ...]) -> tuple[list[np.ndarray], int | None]:
+        f = self.function
+        if len(args) != f.n_in():
+            raise PoseInputError(
+                f"{f.name()}: expected {f.n_in()} inputs ({', '.join(f.name_in())}), got {len(args)}"
+            )
+        batch: int | None = None
+        flat = []
+        for k, (x, shape) in enumerate(zip(args, self.in_shapes)):
+            name = f.name_in(k)
+            try:
+                arr = np.asarray(x, dtype=float)
+            except (TypeError, ValueError) as err:
+                raise PoseInputError(f"{name}: not numeric ({err})") from err
+            if arr.shape == shape:
+                n = None
+            elif arr.ndim == len(shape) + 1 and arr.shape[1:] == shape:
+                n = arr.shape[0]
+            else:
+                raise PoseInputError(
+                    f"{name}: expected shape {shape} or (N, {', '.join(map(str, shape))}), got {arr.shape}"
+                )
+            if n is not None:
+                if batch is not None and n != batch:
+                    raise PoseInputError(f"{name}: batch of {n}, but an earlier input has {batch}")
+                batch = n
+            bad = np.argwhere(~np.isfinite(arr))
+            if bad.size:
+                idx = tuple(int(i) for i in bad[0])
+                label = ""
+                if name == "q" and shape == (6,):
+                    label = f" ({POSE_NAMES[idx[-1]]})"
+                raise PoseInputError(f"{name}{list(idx)}{label} = {arr[idx]}: not finite")
+            flat.append(arr)
+        return flat, batch
+
+    def __call__(self, *args: Any) -> dict[str, np.ndarray]:
+        flat, batch = self._prepare(args)
+        n = 1 if batch is None else batch
+        # column-major (CasADi) layout, one row per point
+        cols = []
+        for arr, shape in zip(flat, self.in_shapes):
+            a = arr.reshape((n, *shape)) if batch is not None else arr.reshape((1, *shape))
+            if len(shape) == 2:
+                a = a.transpose(0, 2, 1)
+            cols.append(np.ascontiguousarray(a.reshape(n, -1)))
+        if n == 0:
+            outs = [np.empty((0, int(np.prod(s)))) for s in self.out_shapes]
+        elif self._compiled is not None:
+            outs = self._compiled(cols, n)
+        else:
+            outs = self._vm(cols, n)
+        result = {}
+        for name, y, shape in zip(self.out_names, outs, self.out_shapes):
+            if len(shape) == 2:
+                y = y.reshape(n, shape[1], shape[0]).transpose(0, 2, 1)
+            else:
+                y = y.reshape(n, *shape)
+            if shape == (1,):
+                y = y.reshape(n)
+            result[name] = y if batch is not None else y[0]
+        return result
+
+    def _vm(self, cols: list[np.ndarray], n: int) -> list[np.ndarray]:
+        f = self.function
+        if n == 1:
+            res = f.call([ca.DM(c.reshape(f.size_in(k), order="F")) for k, c in enumerate(cols)])
+            return [np.asarray(ca.densify(r)).reshape(1, -1, order="F") for r in res]
+        if self._vm_map is None:
+            self._vm_map = f.map(self.VM_CHUNK, "serial")
+        chunk = self.VM_CHUNK
+        outs = [np.empty((n, f.numel_out(k))) for k in range(f.n_out())]
+        for start in range(0, n, chunk):
+            stop = min(start + chunk, n)
+            args = []
+            for c in cols:
+                block = c[start:stop]
+                if stop - start < chunk:
+                    block = np.vstack([block, np.repeat(block[-1:], chunk - (stop - start), axis=0)])
+                args.append(ca.DM(block.T))
+            res = self._vm_map.call(args)
+            for k, r in enumerate(res):
+                outs[k][start:stop] = _unmap(np.asarray(ca.densify(r)), f.size_out(k), chunk)[: stop - start]
+        return outs
+
+
+def _unmap(block: np.ndarray, size: tuple[int, int], chunk: int) -> np.ndarray:
+    """(r, c*chunk) horizontally stacked outputs -> (chunk, r*c) column-major rows."""
+    r, c = size
+    return block.reshape(r, chunk, c, order="F").transpose(1, 2, 0).reshape(chunk, r * c)
+
+
+class _Namespace:
+    def __init__(self, getter: Callable[[str], Any], names: list[str]):
+        self._getter = getter
+        self._names = names
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return self._getter(name)
+
+    def __dir__(self) -> list[str]:
+        return list(self._names)
+
+
+@dataclass
+class FKResult:
+    q: np.ndarray
+    """Pose that reproduces the actuator positions."""
+    residual: float
+    """max |theta(q) - theta|, m."""
+
+
+class Model:
+    """The machine's model: ``model.sym.<name>`` (casadi.Function), ``model.num.<name>`` (numpy)."""
+
+    def __init__(self, machine: Machine, backend: str = "auto"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend = {backend!r}: expected one of {BACKENDS}")
+        self.machine = machine
+        self.backend = backend
+        self.symbolic = SymbolicModel(machine.geometry, machine.mass, machine.limits)
+        self._numeric: dict[str, NumericFunction] = {}
+        self.sym = _Namespace(lambda n: getattr(self.symbolic, n), self.symbolic.names)
+        self.num = _Namespace(self.numeric, self.symbolic.names)
+        self._fk_solver: ca.Function | None = None
+        self._sigma: float | None = None
+
+    def numeric(self, name: str) -> NumericFunction:
+        """The numpy callable of the model function ``name``."""
+        if name not in self._numeric:
+            self._numeric[name] = NumericFunction(getattr(self.symbolic, name), self.backend)
+        return self._numeric[name]
+
+    @property
+    def sigma(self) -> float:
+        """Assembly-mode sign: sign(det E) at the home pose."""
+        if self._sigma is None:
+            d = float(self.num.wrench(self.machine.home)["det_E"])
+            self._sigma = 1.0 if d >= 0 else -1.0
+        return self._sigma
+
+    def singular_twists(self, q: np.ndarray, leg_model: str = "ik") -> tuple[np.ndarray, np.ndarray]:
+        """(gradient, five twists inside singularity) at pose q (Eqs. 6-10)."""
+        grad = self.numeric(f"det_gradient_{leg_model}")(q)["grad"]
+        return grad, singularity.singular_twists(grad)
+
+    def forward_kinematics(
+        self, theta: np.ndarray, q0: np.ndarray | None = None, tol: float = 1e-12, max_iter: int = 50
+    ) -> FKResult:
+        """Pose q with IK(q) = theta, by Newton's method (CasADi rootfinder) from q0 (default home)."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (6,) or not np.all(np.isfinite(theta)):
+            raise PoseInputError(f"theta = {theta.tolist()}: expected 6 finite actuator positions (m)")
+        start = self.machine.home if q0 is None else np.asarray(q0, dtype=float)
+        if start.shape != (6,) or not np.all(np.isfinite(start)):
+            raise PoseInputError(f"q0 = {start.tolist()}: expected a finite pose of 6 values")
+        if self._fk_solver is None:
+            q, p = ca.SX.sym("q", 6), ca.SX.sym("theta", 6)
+            residual = self.symbolic.ik(q)[0] - p
+            rf = ca.Function("fk_residual", [q, p], [residual])
+            self._fk_solver = ca.rootfinder(
+                "fk", "newton", rf, {"abstol": tol, "max_iter": max_iter, "error_on_fail": False}
+            )
+        try:
+            sol = np.asarray(self._fk_solver(start, theta)).reshape(6)
+        except RuntimeError as err:
+            raise ForwardKinematicsError(f"forward kinematics failed from q0 = {start.tolist()}: {err}") from err
+        stats = self._fk_solver.stats()
+        ik = self.num.ik(sol) if np.all(np.isfinite(sol)) else None
+        res = float(np.max(np.abs(ik["theta"] - theta))) if ik is not None else float("inf")
+        if not stats.get("success", False) or not np.isfinite(res) or res > max(1e3 * tol, 1e-9):
+            raise ForwardKinematicsError(
+                f"forward kinematics did not converge for theta = {np.round(theta, 9).tolist()} m "
+                f"from q0 = {np.round(start, 9).tolist()} (residual {res:.3g} m after "
+                f"{stats.get('iter_count', '?')} Newton iterations, limit {max(1e3 * tol, 1e-9):.1g} m)"
+            )
+        return FKResult(q=sol, residual=res)
+
+
+def decoupling_from_wrenches(E: np.ndarray, G: np.ndarray, m: float, J_base: np.ndarray) -> tuple[np.ndarray, float]:
+    """D = M^(1/2) E^-1 G and the coupling index for a given E (about the centre of mass), G, m, J_base."""
+    E = np.asarray(E, dtype=float)
+    rows = [[ca.SX(float(E[i, j])) for j in range(6)] for i in range(6)]
+    w, V = np.linalg.eigh(np.asarray(J_base, dtype=float))
+    J_sqrt = ca.DM(V @ np.diag(np.sqrt(w)) @ V.T)
+    D = decoupling.decoupling_matrix(rows, ca.DM(np.asarray(G, dtype=float)), m, J_sqrt)
+    idx = decoupling.coupling_index(D)
+    return np.array(ca.evalf(D)), float(ca.evalf(idx))
