@@ -1,0 +1,84 @@
+"""``hexapod workspace``: a map of the positions where every limit holds, with a plot."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hexapod.models import Model, load_machine
+from hexapod.models.exceptions import InputError
+from hexapod.models.report import analyze_poses
+from hexapod.models.workspace import LIMIT_CODES, WorkspaceMap, workspace_map
+
+from .output import atomic_write, atomic_write_text
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "workspace",
+        help="map of the (x, y) positions where every limit holds, at a height and orientation",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (default: reference)")
+    p.add_argument("--z", type=float, default=None, help="height in m (default: the home height)")
+    p.add_argument("--half-width", type=float, default=0.15, help="half width of the square grid, m (default 0.15)")
+    p.add_argument("--points", type=int, default=81, help="grid points per axis (default 81)")
+    p.add_argument(
+        "--orientation", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),
+        help="platform orientation in degrees (default 0 0 0)",
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    machine = load_machine(args.machine)
+    if not (math.isfinite(args.half_width) and args.half_width > 0):
+        raise InputError(f"--half-width = {args.half_width!r}: expected a finite width > 0 m")
+    if not 2 <= args.points <= 2001:
+        raise InputError(f"--points = {args.points}: expected 2 <= points <= 2001")
+    z = machine.home[2] if args.z is None else args.z
+    if not math.isfinite(z):
+        raise InputError(f"--z = {z!r}: expected a finite height (m)")
+    orient = tuple(math.radians(a) for a in args.orientation)
+    if not all(math.isfinite(a) for a in orient):
+        raise InputError(f"--orientation = {args.orientation}: expected finite angles (deg)")
+    model = Model(machine)
+    grid = np.linspace(-args.half_width, args.half_width, args.points)
+    wmap = workspace_map(model, grid, grid, z, orient)
+    home = analyze_poses(model, machine.home[None, :])[0]
+
+    out = Path(args.out)
+    atomic_write_text(out / "workspace.csv", _csv(wmap))
+    atomic_write_text(out / "home.json", json.dumps(home, indent=1) + "\n")
+    from .plots import plot_workspace
+
+    atomic_write(out / "workspace.png", lambda p: plot_workspace(wmap, machine, p))
+    frac = float(np.mean(wmap.feasible))
+    print(
+        f"workspace of machine {machine.name} at z = {z:.3f} m, orientation {tuple(args.orientation)} deg: "
+        f"{frac:.1%} of the {2 * args.half_width * 1e3:.0f} mm square satisfies every limit"
+    )
+    for name in ("workspace.csv", "workspace.png", "home.json"):
+        print(f"  wrote {out / name}")
+    return 0
+
+
+def _csv(w: WorkspaceMap) -> str:
+    buf = io.StringIO()
+    wr = csv.writer(buf, lineterminator="\n")
+    wr.writerow(["x", "y", "z", "roll", "pitch", "yaw", "reachable", "feasible", "limit", "sigma_det_E", "alpha_max", "theta_min", "theta_max"])
+    for j, y in enumerate(w.y):
+        for i, x in enumerate(w.x):
+            wr.writerow(
+                [repr(float(x)), repr(float(y)), repr(w.z), *(repr(float(a)) for a in w.orientation),
+                 int(w.reachable[j, i]), int(w.feasible[j, i]), LIMIT_CODES[w.limit[j, i]],
+                 *(repr(float(v)) if np.isfinite(v) else "" for v in (w.sigma_det_E[j, i], w.alpha_max[j, i], w.theta_min[j, i], w.theta_max[j, i]))]
+            )
+    return buf.getvalue()

@@ -1,0 +1,70 @@
+"""Pose files: CSV with a header row, one pose per row (x, y, z in m; angles in degrees).
+
+The whole file is read and checked before anything is returned, so a caller never acts on
+half a file. Errors name the file, the row (1-based line number, header = row 1), the column
+and the value.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .exceptions import PoseInputError
+
+POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
+ANGLE_COLUMNS = frozenset({"roll", "pitch", "yaw"})
+
+
+def read_pose_csv(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> np.ndarray:
+    """Read the named columns (any order in the file, no others) as an (N, len(columns)) SI array.
+
+    Angle columns are converted from degrees to radians.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as err:
+        raise PoseInputError(f"pose file {str(path)!r}: cannot be read ({err.strerror})") from err
+    reader = csv.reader(text.splitlines())
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise PoseInputError(f"pose file {str(path)!r}: empty; expected a header row {','.join(columns)}") from None
+    missing = [c for c in columns if c not in header]
+    extra = [h for h in header if h not in columns]
+    if missing or extra or len(header) != len(set(header)):
+        raise PoseInputError(
+            f"pose file {str(path)!r} row 1: header {','.join(header)!r} — expected the columns "
+            f"{','.join(columns)}"
+            + (f" (missing {', '.join(missing)})" if missing else "")
+            + (f" (unknown {', '.join(extra)})" if extra else "")
+        )
+    order = [header.index(c) for c in columns]
+    rows = []
+    for line, row in enumerate(reader, start=2):
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        if len(row) != len(header):
+            raise PoseInputError(
+                f"pose file {str(path)!r} row {line}: expected {len(header)} values, got {len(row)}"
+            )
+        values = []
+        for col, idx in zip(columns, order):
+            cell = row[idx].strip()
+            try:
+                v = float(cell)
+            except ValueError:
+                raise PoseInputError(
+                    f"pose file {str(path)!r} row {line}, column {col}: {cell!r} is not a number"
+                ) from None
+            if not math.isfinite(v):
+                raise PoseInputError(f"pose file {str(path)!r} row {line}, column {col}: {cell!r} is not finite")
+            values.append(math.radians(v) if col in ANGLE_COLUMNS else v)
+        rows.append(values)
+    if not rows:
+        raise PoseInputError(f"pose file {str(path)!r}: no data rows after the header")
+    return np.array(rows, dtype=float)

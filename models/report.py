@@ -1,0 +1,105 @@
+"""Pose analysis reports: every limit of the machine checked at a batch of poses.
+
+:func:`analyze_poses` evaluates the compiled analysis function once on the whole batch and
+returns one plain dict per pose (the JSON object of ``hexapod analyze``). Keys, fixed:
+
+=================  =================================================================
+``pose``           (x, y, z, roll, pitch, yaw), SI (m, rad)
+``reachable``      every leg can reach (l_i^2 - g_i^2 > 0)
+``theta``          slider positions (m); ``None`` for a leg that cannot reach
+``reach_margin``   l_i^2 - g_i^2 (m^2)
+``within_stroke``  every theta_i inside [stroke min, stroke max] (False if unreachable)
+``E``              6x6 wrench matrix (Eq. 5), ``None`` if unreachable
+``det_E``          det(E) (m^3)
+``sigma_det_E``    sigma * det(E), sigma = sign(det E) at the home pose
+``alpha``          pressure angles (rad, Eq. 20)
+``e_z``            vertical components of the link directions
+``singular``       sigma * det(E) < eps_star
+``violations``     list of {quantity, leg, value, limit}; leg is 1..6 or None
+``det_gradient``   d det(E)/d(dr, dphi), sliders following IK, when |det(E)| < eps_star
+``singular_twists`` five twists (rows) orthogonal to the gradient, when |det(E)| < eps_star
+=================  =================================================================
+
+Quantities in ``violations``: ``reach`` (value = margin, limit 0), ``stroke`` (value = theta,
+limit = the bound crossed), ``sigma_det_E`` (limit eps_star), ``alpha`` (limit alpha_KP, rad),
+``e_z`` (limit e_z_min). Where a value cannot be computed (unreachable pose) it is ``None``,
+and ``det_gradient`` / ``singular_twists`` are ``None`` when |det(E)| >= eps_star.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .model import Model
+from .singularity import singular_twists
+
+
+def _list(x: np.ndarray) -> list[Any]:
+    return [float(v) for v in np.asarray(x).ravel()]
+
+
+def analyze_poses(model: Model, poses: np.ndarray) -> list[dict[str, Any]]:
+    """One report dict per pose of ``poses`` (shape (N, 6), SI)."""
+    Q = np.atleast_2d(np.asarray(poses, dtype=float))
+    lim = model.machine.limits
+    sigma = model.sigma
+    res = model.num.analysis(Q)
+    E_all = model.num.wrench(Q)["E"]
+    reports = []
+    for k in range(Q.shape[0]):
+        margin = res["reach_margin"][k]
+        reach = margin > 0
+        reachable = bool(np.all(reach))
+        theta = res["theta"][k]
+        violations: list[dict[str, Any]] = []
+        for i in np.flatnonzero(~reach):
+            violations.append({"quantity": "reach", "leg": int(i) + 1, "value": float(margin[i]), "limit": 0.0})
+        for i in np.flatnonzero(reach):
+            if theta[i] < lim.stroke_min:
+                violations.append({"quantity": "stroke", "leg": int(i) + 1, "value": float(theta[i]), "limit": lim.stroke_min})
+            elif theta[i] > lim.stroke_max:
+                violations.append({"quantity": "stroke", "leg": int(i) + 1, "value": float(theta[i]), "limit": lim.stroke_max})
+        within_stroke = reachable and not any(v["quantity"] == "stroke" for v in violations)
+        report: dict[str, Any] = {
+            "pose": _list(Q[k]),
+            "reachable": reachable,
+            "theta": [float(t) if ok else None for t, ok in zip(theta, reach)],
+            "reach_margin": _list(margin),
+            "within_stroke": within_stroke,
+            "E": None,
+            "det_E": None,
+            "sigma_det_E": None,
+            "alpha": None,
+            "e_z": None,
+            "singular": None,
+            "violations": violations,
+            "det_gradient": None,
+            "singular_twists": None,
+        }
+        if reachable:
+            det = float(res["det_E"][k])
+            sdet = sigma * det
+            alpha, e_z = res["alpha"][k], res["e_z"][k]
+            report.update(
+                E=[_list(row) for row in E_all[k]],
+                det_E=det,
+                sigma_det_E=sdet,
+                alpha=_list(alpha),
+                e_z=_list(e_z),
+                singular=bool(sdet < lim.eps_star),
+            )
+            if sdet < lim.eps_star:
+                violations.append({"quantity": "sigma_det_E", "leg": None, "value": sdet, "limit": lim.eps_star})
+            for i in np.flatnonzero(alpha > lim.alpha_kp):
+                violations.append({"quantity": "alpha", "leg": int(i) + 1, "value": float(alpha[i]), "limit": lim.alpha_kp})
+            for i in np.flatnonzero(e_z < lim.e_z_min):
+                violations.append({"quantity": "e_z", "leg": int(i) + 1, "value": float(e_z[i]), "limit": lim.e_z_min})
+            if abs(det) < lim.eps_star:
+                grad = model.numeric("det_gradient_ik")(Q[k])["grad"]
+                report["det_gradient"] = _list(grad)
+                if np.linalg.norm(grad) > 0:
+                    report["singular_twists"] = [_list(t) for t in singular_twists(grad)]
+        reports.append(report)
+    return reports
