@@ -117,6 +117,10 @@ class CompiledFunction:
         self._batch.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p]
         self.nnz_in = [f.nnz_in(k) for k in range(f.n_in())]
         self.nnz_out = [f.nnz_out(k) for k in range(f.n_out())]
+        self._out_offsets = [int(v) for v in np.cumsum([0, *self.nnz_out[:-1]])] if self.nnz_out else []
+        self._nnz_out_total = int(sum(self.nnz_out))
+        self._in_ptr_type = ctypes.c_void_p * max(f.n_in(), 1)
+        self._out_ptr_type = ctypes.c_void_p * max(f.n_out(), 1)
 
     def _compile(self, source: str, compiler: str, flags: tuple[str, ...], folder: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
@@ -137,10 +141,13 @@ class CompiledFunction:
 
     def __call__(self, inputs: list[np.ndarray], n: int) -> list[np.ndarray]:
         """Evaluate on ``n`` points; ``inputs[k]`` is C-contiguous float64 of shape (n, nnz_in[k])."""
-        outs = [np.empty((n, m)) for m in self.nnz_out]
-        ins = [np.ascontiguousarray(x, dtype=np.float64) for x in inputs]
-        in_ptrs = (ctypes.c_void_p * max(len(ins), 1))(*[x.ctypes.data for x in ins])
-        out_ptrs = (ctypes.c_void_p * max(len(outs), 1))(*[y.ctypes.data for y in outs])
+        # one buffer for all outputs: a single address look-up, contiguous (n, nnz) views
+        buf = np.empty(n * self._nnz_out_total)
+        base = buf.ctypes.data
+        outs = [buf[n * o : n * (o + m)].reshape(n, m) for o, m in zip(self._out_offsets, self.nnz_out)]
+        out_ptrs = self._out_ptr_type(*[base + 8 * n * o for o in self._out_offsets])
+        ins = [x if x.flags.c_contiguous and x.dtype == np.float64 else np.ascontiguousarray(x, dtype=np.float64) for x in inputs]
+        in_ptrs = self._in_ptr_type(*[x.ctypes.data for x in ins])
         flag = self._batch(n, in_ptrs, out_ptrs)
         if flag != 0:
             raise RuntimeError(f"{self.name}: generated code returned {flag}")

@@ -266,15 +266,22 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
 
 
 def _check_home(machine: Machine) -> None:
-    """The home pose must be reachable by every leg (a plain numpy check, no CasADi)."""
+    """The home pose must be reachable and inside the stroke (a plain numpy check, no CasADi)."""
     from .kinematics import rotation_matrix_np
 
     q = machine.home
     A = q[:3] + machine.geometry.a @ rotation_matrix_np(q[3:]).T
     g2 = np.sum((A[:, :2] - machine.geometry.b[:, :2]) ** 2, axis=1)
     margin = machine.geometry.l**2 - g2
+    lim = machine.limits
     for i in range(N_LEGS):
         if margin[i] <= 0:
             raise MachineFileError(
                 f"home.pose: leg {i + 1} cannot reach (l^2 - g^2 = {margin[i]:.6g} m^2, expected > 0)"
+            )
+        theta = A[i, 2] - np.sqrt(margin[i])
+        if not lim.stroke_min <= theta <= lim.stroke_max:
+            raise MachineFileError(
+                f"home.pose: leg {i + 1} at theta = {theta:.6g} m, outside the stroke "
+                f"[{lim.stroke_min:g}, {lim.stroke_max:g}] m"
             )

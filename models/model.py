@@ -209,8 +209,10 @@ class SymbolicModel:
 
     def _build_gravity_compensation(self) -> ca.Function:
         q = ca.SX.sym("q", 6)
-        _, h, J = dynamics.pose_dynamics(q, ca.DM.zeros(6), self.geometry, self.mass)
-        return ca.Function("gravity_compensation", [q], [ca.solve(J.T, h)], ["q"], ["Q"])
+        # at rest, h(q, 0) = dV/dq, so J_theta^T Q = dV/dq
+        V = dynamics.potential_energy(q, self.geometry, self.mass)
+        J = self.jacobian_theta(q)
+        return ca.Function("gravity_compensation", [q], [ca.solve(J.T, ca.gradient(V, q))], ["q"], ["Q"])
 
 
 class NumericFunction:
@@ -231,6 +233,10 @@ class NumericFunction:
         self.in_shapes = [self._shape(f.size_in(k)) for k in range(f.n_in())]
         self.out_shapes = [self._shape(f.size_out(k)) for k in range(f.n_out())]
         self.out_names = f.name_out()
+        self.in_names = f.name_in()
+        self._n_in = f.n_in()
+        self._in_sizes = [int(np.prod(s)) for s in self.in_shapes]
+        self._out_sizes = [int(np.prod(s)) for s in self.out_shapes]
         self._compiled: CompiledFunction | None = None
         self._vm_map: ca.Function | None = None
         self.backend = "vm"
@@ -260,53 +266,55 @@ class NumericFunction:
         return ca.Function(f.name(), args, outs, f.name_in(), f.name_out())
 
     def _prepare(self, args: tuple[Any, ...]) -> tuple[list[np.ndarray], int | None]:
-        f = self.function
-        if len(args) != f.n_in():
+        if len(args) != self._n_in:
+            f = self.function
             raise PoseInputError(
                 f"{f.name()}: expected {f.n_in()} inputs ({', '.join(f.name_in())}), got {len(args)}"
             )
         batch: int | None = None
         flat = []
-        for k, (x, shape) in enumerate(zip(args, self.in_shapes)):
-            name = f.name_in(k)
-            try:
-                arr = np.asarray(x, dtype=float)
-            except (TypeError, ValueError) as err:
-                raise PoseInputError(f"{name}: not numeric ({err})") from err
+        for k, x in enumerate(args):
+            shape = self.in_shapes[k]
+            arr = x if type(x) is np.ndarray and x.dtype == np.float64 else self._as_array(k, x)
             if arr.shape == shape:
                 n = None
             elif arr.ndim == len(shape) + 1 and arr.shape[1:] == shape:
                 n = arr.shape[0]
+                if batch is not None and n != batch:
+                    raise PoseInputError(f"{self.in_names[k]}: batch of {n}, but an earlier input has {batch}")
+                batch = n
             else:
                 raise PoseInputError(
-                    f"{name}: expected shape {shape} or (N, {', '.join(map(str, shape))}), got {arr.shape}"
+                    f"{self.in_names[k]}: expected shape {shape} or (N, {', '.join(map(str, shape))}), got {arr.shape}"
                 )
-            if n is not None:
-                if batch is not None and n != batch:
-                    raise PoseInputError(f"{name}: batch of {n}, but an earlier input has {batch}")
-                batch = n
-            bad = np.argwhere(~np.isfinite(arr))
-            if bad.size:
-                idx = tuple(int(i) for i in bad[0])
-                label = ""
-                if name == "q" and shape == (6,):
-                    label = f" ({POSE_NAMES[idx[-1]]})"
-                raise PoseInputError(f"{name}{list(idx)}{label} = {arr[idx]}: not finite")
+            if not np.isfinite(arr).all():
+                self._raise_not_finite(k, arr)
             flat.append(arr)
         return flat, batch
+
+    def _as_array(self, k: int, x: Any) -> np.ndarray:
+        try:
+            return np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise PoseInputError(f"{self.in_names[k]}: not numeric ({err})") from err
+
+    def _raise_not_finite(self, k: int, arr: np.ndarray) -> None:
+        name, shape = self.in_names[k], self.in_shapes[k]
+        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+        label = f" ({POSE_NAMES[idx[-1]]})" if name == "q" and shape == (6,) else ""
+        raise PoseInputError(f"{name}{list(idx)}{label} = {arr[idx]}: not finite")
 
     def __call__(self, *args: Any) -> dict[str, np.ndarray]:
         flat, batch = self._prepare(args)
         n = 1 if batch is None else batch
-        # column-major (CasADi) layout, one row per point
+        # CasADi's column-major layout, one row per point
         cols = []
-        for arr, shape in zip(flat, self.in_shapes):
-            a = arr.reshape((n, *shape)) if batch is not None else arr.reshape((1, *shape))
+        for arr, shape, size in zip(flat, self.in_shapes, self._in_sizes):
             if len(shape) == 2:
-                a = a.transpose(0, 2, 1)
-            cols.append(np.ascontiguousarray(a.reshape(n, -1)))
+                arr = np.ascontiguousarray(arr.reshape(n, *shape).transpose(0, 2, 1))
+            cols.append(arr.reshape(n, size))
         if n == 0:
-            outs = [np.empty((0, int(np.prod(s)))) for s in self.out_shapes]
+            outs = [np.empty((0, size)) for size in self._out_sizes]
         elif self._compiled is not None:
             outs = self._compiled(cols, n)
         else:
@@ -315,9 +323,7 @@ class NumericFunction:
         for name, y, shape in zip(self.out_names, outs, self.out_shapes):
             if len(shape) == 2:
                 y = y.reshape(n, shape[1], shape[0]).transpose(0, 2, 1)
-            else:
-                y = y.reshape(n, *shape)
-            if shape == (1,):
+            elif shape == (1,):
                 y = y.reshape(n)
             result[name] = y if batch is not None else y[0]
         return result
@@ -348,7 +354,7 @@ class NumericFunction:
 def _unmap(block: np.ndarray, size: tuple[int, int], chunk: int) -> np.ndarray:
     """(r, c*chunk) horizontally stacked outputs -> (chunk, r*c) column-major rows."""
     r, c = size
-    return block.reshape(r, chunk, c, order="F").transpose(1, 2, 0).reshape(chunk, r * c)
+    return block.reshape(r, chunk, c).transpose(1, 2, 0).reshape(chunk, r * c)
 
 
 class _Namespace:

@@ -1,0 +1,130 @@
+"""The machine TOML: the reference file matches DESIGN.md section 3; bad files are rejected
+with the key, the value and what was expected."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from hexapod.models import Design, MachineFileError, load_machine, machine_from_dict, reference_machine_path
+
+
+def reference_dict() -> dict:
+    return tomllib.loads(reference_machine_path().read_text())
+
+
+def test_reference_machine_is_design_section_3():
+    m = load_machine()
+    d = m.design
+    assert (d.R_b, d.R_p, d.l) == (0.30, 0.15, 0.35)
+    assert math.isclose(d.psi_b, math.radians(90)) and math.isclose(d.psi_p, math.radians(20))
+    assert (m.limits.stroke_min, m.limits.stroke_max) == (0.0, 0.30)
+    assert (m.mass.m, m.mass.J, m.mass.m_s) == (5.0, (0.04, 0.04, 0.07), 0.8)
+    lim = m.limits
+    assert (lim.velocity, lim.acceleration, lim.jerk, lim.force) == (0.5, 10.0, 500.0, 400.0)
+    assert lim.eps_star == 0.004 and math.isclose(lim.alpha_kp, math.radians(45))
+    np.testing.assert_array_equal(m.home, [0, 0, 0.40, 0, 0, 0])
+    assert m.drive_cycle == 0.001
+    # H1..H4 of Section 3
+    assert d.H == pytest.approx((0.35, math.radians(20), math.radians(90), 0.5))
+
+
+def test_joint_layout_fig2():
+    """Joint k at 120 deg * (k // 2) -/+ psi/2 on the circle (DESIGN.md section 2)."""
+    g = load_machine().geometry
+    for k in range(6):
+        expected = math.radians(120 * (k // 2) + (-10 if k % 2 == 0 else 10))
+        assert math.isclose(math.atan2(g.a[k, 1], g.a[k, 0]) % (2 * math.pi), expected % (2 * math.pi), abs_tol=1e-12)
+        assert math.isclose(math.hypot(*g.a[k, :2]), 0.15)
+        expected_b = math.radians(120 * (k // 2) + (-45 if k % 2 == 0 else 45))
+        assert math.isclose(math.atan2(g.b[k, 1], g.b[k, 0]) % (2 * math.pi), expected_b % (2 * math.pi), abs_tol=1e-12)
+
+
+def test_values_with_units_are_converted():
+    data = reference_dict()
+    data["geometry"]["l"] = "350 mm"
+    data["geometry"]["psi_p"] = "0.3490658503988659 rad"
+    data["stroke"]["max"] = "30 cm"
+    m = machine_from_dict(data)
+    assert m.design.l == pytest.approx(0.35)
+    assert m.design.psi_p == pytest.approx(math.radians(20))
+    assert m.limits.stroke_max == pytest.approx(0.30)
+
+
+def _set(data: dict, dotted: str, value) -> dict:
+    section, key = dotted.split(".")
+    if value is _DELETE:
+        del data[section][key]
+    else:
+        data[section][key] = value
+    return data
+
+
+_DELETE = object()
+
+
+@pytest.mark.parametrize(
+    "key, value, words",
+    [
+        ("geometry.l", 0.0, ["geometry.l", "0.0", "> 0"]),
+        ("geometry.l", -0.35, ["geometry.l", "-0.35", "> 0"]),
+        ("geometry.R_p", 0, ["geometry.R_p", "> 0"]),
+        ("geometry.R_b", -1.0, ["geometry.R_b", "> 0"]),
+        ("geometry.psi_p", 130, ["geometry.psi_p", "130", "120 deg"]),
+        ("geometry.l", "20 kg", ["geometry.l", "20 kg", "length unit"]),
+        ("geometry.psi_b", "90 mm", ["geometry.psi_b", "angle unit"]),
+        ("geometry.l", "long", ["geometry.l", "long", "number"]),
+        ("geometry.l", True, ["geometry.l", "True"]),
+        ("stroke.min", 0.30, ["stroke.min", "stroke.max", "min < max"]),
+        ("stroke.max", -0.1, ["stroke.max", "min < max"]),
+        ("dynamics.m", 0, ["dynamics.m", "> 0 kg"]),
+        ("dynamics.J", [0.04, 0.04], ["dynamics.J", "3 numbers"]),
+        ("dynamics.J", [0.01, 0.01, 0.07], ["dynamics.J[2]", "sum of the other two"]),
+        ("limits.alpha_kp", 95, ["limits.alpha_kp", "95", "90 deg"]),
+        ("limits.eps_star", -0.001, ["limits.eps_star", ">= 0"]),
+        ("limits.velocity", 0, ["limits.velocity", "> 0"]),
+        ("limits.e_z_min", 1.5, ["limits.e_z_min", "1.5"]),
+        ("home.pose", [0, 0, 0.4, 0, 0], ["home.pose", "6 numbers"]),
+        ("home.pose", [0.5, 0, 0.4, 0, 0, 0], ["home.pose", "leg 1", "cannot reach"]),
+        ("home.pose", [0, 0, 1.5, 0, 0, 0], ["home.pose", "leg 1", "outside the stroke"]),
+        ("geometry.l", _DELETE, ["missing key geometry.l"]),
+        ("geometry.colour", "red", ["unknown key geometry.colour"]),
+    ],
+)
+def test_bad_machine_files_are_rejected_with_key_and_value(key, value, words):
+    data = _set(reference_dict(), key, value)
+    with pytest.raises(MachineFileError) as info:
+        machine_from_dict(data)
+    msg = str(info.value)
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_unknown_section_and_missing_section():
+    data = reference_dict()
+    data["control"] = {"horizon": 10}
+    with pytest.raises(MachineFileError, match="unknown key 'control'"):
+        machine_from_dict(data)
+    data = reference_dict()
+    del data["stroke"]
+    with pytest.raises(MachineFileError, match=r"missing section \[stroke\]"):
+        machine_from_dict(data)
+
+
+def test_file_errors_name_the_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n[geometry\n")
+    with pytest.raises(MachineFileError, match="bad.toml.*not valid TOML"):
+        load_machine(bad)
+    with pytest.raises(MachineFileError, match="cannot be read"):
+        load_machine(tmp_path / "missing.toml")
+
+
+def test_design_dataclass_validates():
+    with pytest.raises(ValueError, match="l = -1"):
+        Design(l=-1, psi_p=0.3, psi_b=1.5, R_p=0.15, R_b=0.3)
+    d = Design.from_H(0.35, math.radians(20), math.radians(90), 0.5, 0.30)
+    assert d.R_p == pytest.approx(0.15) and d.ratio == pytest.approx(0.5)
