@@ -33,9 +33,11 @@ DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
 
 _BATCH_DRIVER = """
 #include <stdlib.h>
-/* hexapod-mpc batch driver: evaluate {name} on n inputs laid out one after another. */
-CASADI_SYMBOL_EXPORT int {name}_batch(long long n, const casadi_real** ins, casadi_real** outs) {{
-  static const long long nnz_in[] = {{{nnz_in}}};
+/* hexapod-mpc grid driver: evaluate {name} at n_outer * n_inner points. Input k of point
+   (o, i) starts at ins[k] + o * s_outer[k] + i * s_inner[k] (a stride 0 broadcasts it);
+   output k of point (o, i) is written at outs[k] + (o * n_inner + i) * nnz_out[k]. */
+CASADI_SYMBOL_EXPORT int {name}_grid(long long n_outer, long long n_inner, const casadi_real** ins,
+                                     const long long* s_outer, const long long* s_inner, casadi_real** outs) {{
   static const long long nnz_out[] = {{{nnz_out}}};
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
@@ -45,10 +47,13 @@ CASADI_SYMBOL_EXPORT int {name}_batch(long long n, const casadi_real** ins, casa
   casadi_real* w = (casadi_real*) malloc(sizeof(casadi_real) * (sz_w + 1));
   int flag = 0;
   if (!arg || !res || !iw || !w) flag = -1;
-  for (long long p = 0; p < n && flag == 0; ++p) {{
-    for (int k = 0; k < {n_in}; ++k) arg[k] = ins[k] + p * nnz_in[k];
-    for (int k = 0; k < {n_out}; ++k) res[k] = outs[k] + p * nnz_out[k];
-    flag = {name}(arg, res, iw, w, 0);
+  for (long long o = 0; o < n_outer && flag == 0; ++o) {{
+    for (long long i = 0; i < n_inner && flag == 0; ++i) {{
+      long long p = o * n_inner + i;
+      for (int k = 0; k < {n_in}; ++k) arg[k] = ins[k] + o * s_outer[k] + i * s_inner[k];
+      for (int k = 0; k < {n_out}; ++k) res[k] = outs[k] + p * nnz_out[k];
+      flag = {name}(arg, res, iw, w, 0);
+    }}
   }}
   free(arg); free(res); free(iw); free(w);
   return flag;
@@ -77,14 +82,13 @@ def find_compiler() -> str:
 
 
 def generate_source(f: ca.Function) -> str:
-    """C source of ``f`` plus the batch driver ``<name>_batch``."""
+    """C source of ``f`` plus the grid driver ``<name>_grid``."""
     cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False, "casadi_int": "long long int"})
     cg.add(f)
     driver = _BATCH_DRIVER.format(
         name=f.name(),
         n_in=f.n_in(),
         n_out=f.n_out(),
-        nnz_in=", ".join(str(f.nnz_in(k)) for k in range(f.n_in())) or "0",
         nnz_out=", ".join(str(f.nnz_out(k)) for k in range(f.n_out())) or "0",
     )
     return cg.dump() + driver
@@ -112,9 +116,9 @@ class CompiledFunction:
             self._compile(source, compiler, flags, folder)
             self.compiled_now = True
         self._lib = ctypes.CDLL(str(self.path))
-        self._batch = getattr(self._lib, f"{self.name}_batch")
-        self._batch.restype = ctypes.c_int
-        self._batch.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p]
+        self._grid = getattr(self._lib, f"{self.name}_grid")
+        self._grid.restype = ctypes.c_int
+        self._grid.argtypes = [ctypes.c_longlong, ctypes.c_longlong] + [ctypes.c_void_p] * 4
         self.nnz_in = [f.nnz_in(k) for k in range(f.n_in())]
         self.nnz_out = [f.nnz_out(k) for k in range(f.n_out())]
         self._out_offsets = [int(v) for v in np.cumsum([0, *self.nnz_out[:-1]])] if self.nnz_out else []
@@ -140,15 +144,31 @@ class CompiledFunction:
             os.replace(so_tmp, self.path)
 
     def __call__(self, inputs: list[np.ndarray], n: int) -> list[np.ndarray]:
-        """Evaluate on ``n`` points; ``inputs[k]`` is C-contiguous float64 of shape (n, nnz_in[k])."""
+        """Evaluate on ``n`` points; ``inputs[k]`` is float64 of shape (n, nnz_in[k]) or (1, nnz_in[k])
+        (broadcast to every point)."""
+        strides = [0 if x.shape[0] == 1 and n != 1 else m for x, m in zip(inputs, self.nnz_in)]
+        return self.grid(inputs, [0] * len(inputs), strides, 1, n)
+
+    def grid(self, inputs: list[np.ndarray], s_outer: list[int], s_inner: list[int], n_outer: int, n_inner: int) -> list[np.ndarray]:
+        """Evaluate on an n_outer x n_inner grid of points; outputs have shape (n_outer * n_inner, nnz).
+
+        Input k of point (o, i) is ``inputs[k].ravel()[o * s_outer[k] + i * s_inner[k]:][:nnz_in[k]]``
+        (strides in numbers, not bytes); the caller guarantees the arrays are large enough.
+        """
+        n = n_outer * n_inner
         # one buffer for all outputs: a single address look-up, contiguous (n, nnz) views
         buf = np.empty(n * self._nnz_out_total)
         base = buf.ctypes.data
         outs = [buf[n * o : n * (o + m)].reshape(n, m) for o, m in zip(self._out_offsets, self.nnz_out)]
         out_ptrs = self._out_ptr_type(*[base + 8 * n * o for o in self._out_offsets])
         ins = [x if x.flags.c_contiguous and x.dtype == np.float64 else np.ascontiguousarray(x, dtype=np.float64) for x in inputs]
+        for x, so, si, m in zip(ins, s_outer, s_inner, self.nnz_in):
+            if n and (n_outer - 1) * so + (n_inner - 1) * si + m > x.size:
+                raise ValueError(f"{self.name}: input of {x.size} numbers too small for the grid")
         in_ptrs = self._in_ptr_type(*[x.ctypes.data for x in ins])
-        flag = self._batch(n, in_ptrs, out_ptrs)
+        so_arr = (ctypes.c_longlong * max(len(ins), 1))(*s_outer)
+        si_arr = (ctypes.c_longlong * max(len(ins), 1))(*s_inner)
+        flag = self._grid(n_outer, n_inner, in_ptrs, so_arr, si_arr, out_ptrs)
         if flag != 0:
             raise RuntimeError(f"{self.name}: generated code returned {flag}")
         return outs

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from .exceptions import InputError
@@ -111,3 +112,29 @@ class Geometry:
                 raise InputError(f"geometry l[{i}] (leg {i + 1}) = {li}: expected > 0 m")
         if np.any(self.b[:, 2] != 0):
             raise InputError("geometry b: rail foot points must lie in the base plane z = 0")
+
+
+def joint_layout_sx(radius: ca.SX, psi: ca.SX) -> ca.SX:
+    """:func:`joint_layout` with symbolic radius and angle: SX (6, 3)."""
+    rows = []
+    for k in range(N_LEGS):
+        angle = math.radians(120.0) * (k // 2) + (-0.5 if k % 2 == 0 else 0.5) * psi
+        rows.append(ca.horzcat(radius * ca.cos(angle), radius * ca.sin(angle), 0))
+    return ca.vertcat(*rows)
+
+
+@dataclass(frozen=True, eq=False)
+class SymbolicGeometry:
+    """A :class:`Geometry` whose joints are CasADi expressions (for design-parametric functions)."""
+
+    a: ca.SX
+    """(6, 3) platform joints in the platform frame."""
+    b: ca.SX
+    """(6, 3) rail foot points (z = 0)."""
+    l: ca.SX
+    """(6,) link lengths."""
+
+    @classmethod
+    def from_design(cls, l: ca.SX, psi_p: ca.SX, psi_b: ca.SX, R_p: ca.SX, R_b: ca.SX) -> SymbolicGeometry:
+        """The joint layout of Fig. 2a for symbolic design parameters."""
+        return cls(a=joint_layout_sx(R_p, psi_p), b=joint_layout_sx(R_b, psi_b), l=ca.repmat(l, N_LEGS, 1))

@@ -17,7 +17,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .geometry import N_LEGS, Geometry
+from .geometry import N_LEGS, Geometry, SymbolicGeometry
 
 
 def rotation_matrix(angles: ca.SX) -> ca.SX:
@@ -53,14 +53,20 @@ def angular_velocity_map(angles: ca.SX) -> ca.SX:
     )
 
 
-def platform_points(q: ca.SX, geometry: Geometry) -> list[ca.SX]:
-    """A_i = p + R a_i for the six legs: a list of six SX 3-vectors (base frame)."""
-    R = rotation_matrix(q[3:6])
+def platform_points(q: ca.SX, geometry: Geometry | SymbolicGeometry, R: ca.SX | None = None) -> list[ca.SX]:
+    """A_i = p + R a_i for the six legs: a list of six SX 3-vectors (base frame).
+
+    ``R`` may be given (e.g. as a symbol) instead of being built from q's angles.
+    """
+    if R is None:
+        R = rotation_matrix(q[3:6])
     p = q[0:3]
-    return [p + ca.mtimes(R, ca.DM(geometry.a[i])) for i in range(N_LEGS)]
+    a = geometry.a
+    rows = [ca.DM(a[i]) if isinstance(a, np.ndarray) else a[i, :].T for i in range(N_LEGS)]
+    return [p + ca.mtimes(R, rows[i]) for i in range(N_LEGS)]
 
 
-def leg_heights(A: list[ca.SX], geometry: Geometry) -> tuple[list[ca.SX], list[ca.SX]]:
+def leg_heights(A: list[ca.SX], geometry: Geometry | SymbolicGeometry) -> tuple[list[ca.SX], list[ca.SX]]:
     """(theta_i, reach margin l_i^2 - g_i^2) for joint positions A (Eqs. 1-4).
 
     theta_i is NaN where the margin is negative (the leg cannot reach).
@@ -75,6 +81,6 @@ def leg_heights(A: list[ca.SX], geometry: Geometry) -> tuple[list[ca.SX], list[c
     return theta, margin
 
 
-def slider_points(theta: list[ca.SX], geometry: Geometry) -> list[ca.SX]:
+def slider_points(theta: list[ca.SX], geometry: Geometry | SymbolicGeometry) -> list[ca.SX]:
     """C_i = (x_Bi, y_Bi, theta_i)."""
     return [ca.vertcat(geometry.b[i, 0], geometry.b[i, 1], theta[i]) for i in range(N_LEGS)]

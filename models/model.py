@@ -219,8 +219,9 @@ class NumericFunction:
     """A ``casadi.Function`` evaluated on numpy input: one point or a batch.
 
     Each input is given with its own shape (a 6-vector as (6,), a matrix as (r, c)) for one
-    point, or with a leading batch axis ((N, 6), (N, r, c)). Outputs follow the same rule and
-    come back as a dict keyed by output name. Inputs are checked: wrong shapes and non-finite
+    point, or with a leading batch axis ((N, 6), (N, r, c)); an input without the batch axis
+    is shared by every point of the batch. Outputs have the batch axis when any input has it,
+    and come back as a dict keyed by output name. Inputs are checked: wrong shapes and non-finite
     entries raise :class:`PoseInputError` naming the input, the index and the value.
     """
 
@@ -307,12 +308,14 @@ class NumericFunction:
     def __call__(self, *args: Any) -> dict[str, np.ndarray]:
         flat, batch = self._prepare(args)
         n = 1 if batch is None else batch
-        # CasADi's column-major layout, one row per point
+        # CasADi's column-major layout, one row per point; an input without batch axis is
+        # a single row that every point shares
         cols = []
         for arr, shape, size in zip(flat, self.in_shapes, self._in_sizes):
+            rows = 1 if arr.shape == shape else n
             if len(shape) == 2:
-                arr = np.ascontiguousarray(arr.reshape(n, *shape).transpose(0, 2, 1))
-            cols.append(arr.reshape(n, size))
+                arr = np.ascontiguousarray(arr.reshape(rows, *shape).transpose(0, 2, 1))
+            cols.append(arr.reshape(rows, size))
         if n == 0:
             outs = [np.empty((0, size)) for size in self._out_sizes]
         elif self._compiled is not None:
@@ -330,6 +333,7 @@ class NumericFunction:
 
     def _vm(self, cols: list[np.ndarray], n: int) -> list[np.ndarray]:
         f = self.function
+        cols = [c if c.shape[0] == n else np.broadcast_to(c, (n, c.shape[1])) for c in cols]
         if n == 1:
             res = f.call([ca.DM(c.reshape(f.size_in(k), order="F")) for k, c in enumerate(cols)])
             return [np.asarray(ca.densify(r)).reshape(1, -1, order="F") for r in res]

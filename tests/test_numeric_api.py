@@ -63,3 +63,15 @@ def test_empty_batch(model):
 def test_unknown_function_name(model):
     with pytest.raises(AttributeError, match="no model function 'jacobian'"):
         model.sym.jacobian
+
+
+@pytest.mark.parametrize("backend", ["vm", "compiled"])
+def test_unbatched_inputs_are_shared_by_the_batch(backend):
+    model = Model(load_machine(), backend=backend)
+    rng = np.random.default_rng(8)
+    Q = np.array([0, 0, 0.4, 0, 0, 0]) + rng.normal(size=(4, 6)) * 0.01
+    dq = rng.normal(size=6) * 0.1
+    T = model.num.kinetic_energy_pose(Q, dq)["T"]
+    assert T.shape == (4,)
+    for k in range(4):
+        assert T[k] == model.num.kinetic_energy_pose(Q[k], dq)["T"]
