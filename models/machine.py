@@ -78,7 +78,11 @@ class Machine:
     """Drive cycle, s."""
 
     def with_geometry(self, geometry: Geometry, name: str | None = None) -> Machine:
-        """The same machine with other joint positions (used for the paper's worked example)."""
+        """The same machine with other joint positions (used for the paper's worked example).
+
+        The design, the home pose and the limits are kept as they are and not re-checked
+        against the new joints.
+        """
         return Machine(
             name=name or self.name,
             design=self.design,

@@ -8,6 +8,7 @@ power balance Q . dtheta = d(T + V)/dt, and energy conservation of a numpy RK4 i
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 import reference_numpy as rn
@@ -19,7 +20,7 @@ SCALE_DQ = np.r_[0.1, 0.1, 0.1, 0.5, 0.5, 0.5]  # m/s, rad/s
 SCALE_DDQ = np.r_[1.0, 1.0, 1.0, 5.0, 5.0, 5.0]  # m/s^2, rad/s^2
 
 
-def _theta_np(q, com=None):
+def _theta_np(q):
     return rn.ik(q, REF.a, REF.b, REF.l)[0]
 
 
@@ -167,6 +168,36 @@ def test_forward_dynamics_at_static_balance_is_zero(model_vm, states):
     np.testing.assert_allclose(ddq, 0.0, atol=1e-9)
 
 
+# -- Jacobians used by the controller's linearisation -------------------------------------------------
+def _fd(fun, x, h):
+    cols = []
+    for k in range(x.size):
+        d = np.zeros_like(x)
+        d[k] = h
+        cols.append((np.ravel(fun(x + d)) - np.ravel(fun(x - d))) / (2 * h))
+    return np.column_stack(cols)
+
+
+def test_forward_dynamics_jacobian_vs_fd(model_vm):
+    q, dq, Q = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("Q", 6)
+    x = ca.vertcat(q, dq, Q)
+    jac = ca.Function("fd_jacobian", [x], [ca.jacobian(model_vm.sym.forward_dynamics(q, dq, Q), x)])
+    rng = np.random.default_rng(31)
+    q0 = reference_box_poses(rng, 1)[0]
+    x0 = np.concatenate([q0, rng.normal(size=6) * SCALE_DQ, _Qg_np(q0) + rng.normal(size=6) * 5.0])
+    J = np.asarray(jac(x0))
+    J_fd = _fd(lambda v: model_vm.num.forward_dynamics(v[:6], v[6:12], v[12:])["ddq"], x0, 1e-6)
+    np.testing.assert_allclose(J, J_fd, atol=1e-6 * max(1.0, np.abs(J_fd).max()))
+
+
+def test_gravity_compensation_jacobian_vs_fd(model_vm):
+    q = ca.SX.sym("q", 6)
+    jac = ca.Function("gc_jacobian", [q], [ca.jacobian(model_vm.sym.gravity_compensation(q), q)])
+    q0 = np.array([0.02, -0.03, 0.38, 0.05, -0.04, 0.1])
+    J_fd = _fd(_Qg_np, q0, 1e-6)
+    np.testing.assert_allclose(np.asarray(jac(q0)), J_fd, atol=1e-6 * max(1.0, np.abs(J_fd).max()))
+
+
 # -- simulation ---------------------------------------------------------------------------------------
 def _rk4(fd, q0, dq0, Q, dt, steps):
     """Classical RK4 on x = (q, dq), constant actuator forces Q; returns the states."""
@@ -189,7 +220,7 @@ def _rk4(fd, q0, dq0, Q, dt, steps):
 def test_simulation_with_gravity_compensation_stays_put(model_vm):
     q0 = np.array([0.02, -0.01, 0.41, 0.03, -0.02, 0.05])
     xs = _rk4(model_vm.num.forward_dynamics, q0, np.zeros(6), _Qg_np(q0), dt=2e-3, steps=100)
-    np.testing.assert_allclose(xs[:, :6], q0, atol=1e-9)
+    assert np.max(np.abs(xs[:, :6] - q0)) < 1e-9
     np.testing.assert_allclose(xs[:, 6:], 0.0, atol=1e-8)
 
 
@@ -201,7 +232,7 @@ def test_free_motion_conserves_energy_with_gravity(model_vm):
     T = np.array([_T_np(x[:6], x[6:]) for x in xs])
     V = np.array([_V_np(x[:6]) for x in xs])
     assert V[0] - V[-1] > 0.5  # J: it really fell
-    np.testing.assert_allclose(T + V, T[0] + V[0], atol=1e-7 * (T.max() + abs(V).max()))
+    np.testing.assert_allclose(T + V, T[0] + V[0], atol=1e-9 * (T.max() + abs(V).max()))
 
 
 def test_free_motion_conserves_energy_without_gravity(machine_dict_factory):

@@ -127,7 +127,7 @@ def test_pressure_excess_smooth_form(model_vm, box_poses):
 
 
 # -- forward kinematics ----------------------------------------------------------------------------
-@settings(max_examples=40, deadline=None, derandomize=True)
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
 @given(
     x=st.floats(-0.05, 0.05),
     y=st.floats(-0.05, 0.05),
@@ -224,12 +224,13 @@ def _roll(deg):
 def test_pure_roll_crossings(model_vm):
     """DESIGN.md section 3: alpha_max reaches 45 deg near 32 deg of roll, det(E) = eps* near 55 deg."""
 
-    def alpha_gap(model_fn, deg):
-        return model_fn(deg) - 45 * DEG
+    def model_alpha(deg):
+        return float(np.max(model_vm.num.analysis(_roll(deg))["alpha"]))
 
-    model_alpha = lambda d: float(np.max(model_vm.num.analysis(_roll(d))["alpha"]))  # noqa: E731
-    model_det = lambda d: float(model_vm.num.wrench(_roll(d))["det_E"])  # noqa: E731
-    r_alpha = brentq(lambda d: alpha_gap(model_alpha, d), 20, 40, xtol=1e-10)
+    def model_det(deg):
+        return float(model_vm.num.wrench(_roll(deg))["det_E"])
+
+    r_alpha = brentq(lambda d: model_alpha(d) - 45 * DEG, 20, 40, xtol=1e-10)
     r_det = brentq(lambda d: model_det(d) - REF.eps_star, 40, 65, xtol=1e-10)
     assert abs(r_alpha - 32) < 1.0
     assert abs(r_det - 55) < 1.0
