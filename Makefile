@@ -21,7 +21,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) benchmarks/bench_model.py
+	$(PY) -m benchmarks.bench_model
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

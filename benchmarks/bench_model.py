@@ -7,7 +7,7 @@ Compares, in the same run and on the same poses:
 - a plain numpy loop, one pose at a time (the paper's literal procedure).
 
 Prints rates and ratios; the machines here are shared and noisy, so only the ratios of one
-run are meaningful. Usage: ``python benchmarks/bench_model.py [--quick]``.
+run are meaningful. Usage: ``python -m benchmarks.bench_model [--quick]`` from the repository root.
 """
 
 from __future__ import annotations
@@ -21,7 +21,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from hexapod.models import Model, joint_layout, load_machine  # noqa: E402
+from hexapod.models import Model, load_machine  # noqa: E402
+
+from benchmarks.numpy_reference import NumpyManipulator  # noqa: E402
 
 
 def reference_poses(n: int, seed: int = 0) -> np.ndarray:
@@ -30,58 +32,6 @@ def reference_poses(n: int, seed: int = 0) -> np.ndarray:
     lo = np.array([-0.05, -0.05, 0.36, *np.radians([-8, -8, -8])])
     hi = np.array([0.05, 0.05, 0.44, *np.radians([8, 8, 8])])
     return lo + (hi - lo) * rng.random((n, 6))
-
-
-def _rot(r: np.ndarray, p: np.ndarray, y: np.ndarray) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-            np.stack([-sp, cp * sr, cp * cr], -1),
-        ],
-        -2,
-    )
-
-
-class NumpyAnalysis:
-    """IK (Eqs. 1-4), E (Eq. 5), det(E) and alpha_i (Eqs. 18-20) in plain numpy."""
-
-    def __init__(self, machine):
-        d = machine.design
-        self.a = joint_layout(d.R_p, d.psi_p)
-        self.b = joint_layout(d.R_b, d.psi_b)
-        self.l = d.l
-
-    def one(self, q: np.ndarray):
-        R = _rot(q[3], q[4], q[5])
-        A = q[:3] + self.a @ R.T
-        g2 = (A[:, 0] - self.b[:, 0]) ** 2 + (A[:, 1] - self.b[:, 1]) ** 2
-        theta = A[:, 2] - np.sqrt(self.l**2 - g2)
-        C = self.b.copy()
-        C[:, 2] = theta
-        e = (A - C) / self.l
-        E = np.hstack([e, np.cross(C, e)])
-        det = np.linalg.det(E)
-        W = np.linalg.inv(E)
-        V = W[:3].T + np.cross(W[3:].T, A)
-        alpha = np.arccos(np.abs(np.sum(V * e, axis=1)) / np.linalg.norm(V, axis=1))
-        return theta, det, alpha
-
-    def batch(self, Q: np.ndarray):
-        R = _rot(Q[:, 3], Q[:, 4], Q[:, 5])
-        A = Q[:, None, :3] + np.einsum("nij,kj->nki", R, self.a)
-        g2 = (A[..., 0] - self.b[:, 0]) ** 2 + (A[..., 1] - self.b[:, 1]) ** 2
-        theta = A[..., 2] - np.sqrt(self.l**2 - g2)
-        C = np.broadcast_to(self.b, A.shape).copy()
-        C[..., 2] = theta
-        e = (A - C) / self.l
-        E = np.concatenate([e, np.cross(C, e)], axis=-1)
-        det = np.linalg.det(E)
-        W = np.linalg.inv(E)
-        V = np.swapaxes(W[:, :3], 1, 2) + np.cross(np.swapaxes(W[:, 3:], 1, 2), A)
-        alpha = np.arccos(np.abs(np.sum(V * e, axis=-1)) / np.linalg.norm(V, axis=-1))
-        return theta, det, alpha
 
 
 def rate(fn, n: int, repeat: int = 3) -> float:
@@ -103,14 +53,15 @@ def main() -> None:
     machine = load_machine()
     compiled = Model(machine, backend="compiled").numeric("analysis")
     vm = Model(machine, backend="vm").numeric("analysis")
-    ref = NumpyAnalysis(machine)
+    d = machine.design
+    ref = NumpyManipulator(d.l, d.psi_p, d.psi_b, d.R_p, d.R_b)
 
     n_c, n_vm, n_vec, n_loop = (int(1_000_000 * scale), int(20_000 * scale), int(200_000 * scale), int(5_000 * scale))
     Q = reference_poses(n_c)
     # the four implementations agree on the same poses (sanity check of the benchmark itself)
     k = 1000
     c = compiled(Q[:k])
-    th, det, al = ref.batch(Q[:k])
+    th, _, det, al = ref.batch(Q[:k])
     assert np.allclose(c["theta"], th, atol=1e-12) and np.allclose(c["det_E"], det, atol=1e-12)
     assert np.allclose(c["alpha"], al, atol=1e-9)
 

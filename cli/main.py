@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from hexapod import __version__
 from hexapod.models.exceptions import HexapodError, InputError
 
-from . import analyze, workspace
+from . import analyze, sweep, workspace
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     analyze.add_parser(sub)
     workspace.add_parser(sub)
+    sweep.add_parser(sub)
     return parser
 
 

@@ -1,0 +1,48 @@
+"""``hexapod sweep``: the Pareto-optimal designs of a study file."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from hexapod.design import SweepInterrupted, load_study, run_sweep
+
+EXIT_INTERRUPTED = 130
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("sweep", help="design sweep over H1..H4 and its Pareto-optimal designs (Section 3)")
+    p.add_argument("study", metavar="STUDY.toml", help="study file (see examples/sweep_small.toml)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all local cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="'local' (a Dask LocalCluster) or tcp://HOST:PORT of an existing Dask scheduler")
+    p.add_argument("--resume", action="store_true", help="continue the sweep already in DIR")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    study = load_study(args.study)
+    if args.workers is not None and args.workers < 1:
+        from hexapod.models.exceptions import InputError
+
+        raise InputError(f"--workers = {args.workers}: expected >= 1")
+    try:
+        summary = run_sweep(study, Path(args.out), workers=args.workers, scheduler=args.scheduler, resume=args.resume)
+    except SweepInterrupted as err:
+        print(f"hexapod: {err}")
+        return EXIT_INTERRUPTED
+    print(
+        f"{summary['designs']} designs x {summary['poses_per_design']} poses; this run: "
+        f"{summary['designs_this_run']} designs in {summary['wall_time']:.2f} s "
+        f"({summary['poses_per_second'] / 1e6:.2f} M poses/s on {summary['workers']} workers)"
+    )
+    for e in study.eps:
+        print(f"  eps = {e:g} m^3: {summary['available'][repr(e)]} available, {summary['pareto_count'][repr(e)]} Pareto-optimal")
+    for ch in summary["pareto_changes"]:
+        print(f"  eps {ch['from_eps']:g} -> {ch['to_eps']:g}: {ch['kept']} kept, {len(ch['left'])} left the set, {len(ch['joined'])} joined")
+    out = Path(args.out)
+    for name in ("designs.csv", "pareto.csv", "pareto.png", "summary.json"):
+        print(f"  wrote {out / name}")
+    return 0

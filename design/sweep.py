@@ -1,0 +1,341 @@
+"""Running a design sweep: Dask is the engine, finished designs go to disk as they complete.
+
+Data flow: the study's design grid is cut into chunks of designs; each chunk is a Dask task
+that evaluates its designs with the compiled kernel (:mod:`.kernel`) and returns their
+criteria for every ε. The driver appends each finished chunk to ``DIR/progress.csv`` (one
+write, flushed and fsynced) and, when every design is done, writes the final files
+(``designs.csv``, ``pareto.csv``, ``pareto.png``, ``summary.json``) atomically from that
+journal. An interrupted sweep (Ctrl-C, a killed worker process, a lost Dask worker) loses at
+most the chunks in flight; ``resume=True`` reads the journal and runs only what is missing,
+and the final CSV files are the same as those of an uninterrupted run.
+
+Clusters: ``scheduler=None`` or ``"local"`` starts a Dask ``LocalCluster`` of ``workers``
+single-threaded processes on 127.0.0.1; ``"tcp://HOST:PORT"`` connects to an existing
+scheduler. The same code path runs either way.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import logging
+import math
+import os
+import resource
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hexapod.models.exceptions import HexapodError, InputError
+
+from .kernel import PoseGrid, compiled_kernel, evaluate_design
+from .pareto import pareto_mask
+from .study import POSE_AXES, Study
+
+COLUMNS = ["l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e", "pareto"]
+JOURNAL = "progress.csv"
+JOURNAL_COLUMNS = ["design", "l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e"]
+STUDY_STAMP = "study.json"
+
+
+class SweepInterrupted(HexapodError):
+    """The sweep was stopped before every design finished; the journal keeps what did."""
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What a worker needs to evaluate designs (small, sent with every task)."""
+
+    R_b: float
+    stroke: tuple[float, float]
+    eps: tuple[float, ...]
+    alpha_max: float | None
+    axes: tuple[tuple[float, ...], ...]
+    """x, y, z, roll, pitch, yaw grid values (SI)."""
+
+
+@lru_cache(maxsize=4)
+def _grid(axes: tuple[tuple[float, ...], ...]) -> PoseGrid:
+    return PoseGrid.from_axes(*(np.array(a) for a in axes))
+
+
+def evaluate_chunk(spec: TaskSpec, designs: list[tuple[int, float, float, float, float]]) -> list[tuple[int, list[tuple[int, float, float]]]]:
+    """Worker side: (index, [(N_p, N_c, D_e) per ε]) for each (index, l, psi_p, psi_b, ratio)."""
+    from hexapod.models import Design
+
+    grid = _grid(spec.axes)
+    out = []
+    for index, l, psi_p, psi_b, ratio in designs:
+        design = Design.from_H(l, psi_p, psi_b, ratio, spec.R_b)
+        crit = evaluate_design(design, grid, spec.stroke, spec.eps, spec.alpha_max)
+        out.append((index, [(c.N_p, c.N_c, c.D_e) for c in crit]))
+    return out
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _row_values(study: Study, index: int) -> list[str]:
+    l, psi_p, psi_b, ratio = study.design_values(index)
+    return [repr(l), repr(math.degrees(psi_p)), repr(math.degrees(psi_b)), repr(ratio)]
+
+
+class Journal:
+    """``DIR/progress.csv``: the finished designs, appended as they complete."""
+
+    def __init__(self, path: Path, study: Study):
+        self.path = path
+        self.study = study
+        self.done: dict[int, dict[float, tuple[int, float, float]]] = {}
+
+    def load(self) -> None:
+        """Read what is there; a torn last line (a crash mid-write) is dropped and the file rewritten."""
+        if not self.path.exists():
+            return
+        text = self.path.read_text()
+        lines = text.splitlines(keepends=True)
+        good = []
+        for k, line in enumerate(lines):
+            if k == 0:
+                if line.strip() != ",".join(JOURNAL_COLUMNS):
+                    raise InputError(f"{self.path}: not a sweep journal (header {line.strip()!r})")
+                good.append(line)
+                continue
+            if not line.endswith("\n"):
+                break
+            cells = line.strip().split(",")
+            try:
+                index, eps = int(cells[0]), float(cells[5])
+                values = (int(cells[6]), float(cells[7]), float(cells[8]))
+            except (ValueError, IndexError):
+                break
+            if len(cells) != len(JOURNAL_COLUMNS) or not 0 <= index < self.study.n_designs or eps not in self.study.eps:
+                raise InputError(f"{self.path} line {k + 1}: row {line.strip()!r} does not belong to this study")
+            self.done.setdefault(index, {})[eps] = values
+            good.append(line)
+        if len(good) != len(lines):
+            self._rewrite("".join(good))
+
+    def _rewrite(self, text: str) -> None:
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, self.path)
+
+    def finished(self) -> set[int]:
+        return {i for i, per_eps in self.done.items() if len(per_eps) == len(self.study.eps)}
+
+    def append(self, results: list[tuple[int, list[tuple[int, float, float]]]]) -> None:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        for index, per_eps in results:
+            for e, (n_p, n_c, d_e) in zip(self.study.eps, per_eps):
+                w.writerow([index, *_row_values(self.study, index), repr(e), n_p, repr(n_c), repr(d_e)])
+                self.done.setdefault(index, {})[e] = (n_p, n_c, d_e)
+        new = not self.path.exists()
+        with open(self.path, "a", encoding="utf-8") as f:
+            if new:
+                f.write(",".join(JOURNAL_COLUMNS) + "\n")
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _client(workers: int, scheduler: str | None):
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is None or scheduler == "local":
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
+        return Client(cluster), cluster
+    if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+        raise InputError(f"--scheduler {scheduler!r}: expected 'local' or an address such as tcp://127.0.0.1:8786")
+    try:
+        return Client(scheduler, timeout="10s"), None
+    except (OSError, TimeoutError) as err:
+        raise InputError(f"--scheduler {scheduler!r}: cannot connect ({err})") from err
+
+
+def _chunks(indices: list[int], size: int) -> list[list[int]]:
+    return [indices[k : k + size] for k in range(0, len(indices), size)]
+
+
+def run_sweep(
+    study: Study,
+    out: Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool | None = None,
+    on_result: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) the sweep of ``study`` into ``out``; returns the summary."""
+    out = Path(out)
+    if workers is None:
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if workers < 1:
+        raise InputError(f"--workers = {workers}: expected >= 1")
+    journal_path = out / JOURNAL
+    stamp_path = out / STUDY_STAMP
+    if journal_path.exists() and not resume:
+        raise InputError(f"{out} already holds a sweep ({JOURNAL}); use --resume to continue it, or another --out")
+    if resume and stamp_path.exists():
+        stamp = json.loads(stamp_path.read_text())
+        if stamp.get("digest") != study.digest:
+            raise InputError(f"{out} holds a sweep of another study (digest {stamp.get('digest')} != {study.digest}); cannot resume")
+    out.mkdir(parents=True, exist_ok=True)
+    if not stamp_path.exists():
+        tmp = stamp_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"digest": study.digest, "designs": study.n_designs, "eps": list(study.eps)}) + "\n")
+        os.replace(tmp, stamp_path)
+    journal = Journal(journal_path, study)
+    journal.load()
+    todo = [i for i in range(study.n_designs) if i not in journal.finished()]
+
+    lim = study.machine.limits
+    spec = TaskSpec(
+        R_b=study.machine.design.R_b,
+        stroke=(lim.stroke_min, lim.stroke_max),
+        eps=study.eps,
+        alpha_max=study.alpha_max,
+        axes=tuple(tuple(float(v) for v in study.poses[a].values) for a in POSE_AXES),
+    )
+    compiled_kernel(study.alpha_max is not None)  # build (or load) once, so workers only load it
+
+    t0 = time.perf_counter()
+    worker_rss: list[float] = []
+    if todo:
+        worker_rss = _run_tasks(study, spec, todo, journal, workers, scheduler, progress, on_result)
+    wall = time.perf_counter() - t0
+    return finish(study, out, journal, wall, len(todo), workers, worker_rss)
+
+
+def _run_tasks(study, spec, todo, journal, workers, scheduler, progress, on_result) -> list[float]:
+    from dask.distributed import as_completed
+    from tqdm import tqdm
+
+    if progress is None:
+        progress = sys.stderr.isatty() and not os.environ.get("CI")
+    client, cluster = _client(workers, scheduler)
+    n_workers = max(1, len(client.scheduler_info().get("workers", {})) or workers)
+    size = max(1, min(32, len(todo) // (8 * n_workers) or 1))
+    chunks = _chunks(todo, size)
+    bar = tqdm(total=len(todo), unit="design", disable=not progress, smoothing=0.1, dynamic_ncols=True)
+    try:
+        window = 4 * n_workers
+        pending = iter(chunks)
+
+        def submit(chunk):
+            payload = [(i, *study.design_values(i)) for i in chunk]
+            return client.submit(evaluate_chunk, spec, payload, pure=False, retries=3)
+
+        running = as_completed([submit(c) for c in itertools.islice(pending, window)])
+        for future in running:
+            results = future.result()
+            journal.append(results)
+            future.release()
+            bar.update(len(results))
+            bar.set_postfix_str(f"{bar.format_dict['rate'] or 0:.1f} designs/s", refresh=False)
+            if on_result is not None:
+                on_result(len(journal.finished()))
+            nxt = next(pending, None)
+            if nxt is not None:
+                running.add(submit(nxt))
+        rss = client.run(_peak_rss_mb)
+        return list(rss.values())
+    except KeyboardInterrupt as err:
+        raise SweepInterrupted(
+            f"interrupted: {len(journal.finished())} of {study.n_designs} designs are finished and kept; "
+            f"continue with --resume"
+        ) from err
+    finally:
+        bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def final_rows(study: Study, journal: Journal) -> list[dict[str, Any]]:
+    """Rows of designs.csv in design order, then ε order, with the Pareto flag per ε."""
+    rows = []
+    for e in study.eps:
+        crit = np.array([journal.done[i][e] for i in range(study.n_designs)], dtype=float)
+        mask = pareto_mask(crit)
+        for i in range(study.n_designs):
+            n_p, n_c, d_e = journal.done[i][e]
+            l, psi_p, psi_b, ratio = study.design_values(i)
+            rows.append(
+                {"design": i, "l": l, "psi_p_deg": math.degrees(psi_p), "psi_b_deg": math.degrees(psi_b),
+                 "ratio": ratio, "eps": e, "N_p": n_p, "N_c": n_c, "D_e": d_e, "pareto": int(mask[i])}
+            )
+    rows.sort(key=lambda r: (r["design"], study.eps.index(r["eps"])))
+    return rows
+
+
+def _csv(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for r in rows:
+        w.writerow([repr(float(r["l"])), repr(float(r["psi_p_deg"])), repr(float(r["psi_b_deg"])), repr(float(r["ratio"])),
+                    repr(float(r["eps"])), int(r["N_p"]), repr(float(r["N_c"])), repr(float(r["D_e"])), int(r["pareto"])])
+    return buf.getvalue()
+
+
+def _atomic(path: Path, write: Callable[[Path], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def finish(study: Study, out: Path, journal: Journal, wall: float, designs_run: int, workers: int, worker_rss: list[float]) -> dict[str, Any]:
+    rows = final_rows(study, journal)
+    pareto = [r for r in rows if r["pareto"]]
+    per_eps = {repr(e): [r["design"] for r in pareto if r["eps"] == e] for e in study.eps}
+    changes = []
+    for a, b in zip(study.eps, study.eps[1:]):
+        sa, sb = set(per_eps[repr(a)]), set(per_eps[repr(b)])
+        changes.append({"from_eps": a, "to_eps": b, "left": sorted(sa - sb), "joined": sorted(sb - sa), "kept": len(sa & sb)})
+    poses_run = designs_run * study.n_poses
+    summary = {
+        "designs": study.n_designs,
+        "poses_per_design": study.n_poses,
+        "poses_evaluated": study.n_designs * study.n_poses,
+        "poses_evaluated_this_run": poses_run,
+        "designs_this_run": designs_run,
+        "wall_time": wall,
+        "poses_per_second": poses_run / wall if wall > 0 and poses_run else 0.0,
+        "workers": workers,
+        "eps": list(study.eps),
+        "alpha_max_deg": None if study.alpha_max is None else math.degrees(study.alpha_max),
+        "pareto_count": {repr(e): len(per_eps[repr(e)]) for e in study.eps},
+        "pareto_designs": per_eps,
+        "pareto_changes": changes,
+        "available": {repr(e): sum(1 for r in rows if r["eps"] == e and r["N_p"] > 0) for e in study.eps},
+        "peak_rss_mb": {"driver": _peak_rss_mb(), "workers_max": max(worker_rss) if worker_rss else None},
+        "study_digest": study.digest,
+    }
+    _atomic(out / "designs.csv", lambda p: p.write_text(_csv(rows)))
+    _atomic(out / "pareto.csv", lambda p: p.write_text(_csv(pareto)))
+    from .plots import plot_pareto
+
+    _atomic(out / "pareto.png", lambda p: plot_pareto(rows, study.eps, p))
+    _atomic(out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=1) + "\n"))
+    return summary
