@@ -53,7 +53,10 @@ class NumpyManipulator:
         if not np.all(margin > 0):
             return theta, margin, np.nan, np.full(6, np.nan)
         det = np.linalg.det(E)
-        W = np.linalg.inv(E)
+        try:
+            W = np.linalg.inv(E)
+        except np.linalg.LinAlgError:  # exactly singular: the reciprocal twist is at 90 deg
+            return theta, margin, det, np.full(6, np.pi / 2)
         V = W[:3].T + np.cross(W[3:].T, A)
         alpha = np.arccos(np.minimum(np.abs(np.sum(V * e, axis=1)) / np.linalg.norm(V, axis=1), 1.0))
         return theta, margin, det, alpha
@@ -75,9 +78,12 @@ class NumpyManipulator:
         det = np.where(ok, np.linalg.det(E), np.nan)
         if not with_alpha:
             return theta, margin, det, None
+        singular = ok & (det == 0)
+        E[singular] = np.eye(6)
         W = np.linalg.inv(E)
         V = np.swapaxes(W[:, :3], 1, 2) + np.cross(np.swapaxes(W[:, 3:], 1, 2), A)
         with np.errstate(invalid="ignore"):
             alpha = np.arccos(np.minimum(np.abs(np.sum(V * e, axis=-1)) / np.linalg.norm(V, axis=-1), 1.0))
         alpha[~ok] = np.nan
+        alpha[singular] = np.pi / 2  # exactly singular: the reciprocal twist is at 90 deg
         return theta, margin, det, alpha

@@ -1,0 +1,171 @@
+"""Sweeps on a real Dask LocalCluster (127.0.0.1): output files, the same criteria and Pareto
+sets as the numpy baseline, interruption and resume, a killed worker, a torn journal."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.sweep_baselines import criteria_vectorised
+from hexapod.design import SweepInterrupted, pareto_mask, run_sweep, study_from_dict
+from hexapod.design.study import POSE_AXES
+from hexapod.models.exceptions import InputError
+
+pytestmark = pytest.mark.timeout(300)
+
+TINY = {
+    "machine": "reference",
+    "design": {"l": [0.30, 0.45, 2], "psi_p": [10, 40, 2], "psi_b": [60, 110, 3], "ratio": [0.4, 0.7, 2]},
+    "poses": {"x": [-0.08, 0.08, 5], "y": [-0.08, 0.08, 5], "z": [0.30, 0.50, 3],
+              "roll": [-15, 15, 3], "pitch": [-15, 15, 3], "yaw": [-15, 15, 3]},
+    "criteria": {"eps": [0.0, 0.004]},
+}
+COLUMNS = "l,psi_p_deg,psi_b_deg,ratio,eps,N_p,N_c,D_e,pareto"
+
+
+@pytest.fixture(scope="module")
+def study():
+    return study_from_dict(TINY)
+
+
+@pytest.fixture(scope="module")
+def reference_run(study, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    summary = run_sweep(study, out, workers=2, progress=False)
+    return out, summary
+
+
+def _read(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_files_and_columns(reference_run, study):
+    out, summary = reference_run
+    for name in ("designs.csv", "pareto.csv", "pareto.png", "summary.json"):
+        assert (out / name).stat().st_size > 0
+    assert (out / "designs.csv").read_text().splitlines()[0] == COLUMNS
+    rows = _read(out / "designs.csv")
+    assert len(rows) == study.n_designs * len(study.eps)
+    pareto = _read(out / "pareto.csv")
+    assert pareto == [r for r in rows if r["pareto"] == "1"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["designs"] == study.n_designs and s["workers"] == 2
+    assert s["poses_evaluated"] == study.n_designs * study.n_poses
+    assert s["poses_per_second"] > 0 and s["wall_time"] > 0
+    assert set(s["pareto_count"]) == {"0.0", "0.004"}
+    assert s["peak_rss_mb"]["driver"] > 0 and s["peak_rss_mb"]["workers_max"] > 0
+
+
+def test_criteria_and_pareto_equal_the_numpy_baseline(reference_run, study):
+    out, _ = reference_run
+    rows = _read(out / "designs.csv")
+    axes = [study.poses[a].values for a in POSE_AXES]
+    stroke = (study.machine.limits.stroke_min, study.machine.limits.stroke_max)
+    base = {}
+    for i in range(study.n_designs):
+        d = study.design_of(i)
+        base[i] = criteria_vectorised((d.l, d.psi_p, d.psi_b, d.R_p, d.R_b), axes, stroke, study.eps)
+    for k, e in enumerate(study.eps):
+        got = [r for r in rows if float(r["eps"]) == e]
+        assert len(got) == study.n_designs
+        for i, r in enumerate(got):
+            n_p, n_c, d_e = base[i][k]
+            assert int(r["N_p"]) == n_p and float(r["N_c"]) == n_c
+            assert float(r["D_e"]) == pytest.approx(d_e, rel=1e-9, abs=0)
+        mask = pareto_mask(np.array([base[i][k] for i in range(study.n_designs)]))
+        assert [int(r["pareto"]) for r in got] == [int(v) for v in mask]
+
+
+def test_existing_sweep_needs_resume_and_same_study(reference_run, study):
+    out, _ = reference_run
+    with pytest.raises(InputError, match="use --resume"):
+        run_sweep(study, out, workers=1, progress=False)
+    other = study_from_dict({**TINY, "criteria": {"eps": 0.001}})
+    with pytest.raises(InputError, match="another study"):
+        run_sweep(other, out, workers=1, resume=True, progress=False)
+
+
+def test_interrupted_sweep_resumes_to_the_same_files(reference_run, study, tmp_path):
+    ref, _ = reference_run
+    out = tmp_path / "run"
+
+    def stop_after_first(finished: int) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(SweepInterrupted, match="--resume"):
+        run_sweep(study, out, workers=2, progress=False, on_result=stop_after_first)
+    journal = (out / "progress.csv").read_text().splitlines()
+    assert 1 < len(journal) < 1 + study.n_designs * len(study.eps)
+    assert not (out / "designs.csv").exists()
+    # a crash in the middle of a write leaves a torn last line: it is dropped, not trusted
+    with open(out / "progress.csv", "a") as f:
+        f.write("5,0.3,10.0,60")
+    summary = run_sweep(study, out, workers=2, progress=False, resume=True)
+    assert 0 < summary["designs_this_run"] < study.n_designs
+    for name in ("designs.csv", "pareto.csv"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes()
+
+
+def test_killed_worker_loses_nothing(reference_run, study, tmp_path):
+    from dask.distributed import LocalCluster
+
+    ref, _ = reference_run
+    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        pids = [nanny.process.pid for nanny in cluster.workers.values()]
+        killed = []
+
+        def kill_one(finished: int) -> None:
+            if not killed:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+        out = tmp_path / "killed"
+        run_sweep(study, out, workers=2, scheduler=cluster.scheduler_address, progress=False, on_result=kill_one)
+        assert killed
+    for name in ("designs.csv", "pareto.csv"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes()
+
+
+def test_ctrl_c_on_the_command_line_then_resume(reference_run, tmp_path):
+    ref, _ = reference_run
+    study_file = tmp_path / "study.toml"
+    big = {**TINY, "poses": {**TINY["poses"], "roll": [-15, 15, 9], "pitch": [-15, 15, 9], "yaw": [-15, 15, 9]}}
+    from tests.test_design_study import _toml
+
+    study_file.write_text(_toml(big))
+    out = tmp_path / "cli"
+    exe = str(Path(sys.executable).with_name("hexapod"))
+    proc = subprocess.Popen([exe, "sweep", str(study_file), "--out", str(out), "--workers", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = out / "progress.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if journal.exists() and len(journal.read_text().splitlines()) > 1:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    if proc.returncode == 0:
+        pytest.skip("the sweep finished before the interrupt arrived")  # machine much faster than planned
+    assert proc.returncode == 130, stderr
+    assert "--resume" in stdout
+    done = subprocess.run([exe, "sweep", str(study_file), "--out", str(out), "--workers", "2", "--resume"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    # an uninterrupted run of the same study gives the same files
+    whole = tmp_path / "whole"
+    subprocess.run([exe, "sweep", str(study_file), "--out", str(whole), "--workers", "2"], check=True,
+                   capture_output=True, timeout=300)
+    for name in ("designs.csv", "pareto.csv"):
+        assert (out / name).read_bytes() == (whole / name).read_bytes()
