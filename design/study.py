@@ -30,6 +30,7 @@ import json
 import math
 import tomllib
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -84,9 +85,19 @@ class Study:
 
     def design_values(self, index: int) -> tuple[float, float, float, float]:
         """(l, psi_p, psi_b, ratio) of design ``index`` (SI), C order over l, psi_p, psi_b, ratio."""
-        shape = [self.design[a].count for a in DESIGN_AXES]
-        idx = np.unravel_index(index, shape)
-        return tuple(float(self.design[a].values[i]) for a, i in zip(DESIGN_AXES, idx))  # type: ignore[return-value]
+        if not 0 <= index < self.n_designs:
+            raise IndexError(f"design index {index}: expected 0 <= index < {self.n_designs}")
+        values = self._axis_values
+        counts = [self.design[a].count for a in DESIGN_AXES]
+        out = []
+        for axis, count in zip(reversed(range(4)), reversed(counts)):
+            index, k = divmod(index, count)
+            out.append(float(values[axis][k]))
+        return tuple(reversed(out))  # type: ignore[return-value]
+
+    @cached_property
+    def _axis_values(self) -> list[np.ndarray]:
+        return [self.design[a].values for a in DESIGN_AXES]
 
     def design_of(self, index: int) -> Design:
         l, psi_p, psi_b, ratio = self.design_values(index)

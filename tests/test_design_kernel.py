@@ -91,7 +91,7 @@ def test_pareto_against_brute_force_with_ties():
     rng = np.random.default_rng(5)
     for n in (1, 2, 7, 60):
         c = rng.integers(0, 4, size=(n, 3)).astype(float)
-        np.testing.assert_array_equal(pareto_mask(c, block=7), _pareto_brute(c))
+        np.testing.assert_array_equal(pareto_mask(c), _pareto_brute(c))
 
 
 def test_rotations_are_column_major_in_the_grid():
