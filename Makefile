@@ -22,6 +22,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m benchmarks.bench_model
+	$(PY) -m benchmarks.bench_sweep
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

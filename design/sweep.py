@@ -44,6 +44,7 @@ COLUMNS = ["l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e", "
 JOURNAL = "progress.csv"
 JOURNAL_COLUMNS = ["design", "l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e"]
 STUDY_STAMP = "study.json"
+SCHEDULER_PREFIXES = ("tcp://", "tls://", "inproc://", "ws://", "wss://")
 
 
 class SweepInterrupted(HexapodError):
@@ -162,8 +163,6 @@ def _client(workers: int, scheduler: str | None):
             silence_logs=logging.ERROR,
         )
         return Client(cluster), cluster
-    if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
-        raise InputError(f"--scheduler {scheduler!r}: expected 'local' or an address such as tcp://127.0.0.1:8786")
     try:
         return Client(scheduler, timeout="10s"), None
     except (OSError, TimeoutError) as err:
@@ -189,6 +188,8 @@ def run_sweep(
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if workers < 1:
         raise InputError(f"--workers = {workers}: expected >= 1")
+    if scheduler not in (None, "local") and not scheduler.startswith(SCHEDULER_PREFIXES):
+        raise InputError(f"--scheduler {scheduler!r}: expected 'local' or an address such as tcp://127.0.0.1:8786")
     journal_path = out / JOURNAL
     stamp_path = out / STUDY_STAMP
     if journal_path.exists() and not resume:

@@ -169,3 +169,20 @@ def test_ctrl_c_on_the_command_line_then_resume(reference_run, tmp_path):
                    capture_output=True, timeout=300)
     for name in ("designs.csv", "pareto.csv"):
         assert (out / name).read_bytes() == (whole / name).read_bytes()
+
+
+def test_cli_with_scheduler_local_and_bad_scheduler(tmp_path, capsys):
+    from hexapod.cli.main import main
+    from tests.test_design_study import _toml
+
+    study_file = tmp_path / "study.toml"
+    study_file.write_text(_toml(TINY))
+    out = tmp_path / "out"
+    assert main(["sweep", str(study_file), "--out", str(out), "--scheduler", "local", "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "Pareto-optimal" in printed and str(out / "designs.csv") in printed
+    assert json.loads((out / "summary.json").read_text())["workers"] == 1
+    code = main(["sweep", str(study_file), "--out", str(tmp_path / "o2"), "--scheduler", "udp:nowhere"])
+    assert code == 2 and "--scheduler 'udp:nowhere'" in capsys.readouterr().err
+    assert not (tmp_path / "o2").exists()
+    assert main(["sweep", str(study_file), "--out", str(tmp_path / "o3"), "--workers", "0"]) == 2
