@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from hexapod import __version__
 from hexapod.models.exceptions import HexapodError, InputError
 
-from . import analyze, sweep, workspace
+from . import analyze, plan, sweep, workspace
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_parser(sub)
     workspace.add_parser(sub)
     sweep.add_parser(sub)
+    plan.add_parsers(sub)
     return parser
 
 

@@ -20,6 +20,7 @@ wrench                     q                           E (6x6), det_E, e_z (6)
 pressure                   q                           alpha (6), alpha_excess (6)
 analysis                   q                           theta, reach_margin, det_E, alpha, e_z
 jacobian_theta             q                           J_theta (6x6) = d theta / d q
+actuator_rates             q, dq, ddq, dddq            theta, dtheta, ddtheta, dddtheta (6 each)
 det_gradient_ik            q                           grad (6): sliders following IK
 det_gradient_locked        q                           grad (6): sliders locked (paper's example)
 decoupling                 q                           D (6x6), coupling_index
@@ -139,6 +140,22 @@ class SymbolicModel:
             [ca.vertcat(*theta), ca.vertcat(*margin), det, ca.vertcat(*alpha), e_z],
             ["q"],
             ["theta", "reach_margin", "det_E", "alpha", "e_z"],
+        )
+
+    def _build_actuator_rates(self) -> ca.Function:
+        # theta along the cubic q(t) = q + dq t + ddq t^2/2 + dddq t^3/6: its first three time
+        # derivatives at t = 0 are exactly those of theta along any path with these rates
+        q, dq, ddq, dddq = (ca.SX.sym(n, 6) for n in ("q", "dq", "ddq", "dddq"))
+        t = ca.SX.sym("t")
+        qt = q + dq * t + ddq * (t**2 / 2) + dddq * (t**3 / 6)
+        theta_t = self.ik(qt)[0]
+        d1 = ca.jacobian(theta_t, t)
+        d2 = ca.jacobian(d1, t)
+        d3 = ca.jacobian(d2, t)
+        outs = [ca.substitute(e, t, 0) for e in (theta_t, d1, d2, d3)]
+        return ca.Function(
+            "actuator_rates", [q, dq, ddq, dddq], outs,
+            ["q", "dq", "ddq", "dddq"], ["theta", "dtheta", "ddtheta", "dddtheta"],
         )
 
     def _build_jacobian_theta(self) -> ca.Function:

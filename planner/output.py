@@ -1,0 +1,84 @@
+"""Writing a plan: profile.csv, report.json and profile.png, each atomically."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .plan import Plan
+
+PROFILE_COLUMNS = (
+    ["t"] + [f"theta{i}" for i in range(1, 7)] + [f"dtheta{i}" for i in range(1, 7)]
+    + [f"ddtheta{i}" for i in range(1, 7)] + ["x", "y", "z", "roll", "pitch", "yaw"]
+)
+
+
+def profile_csv(plan: Plan) -> str:
+    p = plan.profile
+    table = np.column_stack([p.t, p.theta, p.dtheta, p.ddtheta, p.q])
+    buf = io.StringIO()
+    np.savetxt(buf, table, delimiter=",", fmt="%.15g", header=",".join(PROFILE_COLUMNS), comments="")
+    return buf.getvalue()
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_plan(plan: Plan, report: dict[str, Any], out: Path, model) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "profile.csv", out / "report.json", out / "profile.png"]
+    _atomic(paths[0], lambda p: p.write_text(profile_csv(plan)))
+    _atomic(paths[1], lambda p: p.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n"))
+    _atomic(paths[2], lambda p: plot_profile(plan, model, p))
+    return paths
+
+
+def plot_profile(plan: Plan, model, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = plan.profile
+    lim = model.machine.limits
+    res = model.num.analysis(p.q)
+    fig, axes = plt.subplots(5, 1, figsize=(11, 13), sharex=True, constrained_layout=True)
+    for i in range(6):
+        axes[0].plot(p.t, p.theta[:, i], label=f"θ{i + 1}")
+        axes[1].plot(p.t, p.dtheta[:, i])
+        axes[2].plot(p.t, p.ddtheta[:, i])
+    for ax, lo, hi, label in ((axes[0], lim.stroke_min, lim.stroke_max, "θ [m]"),
+                              (axes[1], -lim.velocity, lim.velocity, "θ̇ [m/s]"),
+                              (axes[2], -lim.acceleration, lim.acceleration, "θ̈ [m/s²]")):
+        ax.axhline(lo, color="r", ls="--", lw=0.8)
+        ax.axhline(hi, color="r", ls="--", lw=0.8)
+        ax.set_ylabel(label)
+    axes[0].legend(ncol=6, fontsize=8, loc="upper right")
+    axes[3].plot(p.t, model.sigma * res["det_E"], color="k")
+    axes[3].axhline(lim.eps_star, color="r", ls="--", lw=0.8, label="ε*")
+    axes[3].set_ylabel("σ·det(E) [m³]")
+    axes[3].legend(fontsize=8)
+    axes[4].plot(p.t, np.degrees(np.max(res["alpha"], axis=1)), color="k")
+    axes[4].axhline(math.degrees(lim.alpha_kp), color="r", ls="--", lw=0.8, label="α_KP")
+    axes[4].set_ylabel("max αᵢ [deg]")
+    axes[4].set_xlabel("t [s]")
+    axes[4].legend(fontsize=8)
+    for v in plan.violations[:1]:
+        for ax in axes:
+            ax.axvline(v["time"], color="m", lw=0.8)
+    status = "feasible" if plan.ok else f"{len(plan.violations)} violations, first: {plan.violations[0]['quantity']} at t = {plan.violations[0]['time']:.3f} s"
+    fig.suptitle(f"{p.planner} profile, {p.duration:.3f} s — {status}")
+    fig.savefig(path, format="png", dpi=100)
+    plt.close(fig)

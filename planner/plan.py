@@ -1,0 +1,88 @@
+"""Planning: a profile by the chosen planner, validated against every limit, and its report."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hexapod.models import Model
+from hexapod.models.exceptions import InputError
+
+from .joint import joint_profile
+from .profile import Profile, _with_actuators, cartesian_profile, timed_profile
+from .trajectory import PLANNERS, TimedSamples, Waypoints
+from .validate import validate
+
+
+@dataclass(eq=False)
+class Plan:
+    profile: Profile
+    violations: list[dict[str, Any]]
+    maxima: dict[str, Any]
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def report(self, model: Model, sample_rate: float) -> dict[str, Any]:
+        p = self.profile
+        return {
+            "ok": self.ok,
+            "planner": p.planner,
+            "machine": model.machine.name,
+            "duration": p.duration,
+            "sample_rate": sample_rate,
+            "samples": int(len(p.t)),
+            "first_violation": self.violations[0] if self.violations else None,
+            "violations": self.violations,
+            "maxima": self.maxima,
+            "path_deviation": p.deviation,
+            "segments": p.segments,
+            "notes": p.notes,
+        }
+
+
+def plan_waypoints(model: Model, wp: Waypoints, planner: str = "cartesian") -> Plan:
+    if planner not in PLANNERS:
+        raise InputError(f"planner = {planner!r}: expected one of {', '.join(PLANNERS)}")
+    if planner == "cartesian":
+        profile = cartesian_profile(model, wp)
+    elif planner == "joint":
+        profile = joint_profile(model, wp)
+    else:
+        profile = optimal_profile(model, wp)
+    violations, maxima = validate(model, profile)
+    return Plan(profile, violations, maxima)
+
+
+def plan_samples(model: Model, samples: TimedSamples, sample_rate: float) -> Plan:
+    profile = timed_profile(model, samples, sample_rate)
+    violations, maxima = validate(model, profile)
+    return Plan(profile, violations, maxima)
+
+
+def optimal_profile(model: Model, wp: Waypoints) -> Profile:
+    """Minimum-time, jerk-limited platform trajectory by the OCP of :mod:`.optimal` (IPOPT)."""
+    from .optimal import optimal_trajectory
+
+    res = optimal_trajectory(model, wp.poses, wp.sample_rate)
+    profile = _with_actuators(model, res.t, res.q, res.dq, res.ddq, res.dddq, np.asarray(res.segment, dtype=int),
+                              "optimal (CasADi + IPOPT)", [])
+    start = 0.0
+    for k, d in enumerate(res.durations):
+        profile.segments.append({"index": k, "start": start, "move_duration": d, "dwell": 0.0, "end": start + d})
+        start += d
+    profile.notes.append(f"IPOPT: {res.message}, {res.iterations} iterations")
+    if any(d is not None for d in wp.durations) or any(wp.dwells):
+        profile.notes.append("the optimal planner minimises time: waypoint durations and dwells are not used")
+    if not res.success:
+        profile.notes.append("IPOPT did not converge: the profile is its last iterate, validated as it is")
+    return profile
+
+
+def virtual_move(model: Model, current: np.ndarray, target: np.ndarray, planner: str = "cartesian", sample_rate: float = 1000.0) -> Plan:
+    """Can the machine go from ``current`` to ``target`` (SI poses), and along which profile?"""
+    wp = Waypoints(model.machine, sample_rate, np.array([current, target], dtype=float), (None,), (0.0, 0.0))
+    return plan_waypoints(model, wp, planner)
