@@ -85,6 +85,8 @@ IPOPT_OPTIONS = {
 }
 """IPOPT options (``print_time`` is off and ``expand`` on in the nlpsol options)."""
 
+EXPAND = False
+
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
@@ -223,50 +225,51 @@ class _SegmentProblem:
         self.geo_num = geo
         self.der_num = der
 
-        T = ca.SX.sym("T")
-        Q = ca.SX.sym("Q", 6, N + 1)
-        V = ca.SX.sym("V", 6, N + 1)  # dq / velocity
-        A = ca.SX.sym("A", 6, N + 1)  # ddq / acceleration
-        U = ca.SX.sym("U", 6, N)  # u / jerk
-        P = ca.SX.sym("P", 12 + 1 + 1)  # q_start, q_end, T_ref, jerk regularisation weight
         sv, sa, sj = (float(s) for s in self.scale)
+        # node and interval constraint functions (SX), mapped over the nodes in an MX problem:
+        # their derivatives are built once per function, not once per node
+        qs, vs, as_, us = (ca.SX.sym(n, 6) for n in ("q", "v", "a", "u"))
+        reach, theta, sdet, excess, e_z = geo(qs)
+        d1, d2, _ = der(qs, sv * vs, sa * as_, ca.SX.zeros(6))
+        node = ca.Function(
+            "node_constraints", [qs, vs, as_], [ca.vertcat(reach, theta, sdet, excess, e_z, d1 / sv, d2 / sa)]
+        )
+        _, _, d3 = der(qs, sv * vs, sa * as_, sj * us)
+        jerk = ca.Function("interval_jerk", [qs, vs, as_, us], [d3 / sj])
+        self._node_names = (
+            ("reach", 6), ("theta", 6), ("sigma_det_E", 1), ("alpha_excess", 6), ("e_z", 6), ("dtheta", 6), ("ddtheta", 6)
+        )
+
+        T = ca.MX.sym("T")
+        Q = ca.MX.sym("Q", 6, N + 1)
+        V = ca.MX.sym("V", 6, N + 1)  # dq / velocity
+        A = ca.MX.sym("A", 6, N + 1)  # ddq / acceleration
+        U = ca.MX.sym("U", 6, N)  # u / jerk
+        P = ca.MX.sym("P", 12 + 1 + 1)  # q_start, q_end, T_ref, jerk regularisation weight
         h = T / N
 
         g, self._groups = [], []
 
-        def add(name, expr):
-            self._groups.append((name, expr.numel()))
-            g.append(expr)
+        def add(name, expr, count):
+            self._groups.append((name, count))
+            g.append(ca.vec(expr))
 
         # dynamics: exact integration, in normalised units
-        for j in range(N):
-            qn, dqn, ddqn = _step(h, Q[:, j], sv * V[:, j], sa * A[:, j], sj * U[:, j])
-            add("dyn_q", Q[:, j + 1] - qn)
-            add("dyn_v", V[:, j + 1] - dqn / sv)
-            add("dyn_a", A[:, j + 1] - ddqn / sa)
+        qn, dqn, ddqn = _step(h, Q[:, :N], sv * V[:, :N], sa * A[:, :N], sj * U)
+        add("dyn_q", Q[:, 1:] - qn, 6 * N)
+        add("dyn_v", V[:, 1:] - dqn / sv, 6 * N)
+        add("dyn_a", A[:, 1:] - ddqn / sa, 6 * N)
         # pose and actuator rate constraints at the interior nodes (the end nodes are fixed poses at rest)
-        for j in range(1, N):
-            reach, theta, sdet, excess, e_z = geo(Q[:, j])
-            d1, d2, _ = der(Q[:, j], sv * V[:, j], sa * A[:, j], ca.DM.zeros(6))
-            add("reach", reach)
-            add("theta", theta)
-            add("sigma_det_E", sdet)
-            add("alpha_excess", excess)
-            add("e_z", e_z)
-            add("dtheta", d1 / sv)
-            add("ddtheta", d2 / sa)
+        add("node", node.map(N - 1)(Q[:, 1:N], V[:, 1:N], A[:, 1:N]), 43 * (N - 1))
         # jerk at both ends of every interval, with that interval's u
-        for j in range(N):
-            for node in (j, j + 1):
-                _, _, d3 = der(Q[:, node], sv * V[:, node], sa * A[:, node], sj * U[:, j])
-                add("dddtheta", d3 / sj)
+        add("jerk_start", jerk.map(N)(Q[:, :N], V[:, :N], A[:, :N], U), 6 * N)
+        add("jerk_end", jerk.map(N)(Q[:, 1:], V[:, 1:], A[:, 1:], U), 6 * N)
 
         x = ca.vertcat(T, ca.vec(Q), ca.vec(V), ca.vec(A), ca.vec(U))
-        self._layout = (1, 6 * (N + 1), 6 * (N + 1), 6 * (N + 1), 6 * N)
         T_ref, weight = P[12], P[13]
         f = T / T_ref + weight * ca.sumsqr(U) / (6 * N)
         nlp = {"x": x, "f": f, "g": ca.vertcat(*g), "p": P}
-        opts = {"ipopt": dict(IPOPT_OPTIONS), "print_time": False, "expand": True}
+        opts = {"ipopt": dict(IPOPT_OPTIONS), "print_time": False, "expand": EXPAND}
         self.solver = ca.nlpsol("hexapod_optimal_segment", "ipopt", nlp, opts)
         self.nx = x.numel()
         self.ng = sum(n for _, n in self._groups)
@@ -306,8 +309,12 @@ class _SegmentProblem:
             "ddtheta": (np.full(6, -rate), np.full(6, rate)),
             "dddtheta": (np.full(6, -rate), np.full(6, rate)),
         }
-        lbg = np.concatenate([np.broadcast_to(per[name][0], (n,)) for name, n in self._groups])
-        ubg = np.concatenate([np.broadcast_to(per[name][1], (n,)) for name, n in self._groups])
+        per["jerk_start"] = per["jerk_end"] = per["dddtheta"]
+        node_lo = np.concatenate([per[name][0] for name, _ in self._node_names])
+        node_hi = np.concatenate([per[name][1] for name, _ in self._node_names])
+        per["node"] = (np.tile(node_lo, N - 1), np.tile(node_hi, N - 1))
+        lbg = np.concatenate([np.broadcast_to(per[name][0] if name != "node" else per[name][0], (n,)) if per[name][0].size in (1, n) else np.tile(per[name][0], n // per[name][0].size) for name, n in self._groups])
+        ubg = np.concatenate([np.broadcast_to(per[name][1], (n,)) if per[name][1].size in (1, n) else np.tile(per[name][1], n // per[name][1].size) for name, n in self._groups])
 
         lbq = np.full((6, N + 1), -inf)
         ubq = np.full((6, N + 1), inf)
