@@ -23,6 +23,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m benchmarks.bench_model
 	$(PY) -m benchmarks.bench_sweep
+	$(PY) -m benchmarks.bench_planner
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

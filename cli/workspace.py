@@ -17,7 +17,7 @@ from hexapod.models.exceptions import InputError
 from hexapod.models.report import analyze_poses
 from hexapod.models.workspace import LIMIT_CODES, WorkspaceMap, workspace_map
 
-from .output import atomic_write, atomic_write_text
+from hexapod.models.fileio import atomic_write, atomic_write_text
 
 
 def add_parser(sub: Any) -> None:

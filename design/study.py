@@ -28,7 +28,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -38,6 +37,7 @@ import numpy as np
 
 from hexapod.models import Design, Machine, load_machine
 from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import read_toml
 
 
 class StudyFileError(InputError):
@@ -129,12 +129,7 @@ def _axis(section: str, name: str, v: Any) -> Axis:
 
 def load_study(path: str | Path) -> Study:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise StudyFileError(f"study file {str(path)!r}: cannot be read ({err.strerror})") from err
-    except tomllib.TOMLDecodeError as err:
-        raise StudyFileError(f"study file {str(path)!r}: not valid TOML ({err})") from err
+    data = read_toml(path, "study file", StudyFileError)
     try:
         return study_from_dict(data, base=path.parent)
     except StudyFileError as err:

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from hexapod.models.exceptions import HexapodError, InputError
+from hexapod.models.fileio import atomic_write
 
 from .kernel import PoseGrid, compiled_kernel, evaluate_design
 from .pareto import pareto_mask
@@ -297,15 +298,6 @@ def _csv(rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def _atomic(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def finish(study: Study, out: Path, journal: Journal, wall: float, designs_run: int, workers: int, worker_rss: list[float]) -> dict[str, Any]:
     rows = final_rows(study, journal)
     pareto = [r for r in rows if r["pareto"]]
@@ -333,10 +325,10 @@ def finish(study: Study, out: Path, journal: Journal, wall: float, designs_run: 
         "peak_rss_mb": {"driver": _peak_rss_mb(), "workers_max": max(worker_rss) if worker_rss else None},
         "study_digest": study.digest,
     }
-    _atomic(out / "designs.csv", lambda p: p.write_text(_csv(rows)))
-    _atomic(out / "pareto.csv", lambda p: p.write_text(_csv(pareto)))
+    atomic_write(out / "designs.csv", lambda p: p.write_text(_csv(rows)))
+    atomic_write(out / "pareto.csv", lambda p: p.write_text(_csv(pareto)))
     from .plots import plot_pareto
 
-    _atomic(out / "pareto.png", lambda p: plot_pareto(rows, study.eps, p))
-    _atomic(out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=1) + "\n"))
+    atomic_write(out / "pareto.png", lambda p: plot_pareto(rows, study.eps, p))
+    atomic_write(out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=1) + "\n"))
     return summary

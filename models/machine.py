@@ -10,7 +10,6 @@ and what was expected.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import MachineFileError
+from .fileio import read_toml
 from .geometry import N_LEGS, Design, Geometry
 from .units import to_si
 
@@ -137,14 +137,7 @@ def load_machine(source: str | Path | None = None) -> Machine:
         path = reference_machine_path()
     else:
         path = Path(source)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise MachineFileError(f"machine file {str(path)!r}: cannot be read ({err.strerror})") from err
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise MachineFileError(f"machine file {str(path)!r}: not valid TOML ({err})") from err
+    data = read_toml(path, "machine file", MachineFileError)
     try:
         return machine_from_dict(data)
     except MachineFileError as err:

@@ -85,7 +85,8 @@ IPOPT_OPTIONS = {
 }
 """IPOPT options (``print_time`` is off and ``expand`` on in the nlpsol options)."""
 
-EXPAND = False
+U_BOUND = 50.0
+"""Bound on |q⃛| as a multiple of the actuator jerk limit (never active at a solution)."""
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -215,64 +216,91 @@ def _check_waypoints_feasible(model: Model, w: np.ndarray) -> None:
 class _SegmentProblem:
     """The OCP of one segment with N intervals, built once and solved for every segment."""
 
-    def __init__(self, model: Model, intervals: int):
+    NODE_GROUPS = (
+        ("reach", 6), ("theta", 6), ("sigma_det_E", 1), ("alpha_excess", 6), ("e_z", 6),
+        ("dtheta", 6), ("ddtheta", 6),
+    )
+
+    def __init__(self, model: Model, intervals: int, lifted: bool = True):
         self.model = model
         self.N = N = intervals
+        self.lifted = lifted
         lim = model.machine.limits
         self.scale = np.array([lim.velocity, lim.acceleration, lim.jerk])  # normalise dq, ddq, u
+        sv, sa, sj = (float(s) for s in self.scale)
         geo = _geometry_function(model)
         der = _theta_derivatives(model)
         self.geo_num = geo
         self.der_num = der
+        c2 = math.cos(lim.alpha_kp) ** 2
 
-        sv, sa, sj = (float(s) for s in self.scale)
-        # node and interval constraint functions (SX), mapped over the nodes in an MX problem:
-        # their derivatives are built once per function, not once per node
-        qs, vs, as_, us = (ca.SX.sym(n, 6) for n in ("q", "v", "a", "u"))
-        reach, theta, sdet, excess, e_z = geo(qs)
-        d1, d2, _ = der(qs, sv * vs, sa * as_, ca.SX.zeros(6))
+        # one node: pose constraints, actuator rates and the pieces of the actuator jerk
+        q, v, a, u = (ca.SX.sym(n, 6) for n in ("q", "v", "a", "u"))
+        W = ca.SX.sym("W", 6, 6)
+        theta, reach = model.sym.ik(q)
+        E, det, e_z = model.sym.wrench(q)
+        if lifted:
+            # W = E^-1 as variables with E W = I: V_Ai = W_v,i + W_w,i x A_i, no adjugate
+            P_A = model.sym.platform_points(q)
+            excess = ca.vertcat(*[
+                c2 * ca.sumsqr(W[0:3, i] + ca.cross(W[3:6, i], P_A[i, :].T)) - 1 for i in range(6)
+            ])
+            lift = ca.vec(ca.mtimes(E, W) - ca.DM.eye(6))
+        else:
+            excess = model.sym.pressure(q)[1]
+            lift = ca.SX(0, 1)
+        d1, d2, r3 = der(q, sv * v, sa * a, ca.SX.zeros(6))
+        J = model.sym.jacobian_theta(q)
         node = ca.Function(
-            "node_constraints", [qs, vs, as_], [ca.vertcat(reach, theta, sdet, excess, e_z, d1 / sv, d2 / sa)]
+            "node", [q, v, a, W],
+            [ca.vertcat(reach, theta, model.sigma * det, excess, e_z, d1 / sv, d2 / sa), lift, J, r3 / sj],
         )
-        _, _, d3 = der(qs, sv * vs, sa * as_, sj * us)
-        jerk = ca.Function("interval_jerk", [qs, vs, as_, us], [d3 / sj])
-        self._node_names = (
-            ("reach", 6), ("theta", 6), ("sigma_det_E", 1), ("alpha_excess", 6), ("e_z", 6), ("dtheta", 6), ("ddtheta", 6)
-        )
+        self.node_fn = node
 
-        T = ca.MX.sym("T")
-        Q = ca.MX.sym("Q", 6, N + 1)
-        V = ca.MX.sym("V", 6, N + 1)  # dq / velocity
-        A = ca.MX.sym("A", 6, N + 1)  # ddq / acceleration
-        U = ca.MX.sym("U", 6, N)  # u / jerk
-        P = ca.MX.sym("P", 12 + 1 + 1)  # q_start, q_end, T_ref, jerk regularisation weight
-        h = T / N
+        Tv = ca.SX.sym("T")
+        Q = ca.SX.sym("Q", 6, N + 1)
+        V = ca.SX.sym("V", 6, N + 1)  # dq / velocity
+        A = ca.SX.sym("A", 6, N + 1)  # ddq / acceleration
+        U = ca.SX.sym("U", 6, N)  # u / jerk
+        Wl = [ca.SX.sym(f"W{j}", 6, 6) for j in range(N - 1)] if lifted else []
+        P = ca.SX.sym("P", 2)  # T_ref, jerk regularisation weight
+        h = Tv / N
 
         g, self._groups = [], []
 
-        def add(name, expr, count):
-            self._groups.append((name, count))
-            g.append(ca.vec(expr))
+        def add(name, expr):
+            expr = ca.vec(expr)
+            self._groups.append((name, expr.numel()))
+            g.append(expr)
 
-        # dynamics: exact integration, in normalised units
-        qn, dqn, ddqn = _step(h, Q[:, :N], sv * V[:, :N], sa * A[:, :N], sj * U)
-        add("dyn_q", Q[:, 1:] - qn, 6 * N)
-        add("dyn_v", V[:, 1:] - dqn / sv, 6 * N)
-        add("dyn_a", A[:, 1:] - ddqn / sa, 6 * N)
-        # pose and actuator rate constraints at the interior nodes (the end nodes are fixed poses at rest)
-        add("node", node.map(N - 1)(Q[:, 1:N], V[:, 1:N], A[:, 1:N]), 43 * (N - 1))
-        # jerk at both ends of every interval, with that interval's u
-        add("jerk_start", jerk.map(N)(Q[:, :N], V[:, :N], A[:, :N], U), 6 * N)
-        add("jerk_end", jerk.map(N)(Q[:, 1:], V[:, 1:], A[:, 1:], U), 6 * N)
+        W0 = ca.SX.zeros(6, 6)
+        for j in range(N + 1):
+            if j < N:  # dynamics: exact integration, in normalised units
+                qn, dqn, ddqn = _step(h, Q[:, j], sv * V[:, j], sa * A[:, j], sj * U[:, j])
+                add("dyn_q", Q[:, j + 1] - qn)
+                add("dyn_v", V[:, j + 1] - dqn / sv)
+                add("dyn_a", A[:, j + 1] - ddqn / sa)
+            interior = 0 < j < N
+            cons, lift_j, Jj, rj = node(Q[:, j], V[:, j], A[:, j], Wl[j - 1] if (interior and lifted) else W0)
+            if interior:  # the end nodes are fixed poses at rest
+                add("node", cons)
+                if lifted:
+                    add("lift", lift_j)
+            # actuator jerk, linear in the pose jerk: J(q) u + r(q, dq, ddq), on both sides of the node
+            if j > 0:
+                add("dddtheta", ca.mtimes(Jj, U[:, j - 1]) + rj)
+            if j < N:
+                add("dddtheta", ca.mtimes(Jj, U[:, j]) + rj)
 
-        x = ca.vertcat(T, ca.vec(Q), ca.vec(V), ca.vec(A), ca.vec(U))
-        T_ref, weight = P[12], P[13]
-        f = T / T_ref + weight * ca.sumsqr(U) / (6 * N)
+        x = ca.vertcat(Tv, ca.vec(Q), ca.vec(V), ca.vec(A), ca.vec(U), *[ca.vec(w) for w in Wl])
+        T_ref, weight = P[0], P[1]
+        f = Tv / T_ref + weight * ca.sumsqr(U) / (6 * N)
         nlp = {"x": x, "f": f, "g": ca.vertcat(*g), "p": P}
-        opts = {"ipopt": dict(IPOPT_OPTIONS), "print_time": False, "expand": EXPAND}
+        opts = {"ipopt": dict(IPOPT_OPTIONS), "print_time": False, "expand": True}
         self.solver = ca.nlpsol("hexapod_optimal_segment", "ipopt", nlp, opts)
         self.nx = x.numel()
         self.ng = sum(n for _, n in self._groups)
+        self._offsets = {"U": 1 + 18 * (N + 1), "W": 1 + 18 * (N + 1) + 6 * N}
 
     # -- bounds --------------------------------------------------------------------------------
     def _bounds(self, qa: np.ndarray, qb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -309,12 +337,13 @@ class _SegmentProblem:
             "ddtheta": (np.full(6, -rate), np.full(6, rate)),
             "dddtheta": (np.full(6, -rate), np.full(6, rate)),
         }
-        per["jerk_start"] = per["jerk_end"] = per["dddtheta"]
-        node_lo = np.concatenate([per[name][0] for name, _ in self._node_names])
-        node_hi = np.concatenate([per[name][1] for name, _ in self._node_names])
-        per["node"] = (np.tile(node_lo, N - 1), np.tile(node_hi, N - 1))
-        lbg = np.concatenate([np.broadcast_to(per[name][0] if name != "node" else per[name][0], (n,)) if per[name][0].size in (1, n) else np.tile(per[name][0], n // per[name][0].size) for name, n in self._groups])
-        ubg = np.concatenate([np.broadcast_to(per[name][1], (n,)) if per[name][1].size in (1, n) else np.tile(per[name][1], n // per[name][1].size) for name, n in self._groups])
+        per["lift"] = (np.zeros(36), np.zeros(36))
+        per["node"] = (
+            np.concatenate([per[name][0] for name, _ in self.NODE_GROUPS]),
+            np.concatenate([per[name][1] for name, _ in self.NODE_GROUPS]),
+        )
+        lbg = np.concatenate([per[name][0] for name, _ in self._groups])
+        ubg = np.concatenate([per[name][1] for name, _ in self._groups])
 
         lbq = np.full((6, N + 1), -inf)
         ubq = np.full((6, N + 1), inf)
@@ -323,9 +352,11 @@ class _SegmentProblem:
         lbva = np.full((6, N + 1), -inf)
         ubva = np.full((6, N + 1), inf)
         lbva[:, [0, N]] = ubva[:, [0, N]] = 0.0
-        lbu, ubu = np.full(6 * N, -1.0), np.full(6 * N, 1.0)  # |q⃛| <= jerk: far from active, keeps u bounded
-        lbx = np.concatenate([[T_MIN], lbq.ravel("F"), lbva.ravel("F"), lbva.ravel("F"), lbu * 50])
-        ubx = np.concatenate([[T_MAX], ubq.ravel("F"), ubva.ravel("F"), ubva.ravel("F"), ubu * 50])
+        # |q⃛| <= U_BOUND * jerk limit: far from active, keeps the jerk bounded in the first iterations
+        ub_u = np.full(6 * N, U_BOUND)
+        n_w = self.nx - self._offsets["W"]
+        lbx = np.concatenate([[T_MIN], lbq.ravel("F"), lbva.ravel("F"), lbva.ravel("F"), -ub_u, np.full(n_w, -inf)])
+        ubx = np.concatenate([[T_MAX], ubq.ravel("F"), ubva.ravel("F"), ubva.ravel("F"), ub_u, np.full(n_w, inf)])
         return lbx, ubx, lbg, ubg
 
     # -- initial guess -------------------------------------------------------------------------
@@ -364,14 +395,17 @@ class _SegmentProblem:
         V = dq[:, None] * ds[None, :] / sv
         A = dq[:, None] * dds[None, :] / sa
         U = dq[:, None] * ddds[None, :] / sj
-        x0 = np.concatenate([[T], Q.ravel("F"), V.ravel("F"), A.ravel("F"), U.ravel("F")])
-        return x0, T
+        parts = [[T], Q.ravel("F"), V.ravel("F"), A.ravel("F"), U.ravel("F")]
+        if self.lifted:
+            E = self.model.num.wrench(np.ascontiguousarray(Q[:, 1:N].T))["E"]
+            parts += [np.linalg.pinv(Ej).ravel("F") for Ej in E]
+        return np.concatenate(parts), T
 
     def solve(self, qa: np.ndarray, qb: np.ndarray) -> tuple[float, np.ndarray, str, int, bool]:
         """(T, jerk (N, 6) in SI, status, iterations, success) of the segment qa -> qb."""
         lbx, ubx, lbg, ubg = self._bounds(qa, qb)
         x0, T_ref = self._guess(qa, qb)
-        p = np.concatenate([qa, qb, [T_ref, JERK_REGULARISATION]])
+        p = np.array([T_ref, JERK_REGULARISATION])
         sol = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
         stats = self.solver.stats()
         status = str(stats.get("return_status", "unknown"))
@@ -379,7 +413,7 @@ class _SegmentProblem:
         x = np.asarray(sol["x"]).ravel()
         T = float(x[0])
         N = self.N
-        off = 1 + 18 * (N + 1)
+        off = self._offsets["U"]
         U = x[off : off + 6 * N].reshape(N, 6) * self.scale[2]
         ok = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(x)))
         return T, U, status, iters, ok
@@ -460,7 +494,7 @@ def optimal_trajectory(model: Model, waypoints: np.ndarray, sample_rate: float, 
         if not (np.isfinite(T) and np.all(np.isfinite(U))):
             # nothing usable: fall back to the initial guess so that the arrays stay well defined
             x0, T = problem._guess(qa, qb)
-            off = 1 + 18 * (N + 1)
+            off = problem._offsets["U"]
             U = x0[off : off + 6 * N].reshape(N, 6) * problem.scale[2]
         T = float(np.clip(T, T_MIN, T_MAX))
         U = _close_segment(qa, qb, U, T / N)

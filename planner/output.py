@@ -5,11 +5,12 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from hexapod.models.fileio import atomic_write
 
 from .plan import Plan
 
@@ -27,21 +28,12 @@ def profile_csv(plan: Plan) -> str:
     return buf.getvalue()
 
 
-def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_plan(plan: Plan, report: dict[str, Any], out: Path, model) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "profile.csv", out / "report.json", out / "profile.png"]
-    _atomic(paths[0], lambda p: p.write_text(profile_csv(plan)))
-    _atomic(paths[1], lambda p: p.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n"))
-    _atomic(paths[2], lambda p: plot_profile(plan, model, p))
+    atomic_write(paths[0], lambda p: p.write_text(profile_csv(plan)))
+    atomic_write(paths[1], lambda p: p.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n"))
+    atomic_write(paths[2], lambda p: plot_profile(plan, model, p))
     return paths
 
 

@@ -20,7 +20,6 @@ with strictly increasing t.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ import numpy as np
 
 from hexapod.models import Machine, load_machine
 from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import read_toml
 from hexapod.models.posefile import read_pose_csv
 
 PLANNERS = ("cartesian", "joint", "optimal")
@@ -69,12 +69,7 @@ def _number(key: str, v: Any) -> float:
 def load_trajectory(path: str | Path, machine: Machine | None = None) -> Waypoints:
     """Read and check a waypoint file; ``machine`` (from --machine) overrides the file's key."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise TrajectoryFileError(f"trajectory file {str(path)!r}: cannot be read ({err.strerror})") from err
-    except tomllib.TOMLDecodeError as err:
-        raise TrajectoryFileError(f"trajectory file {str(path)!r}: not valid TOML ({err})") from err
+    data = read_toml(path, "trajectory file", TrajectoryFileError)
     try:
         return trajectory_from_dict(data, base=path.parent, machine=machine)
     except TrajectoryFileError as err:

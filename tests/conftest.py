@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import copy
 import os
-import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,9 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import reference_numpy as rn  # noqa: E402
+from tests import reference_numpy as rn  # noqa: E402
 
 from hexapod.models import Geometry, Model, load_machine, reference_machine_path  # noqa: E402
 

@@ -221,3 +221,14 @@ def eq15_matrix(m: float, J) -> np.ndarray:
         ],
         dtype=float,
     )
+
+
+def fd_jacobian(fun, x, h: float = 1e-6) -> np.ndarray:
+    """Central finite differences of a vector function (flattened output) at x."""
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for k in range(x.size):
+        d = np.zeros_like(x)
+        d[k] = h
+        cols.append((np.ravel(fun(x + d)) - np.ravel(fun(x - d))) / (2 * h))
+    return np.column_stack(cols)

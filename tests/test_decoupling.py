@@ -9,8 +9,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-import reference_numpy as rn
-from conftest import REF, reference_box_poses
+from tests import reference_numpy as rn
+from tests.conftest import REF, reference_box_poses
 
 from hexapod.models import decoupling_from_wrenches, machine_from_dict, Model
 from hexapod.models import screws

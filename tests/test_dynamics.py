@@ -11,8 +11,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-import reference_numpy as rn
-from conftest import REF, reference_box_poses
+from tests import reference_numpy as rn
+from tests.conftest import REF, reference_box_poses
 
 from hexapod.models import Model, machine_from_dict
 
@@ -169,15 +169,6 @@ def test_forward_dynamics_at_static_balance_is_zero(model_vm, states):
 
 
 # -- Jacobians used by the controller's linearisation -------------------------------------------------
-def _fd(fun, x, h):
-    cols = []
-    for k in range(x.size):
-        d = np.zeros_like(x)
-        d[k] = h
-        cols.append((np.ravel(fun(x + d)) - np.ravel(fun(x - d))) / (2 * h))
-    return np.column_stack(cols)
-
-
 def test_forward_dynamics_jacobian_vs_fd(model_vm):
     q, dq, Q = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("Q", 6)
     x = ca.vertcat(q, dq, Q)
@@ -186,7 +177,7 @@ def test_forward_dynamics_jacobian_vs_fd(model_vm):
     q0 = reference_box_poses(rng, 1)[0]
     x0 = np.concatenate([q0, rng.normal(size=6) * SCALE_DQ, _Qg_np(q0) + rng.normal(size=6) * 5.0])
     J = np.asarray(jac(x0))
-    J_fd = _fd(lambda v: model_vm.num.forward_dynamics(v[:6], v[6:12], v[12:])["ddq"], x0, 1e-6)
+    J_fd = rn.fd_jacobian(lambda v: model_vm.num.forward_dynamics(v[:6], v[6:12], v[12:])["ddq"], x0, 1e-6)
     np.testing.assert_allclose(J, J_fd, atol=1e-6 * max(1.0, np.abs(J_fd).max()))
 
 
@@ -194,7 +185,7 @@ def test_gravity_compensation_jacobian_vs_fd(model_vm):
     q = ca.SX.sym("q", 6)
     jac = ca.Function("gc_jacobian", [q], [ca.jacobian(model_vm.sym.gravity_compensation(q), q)])
     q0 = np.array([0.02, -0.03, 0.38, 0.05, -0.04, 0.1])
-    J_fd = _fd(_Qg_np, q0, 1e-6)
+    J_fd = rn.fd_jacobian(_Qg_np, q0, 1e-6)
     np.testing.assert_allclose(np.asarray(jac(q0)), J_fd, atol=1e-6 * max(1.0, np.abs(J_fd).max()))
 
 

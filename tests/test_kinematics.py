@@ -10,8 +10,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-import reference_numpy as rn
-from conftest import REF, reference_box_poses
+from tests import reference_numpy as rn
+from tests.conftest import REF, reference_box_poses
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
@@ -25,17 +25,6 @@ from hexapod.models import (
 )
 
 DEG = np.pi / 180.0
-
-
-def _fd_jacobian(fun, x, h=1e-6):
-    """Central finite differences of a vector function (flattened output) at x."""
-    x = np.asarray(x, dtype=float)
-    cols = []
-    for k in range(x.size):
-        d = np.zeros_like(x)
-        d[k] = h
-        cols.append((np.ravel(fun(x + d)) - np.ravel(fun(x - d))) / (2 * h))
-    return np.column_stack(cols)
 
 
 # -- geometry data and the home pose ---------------------------------------------------------------
@@ -168,7 +157,7 @@ def jac_poses():
 def test_jacobian_theta_vs_fd(model_vm, jac_poses):
     for q in jac_poses:
         J = model_vm.num.jacobian_theta(q)["J_theta"]
-        J_fd = _fd_jacobian(lambda x: rn.ik(x, REF.a, REF.b, REF.l)[0], q)
+        J_fd = rn.fd_jacobian(lambda x: rn.ik(x, REF.a, REF.b, REF.l)[0], q)
         np.testing.assert_allclose(J, J_fd, atol=1e-8)
 
 
@@ -211,7 +200,7 @@ def test_symbolic_jacobians_vs_fd(model_vm, jac_poses, name, np_fun):
     jac = _sym_jacobian(getattr(model_vm.sym, name))
     for q in jac_poses:
         J = np.asarray(jac(q))
-        J_fd = _fd_jacobian(np_fun, q, h=1e-6)
+        J_fd = rn.fd_jacobian(np_fun, q, h=1e-6)
         scale = max(1.0, np.abs(J_fd).max())
         np.testing.assert_allclose(J, J_fd, atol=2e-7 * scale)
 

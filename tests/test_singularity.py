@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import reference_numpy as rn
-from conftest import PAPER_R, PAPER_S, REF, paper_geometry, reference_box_poses
+from tests import reference_numpy as rn
+from tests.conftest import PAPER_R, PAPER_S, REF, paper_geometry, reference_box_poses
 
 from hexapod.models import Design, Model
 
