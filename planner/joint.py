@@ -100,40 +100,37 @@ def joint_profile(model: Model, wp: Waypoints) -> Profile:
             notes.append(f"segment {k}: the given duration {minimum:g} s is too short for the drive limits; it takes {traj.duration:.4g} s")
         trajs.append((traj, n))
 
-    times, pos, vel, acc, seg, guess = [0.0], [th[0]], [np.zeros(6)], [np.zeros(6)], [0], [wp.poses[0]]
+    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]] = [(th[0], np.zeros(6), np.zeros(6), 0, wp.poses[0])]
     segments = []
-    t0 = 0.0
-    i = 0
-    nd0 = int(np.ceil(wp.dwells[0] / dt - 1e-9))
-    for _ in range(nd0):
-        i += 1
-        times.append(i * dt); pos.append(th[0]); vel.append(np.zeros(6)); acc.append(np.zeros(6)); seg.append(0); guess.append(wp.poses[0])  # noqa: E702
+
+    def rest(k: int, theta: np.ndarray, pose: np.ndarray, duration: float) -> int:
+        n = int(np.ceil(duration / dt - 1e-9))
+        rows.extend((theta, np.zeros(6), np.zeros(6), k, pose) for _ in range(n))
+        return n
+
+    rest(0, th[0], wp.poses[0], wp.dwells[0])
     for k, (traj, n) in enumerate(trajs):
-        start = i * dt
+        start = (len(rows) - 1) * dt
         q0, q1 = wp.poses[k], wp.poses[k + 1]
         for j in range(1, n + 1):
             p, v, a = traj.at_time(min(j * dt, traj.duration))
-            i += 1
-            times.append(i * dt); pos.append(p); vel.append(v); acc.append(a); seg.append(k)  # noqa: E702
-            guess.append(q0 + (j / n) * (q1 - q0))
-        nd = int(np.ceil(wp.dwells[k + 1] / dt - 1e-9))
-        for _ in range(nd):
-            i += 1
-            times.append(i * dt); pos.append(th[k + 1]); vel.append(np.zeros(6)); acc.append(np.zeros(6)); seg.append(k); guess.append(q1)  # noqa: E702
-        segments.append({"index": k, "start": start, "move_duration": n * dt, "dwell": nd * dt, "end": i * dt})
-        t0 = i * dt
-    t = np.array(times)
-    theta, dtheta, ddtheta = np.array(pos), np.array(vel), np.array(acc)
+            rows.append((np.array(p), np.array(v), np.array(a), k, q0 + (j / n) * (q1 - q0)))
+        nd = rest(k, th[k + 1], q1, wp.dwells[k + 1])
+        segments.append({"index": k, "start": start, "move_duration": n * dt, "dwell": nd * dt,
+                         "end": (len(rows) - 1) * dt})
+    theta, dtheta, ddtheta = (np.array([r[c] for r in rows]) for c in range(3))
+    seg = [r[3] for r in rows]
+    guess = np.array([r[4] for r in rows])
+    t = np.arange(len(rows)) * dt
     dddtheta = np.zeros_like(ddtheta)
     dddtheta[1:] = np.diff(ddtheta, axis=0) / dt  # ruckig's jerk averaged over each sample period
-    q = batch_fk(model, theta, np.array(guess))
+    q = batch_fk(model, theta, guess)
     dq = np.gradient(q, dt, axis=0)
     ddq = np.gradient(dq, dt, axis=0)
     dddq = np.gradient(ddq, dt, axis=0)
     profile = Profile(t=t, q=q, dq=dq, ddq=ddq, dddq=dddq, theta=theta, dtheta=dtheta, ddtheta=ddtheta,
                       dddtheta=dddtheta, segment=np.array(seg), planner="joint (ruckig)", segments=segments, notes=notes)
     profile.deviation = path_deviation(model, profile, wp.poses)
-    del t0
     return profile
 
 
