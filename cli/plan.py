@@ -8,7 +8,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from hexapod.models import Model, load_machine
 from hexapod.models.exceptions import InputError

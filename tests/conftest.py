@@ -17,12 +17,11 @@ import copy
 import os
 import tomllib
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests import reference_numpy as rn  # noqa: E402
+from tests import reference_numpy as rn
 
 from hexapod.models import Geometry, Model, load_machine, reference_machine_path  # noqa: E402
 
