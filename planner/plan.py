@@ -67,7 +67,13 @@ def optimal_profile(model: Model, wp: Waypoints) -> Profile:
     """Minimum-time, jerk-limited platform trajectory by the OCP of :mod:`.optimal` (IPOPT)."""
     from .optimal import optimal_trajectory
 
-    res = optimal_trajectory(model, wp.poses, wp.sample_rate)
+    try:
+        res = optimal_trajectory(model, wp.poses, wp.sample_rate)
+    except ValueError as err:
+        # a waypoint outside the limits: no trajectory can help; report it on the straight path
+        profile = cartesian_profile(model, wp)
+        profile.notes.append(f"optimal planner not run: {err}")
+        return profile
     profile = _with_actuators(model, res.t, res.q, res.dq, res.ddq, res.dddq, np.asarray(res.segment, dtype=int),
                               "optimal (CasADi + IPOPT)", [])
     start = 0.0

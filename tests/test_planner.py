@@ -195,3 +195,24 @@ def test_bad_timed_samples(tmp_path, capsys):
     assert main(["plan", "--poses", str(f), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "row 4" in err and "column t" in err
+
+
+def test_optimal_example_is_feasible_where_the_straight_line_is_not(tmp_path):
+    straight, optimal = tmp_path / "straight", tmp_path / "optimal"
+    assert main(["plan", str(EXAMPLES / "plan_optimal.toml"), "--out", str(straight)]) == 1
+    r = json.loads((straight / "report.json").read_text())
+    assert r["first_violation"]["quantity"] == "alpha"
+    assert main(["plan", str(EXAMPLES / "plan_optimal.toml"), "--optimal", "--out", str(optimal)]) == 0
+    r = json.loads((optimal / "report.json").read_text())
+    assert r["ok"] and r["planner"].startswith("optimal")
+    _, data = _read_profile(optimal / "profile.csv")
+    wp = load_trajectory(EXAMPLES / "plan_optimal.toml")
+    np.testing.assert_allclose(data[0, 19:25], wp.poses[0], atol=1e-9)
+    np.testing.assert_allclose(data[-1, 19:25], wp.poses[1], atol=1e-9)
+    # independent re-check of every 10th sample: alpha from numpy's inverse of E
+    for row in data[::10]:
+        assert rn.pressure_angles(row[19:25], REF.a, REF.b, REF.l).max() <= math.radians(45) + 1e-9
+    dt = data[1, 0] - data[0, 0]
+    assert np.max(np.abs(np.diff(data[:, 1:7], axis=0) / dt)) <= V * (1 + 1e-6)
+    assert np.max(np.abs(np.diff(data[:, 7:13], axis=0) / dt)) <= A * (1 + 1e-6)
+    assert np.max(np.abs(np.diff(data[:, 13:19], axis=0) / dt)) <= J * (1 + 1e-6)
