@@ -17,6 +17,8 @@ back to CasADi's virtual machine with one warning per process.
 from __future__ import annotations
 
 import ctypes
+import warnings
+from collections.abc import Callable
 import hashlib
 import os
 import shutil
@@ -172,3 +174,89 @@ class CompiledFunction:
         if flag != 0:
             raise RuntimeError(f"{self.name}: generated code returned {flag}")
         return outs
+
+
+class FastFunction:
+    """One-point evaluation of a ``casadi.Function`` through generated C, without allocation.
+
+    :class:`hexapod.models.model.NumericFunction` checks and reshapes its inputs and allocates its
+    outputs on every call (tens of microseconds); a real-time loop calls the same function with
+    the same shapes thousands of times. Here the inputs and outputs are preallocated float64
+    buffers: write ``inputs[k][:]``, call, read ``outputs[k]`` (matrices are views in the right
+    layout; they are overwritten by the next call). Compilation and the on-disk cache are those
+    of :class:`CompiledFunction`; without a C compiler the CasADi virtual
+    machine is used (same numbers, slower) after a warning.
+    """
+
+    def __init__(self, f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS, backend: str = "auto"):
+        if backend not in ("auto", "compiled", "vm"):
+            raise ValueError(f"backend = {backend!r}: expected one of auto, compiled, vm")
+        f = densified(f)
+        self.function = f
+        self.name = f.name()
+        self.inputs = [np.zeros(f.nnz_in(k)) for k in range(f.n_in())]
+        """Flat input buffers (column-major for matrices)."""
+        self.flat_outputs = [np.zeros(f.nnz_out(k)) for k in range(f.n_out())]
+        """Flat output buffers (column-major for matrices); ``outputs`` are views of them."""
+        self.outputs = [
+            buf if f.size2_out(k) == 1 else buf.reshape(f.size2_out(k), f.size1_out(k)).T
+            for k, buf in enumerate(self.flat_outputs)
+        ]
+        """Output buffers: vectors of shape (n,), matrices of shape (rows, cols) (views)."""
+        self.backend = "vm"
+        self._c_call: Callable[[], int] | None = None
+        if backend in ("auto", "compiled"):
+            try:
+                self._bind(CompiledFunction(f, flags=flags))
+                self.backend = "compiled"
+            except CompilerUnavailable as err:
+                if backend == "compiled":
+                    raise
+                warnings.warn(
+                    f"hexapod-mpc: {err}; {self.name} runs on the CasADi virtual machine (slower, same numbers)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+
+    def _bind(self, compiled: CompiledFunction) -> None:
+        lib = ctypes.CDLL(str(compiled.path))
+        fn = getattr(lib, self.name)
+        work = getattr(lib, f"{self.name}_work")
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        work.argtypes = [ctypes.POINTER(ctypes.c_longlong)] * 4
+        work(*[ctypes.byref(s) for s in sizes])
+        sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sizes)
+        f = self.function
+        # the generated code uses arg[n_in:], res[n_out:] as scratch for its sub-functions
+        self._arg = (ctypes.c_void_p * max(sz_arg, f.n_in()))(*[b.ctypes.data for b in self.inputs])
+        self._res = (ctypes.c_void_p * max(sz_res, f.n_out()))(*[b.ctypes.data for b in self.flat_outputs])
+        self._iw = np.zeros(sz_iw, dtype=np.int64)
+        self._w = np.zeros(sz_w)
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self._lib = lib  # keeps the library loaded
+        args = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data, self._w.ctypes.data, 0)
+        self._c_call = lambda: fn(*args)
+
+    def __call__(self) -> list[np.ndarray]:
+        """Evaluate at the current ``inputs``; returns ``outputs``."""
+        if self._c_call is not None:
+            if self._c_call() != 0:
+                raise RuntimeError(f"{self.name}: generated code returned an error")
+        else:
+            f = self.function
+            res = f.call([ca.DM(ca.Sparsity.dense(*f.size_in(k)), b) for k, b in enumerate(self.inputs)])
+            for buf, r in zip(self.flat_outputs, res):
+                buf[:] = np.asarray(r.nonzeros())
+        return self.outputs
+
+
+def densified(f: ca.Function) -> ca.Function:
+    """``f`` with dense inputs and outputs (the layout the generated drivers expect)."""
+    if all(f.sparsity_in(k).is_dense() for k in range(f.n_in())) and all(
+        f.sparsity_out(k).is_dense() for k in range(f.n_out())
+    ):
+        return f
+    args = [ca.MX.sym(f.name_in(k), *f.size_in(k)) for k in range(f.n_in())]
+    outs = [ca.densify(o) for o in f.call(args)]
+    return ca.Function(f.name(), args, outs, f.name_in(), f.name_out())

@@ -47,7 +47,7 @@ import casadi as ca
 import numpy as np
 
 from . import decoupling, dynamics, pressure, screws, singularity
-from .codegen import CompiledFunction
+from .codegen import CompiledFunction, densified
 from .exceptions import CompilerUnavailable, ForwardKinematicsError, PoseInputError
 from .geometry import Geometry
 from .kinematics import leg_heights, platform_points, rotation_matrix, slider_points
@@ -260,7 +260,7 @@ class NumericFunction:
         self.backend = "vm"
         if backend in ("auto", "compiled"):
             try:
-                dense = self._densified(f)
+                dense = densified(f)
                 self._compiled = CompiledFunction(dense, **({"flags": flags} if flags else {}))
                 self.backend = "compiled"
             except CompilerUnavailable as err:
@@ -272,16 +272,6 @@ class NumericFunction:
     def _shape(size: tuple[int, int]) -> tuple[int, ...]:
         r, c = size
         return (r,) if c == 1 else (r, c)
-
-    @staticmethod
-    def _densified(f: ca.Function) -> ca.Function:
-        if all(f.sparsity_out(k).is_dense() for k in range(f.n_out())) and all(
-            f.sparsity_in(k).is_dense() for k in range(f.n_in())
-        ):
-            return f
-        args = [ca.SX.sym(f.name_in(k), *f.size_in(k)) for k in range(f.n_in())]
-        outs = [ca.densify(o) for o in f.call(args)]
-        return ca.Function(f.name(), args, outs, f.name_in(), f.name_out())
 
     def _prepare(self, args: tuple[Any, ...]) -> tuple[list[np.ndarray], int | None]:
         if len(args) != self._n_in:
