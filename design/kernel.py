@@ -63,6 +63,44 @@ def kernel_function(with_alpha: bool) -> ca.Function:
     return ca.Function(name, [g, xy, Rv], outs, ["geometry", "xy", "R"], names)
 
 
+MAX_MASK_HEIGHTS = 52  # heights per bit mask: 2^j stays exact in a double
+
+
+def mask_kernel_function(with_alpha: bool, n_z: int, n_eps: int) -> ca.Function:
+    """The kernel with the whole feasibility test inside: (geometry, xy, R, params) -> (|det E|, masks).
+
+    params = (stroke_min, stroke_max, alpha_max, z_1..z_nz, eps_1..eps_ne). mask_e is the bit
+    mask over the heights z_j at which the pose is feasible for eps_e: bit j set when every leg
+    reaches, z_j + min c_i >= stroke_min, z_j + max c_i <= stroke_max, |det E| >= eps_e (and
+    alpha_max <= alpha limit if ``with_alpha``). The comparisons are the same floating-point
+    operations as the numpy form of :func:`evaluate_design`, so the results are identical.
+    """
+    if not 1 <= n_z <= MAX_MASK_HEIGHTS:
+        raise ValueError(f"n_z = {n_z}: expected 1 <= n_z <= {MAX_MASK_HEIGHTS}")
+    base = kernel_function(with_alpha)
+    g, xy, Rv = ca.SX.sym("geometry", GEOMETRY_SIZE), ca.SX.sym("xy", 2), ca.SX.sym("R", 9)
+    p = ca.SX.sym("params", 3 + n_z + n_eps)
+    outs = base(g, xy, Rv)
+    margin, c_min, c_max, det = outs[:4]
+    ok = margin > 0
+    if with_alpha:
+        ok = ok * (outs[4] <= p[2])
+    abs_det = ca.fabs(det)
+    heights = 0
+    for j in range(n_z):
+        z = p[3 + j]
+        heights = heights + (2.0**j) * ((z + c_min) >= p[0]) * ((z + c_max) <= p[1])
+    masks = [ok * (abs_det >= p[3 + n_z + k]) * heights for k in range(n_eps)]
+    name = f"sweep_mask{'_alpha' if with_alpha else ''}_{n_z}_{n_eps}"
+    return ca.Function(name, [g, xy, Rv, p], [abs_det, *masks], ["geometry", "xy", "R", "params"],
+                       ["abs_det", *[f"mask_{k}" for k in range(n_eps)]])
+
+
+@lru_cache(maxsize=8)
+def compiled_mask_kernel(with_alpha: bool, n_z: int, n_eps: int) -> CompiledFunction:
+    return CompiledFunction(mask_kernel_function(with_alpha, n_z, n_eps))
+
+
 @lru_cache(maxsize=2)
 def compiled_kernel(with_alpha: bool) -> CompiledFunction:
     """The compiled kernel of this process (loaded from the on-disk cache after the first build)."""
@@ -115,6 +153,8 @@ def evaluate_design(
     alpha_max: float | None,
 ) -> list[Criteria]:
     """(N_p, N_c, D_e) of one design for every ε, by the compiled kernel."""
+    if len(grid.z) <= MAX_MASK_HEIGHTS:
+        return _evaluate_masks(design, grid, stroke, eps, alpha_max)
     kernel = compiled_kernel(alpha_max is not None)
     n_o, n_xy = len(grid.R), len(grid.xy)
     outs = kernel.grid([geometry_vector(design), grid.xy, grid.R], [0, 0, 9], [0, 2, 0], n_o, n_xy)
@@ -138,5 +178,26 @@ def evaluate_design(
             continue
         counts = np.count_nonzero(feas, axis=2)  # feasible heights per (o, xy)
         d_sum = float(np.sum(np.where(ok, abs_det, 0.0) * counts))
+        results.append(Criteria(n_p, n_feasible / n_p, d_sum / n_feasible, n_feasible))
+    return results
+
+
+def _evaluate_masks(design, grid, stroke, eps, alpha_max) -> list[Criteria]:
+    """The same criteria from the bit masks of :func:`mask_kernel_function` (no (o, xy, z) arrays)."""
+    kernel = compiled_mask_kernel(alpha_max is not None, len(grid.z), len(eps))
+    params = np.concatenate([[stroke[0], stroke[1], np.nan if alpha_max is None else alpha_max], grid.z, eps])
+    n_o, n_xy = len(grid.R), len(grid.xy)
+    outs = kernel.grid([geometry_vector(design), grid.xy, grid.R, params], [0, 0, 9, 0], [0, 2, 0, 0], n_o, n_xy)
+    abs_det = outs[0].reshape(n_o, n_xy)
+    results = []
+    for k in range(len(eps)):
+        mask = outs[1 + k].reshape(n_o, n_xy).astype(np.int64)
+        counts = np.bitwise_count(mask)
+        n_feasible = int(counts.sum())
+        n_p = int(np.bitwise_count(np.bitwise_or.reduce(mask, axis=0)).sum())
+        if n_p == 0:
+            results.append(Criteria(0, 0.0, 0.0, 0))
+            continue
+        d_sum = float(np.sum(np.where(counts > 0, abs_det, 0.0) * counts))
         results.append(Criteria(n_p, n_feasible / n_p, d_sum / n_feasible, n_feasible))
     return results

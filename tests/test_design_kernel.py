@@ -100,3 +100,18 @@ def test_rotations_are_column_major_in_the_grid():
 
     np.testing.assert_allclose(g.R[0].reshape(3, 3, order="F"), rotation(0.1, 0.2, 0.3), atol=1e-15)
     assert list(itertools.chain(*g.xy)) == [0.0, 0.0]
+
+
+def test_many_heights_use_the_array_path_and_agree():
+    """More heights than one bit mask holds: the (orientation, position, height) array path."""
+    from hexapod.design.kernel import MAX_MASK_HEIGHTS
+
+    axes = [np.linspace(-0.06, 0.06, 3), np.linspace(-0.06, 0.06, 2), np.linspace(0.30, 0.50, MAX_MASK_HEIGHTS + 8),
+            np.radians([-10, 10]), np.radians([0.0]), np.radians([-5, 5])]
+    eps = (0.0, 0.006)
+    for design in DESIGNS[:2]:
+        got = evaluate_design(design, PoseGrid.from_axes(*axes), STROKE, eps, math.radians(45))
+        want = criteria_vectorised(_tuple(design), axes, STROKE, eps, math.radians(45))
+        for g, (n_p, n_c, d_e) in zip(got, want):
+            assert (g.N_p, g.N_c) == (n_p, n_c)
+            assert g.D_e == pytest.approx(d_e, rel=1e-9, abs=0)
