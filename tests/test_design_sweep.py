@@ -140,7 +140,11 @@ def test_killed_worker_loses_nothing(reference_run, study, tmp_path):
 def test_ctrl_c_on_the_command_line_then_resume(reference_run, tmp_path):
     ref, _ = reference_run
     study_file = tmp_path / "study.toml"
-    big = {**TINY, "poses": {**TINY["poses"], "roll": [-15, 15, 9], "pitch": [-15, 15, 9], "yaw": [-15, 15, 9]}}
+    # about 2 s of work on one worker in 8 tasks, so the interrupt lands while tasks remain
+    big = {**TINY,
+           "design": {"l": [0.30, 0.45, 4], "psi_p": [10, 40, 4], "psi_b": [60, 110, 3], "ratio": [0.4, 0.7, 2]},
+           "poses": {"x": [-0.08, 0.08, 9], "y": [-0.08, 0.08, 9], "z": [0.30, 0.50, 5],
+                     "roll": [-15, 15, 9], "pitch": [-15, 15, 9], "yaw": [-15, 15, 9]}}
     from tests.test_design_study import _toml
 
     study_file.write_text(_toml(big))
@@ -156,9 +160,7 @@ def test_ctrl_c_on_the_command_line_then_resume(reference_run, tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
-    if proc.returncode == 0:
-        pytest.skip("the sweep finished before the interrupt arrived")  # machine much faster than planned
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == 130, (proc.returncode, stdout, stderr)
     assert "--resume" in stdout
     done = subprocess.run([exe, "sweep", str(study_file), "--out", str(out), "--workers", "2", "--resume"],
                           capture_output=True, text=True, timeout=300)
