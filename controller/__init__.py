@@ -4,11 +4,13 @@
 - :mod:`.plant`     the simulated machine: RK4 of the pose-space Lagrangian dynamics at the
                     drive cycle, force saturation, mismatch, disturbance wrench, encoders
 - :mod:`.estimator` EKF on (q, dq) with theta = IK(q), Mahalanobis gating of the encoders
+- :mod:`.drive`     ruckig online setpoints at the drive cycle and the CSP servo of each drive
 """
 
+from .drive import DriveServo, ServoGains, Setpoint, SetpointGenerator
 from .estimator import PREDICTION_NOT_FINITE, REJECT_GATED, REJECT_NOT_FINITE, Estimator, EstimatorStatus
 from .plant import Plant, PlantError, PlantStatus
 from .settings import EstimatorSettings, PlantSettings
 
-__all__ = ["PREDICTION_NOT_FINITE", "REJECT_GATED", "REJECT_NOT_FINITE", "Estimator", "EstimatorSettings",
+__all__ = ["DriveServo", "ServoGains", "Setpoint", "SetpointGenerator", "PREDICTION_NOT_FINITE", "REJECT_GATED", "REJECT_NOT_FINITE", "Estimator", "EstimatorSettings",
            "EstimatorStatus", "Plant", "PlantError", "PlantSettings", "PlantStatus"]

@@ -1,0 +1,141 @@
+"""The innermost loop: ruckig's online setpoint stream and a CSP position servo per drive.
+
+DESIGN.md section 4: the NMPC gives actuator setpoints (theta, dtheta) for the next interval;
+between NMPC updates, :class:`SetpointGenerator` turns them into a jerk-limited stream at the
+drive cycle (ruckig online, one ``update`` per cycle), and :class:`DriveServo` is what a drive
+in cyclic synchronous position mode does with it: a position/velocity servo plus the force
+feed-forward (CiA 402 torque offset), saturated at the force limit.
+
+Ruckig ignores position limits, so targets are clipped into the stroke before ruckig sees
+them; from rest-to-rest moves between positions inside the stroke it stays inside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+from hexapod.models import Limits
+from hexapod.models.exceptions import InputError
+
+
+def _vector(name: str, v, n: int = 6) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (n,):
+        raise InputError(f"{name}: expected {n} values, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        i = int(np.flatnonzero(~np.isfinite(a))[0])
+        raise InputError(f"{name}[{i}] = {a[i]}: not finite")
+    return a
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One drive-cycle setpoint of the six actuators."""
+
+    theta: np.ndarray
+    dtheta: np.ndarray
+    ddtheta: np.ndarray
+    finished: bool
+    """The target has been reached."""
+
+
+class SetpointGenerator:
+    """Jerk-limited setpoints at the drive cycle toward the latest target (ruckig online)."""
+
+    def __init__(self, limits: Limits, cycle: float, theta0: np.ndarray):
+        if not (np.isfinite(cycle) and cycle > 0):
+            raise InputError(f"cycle = {cycle!r} s: expected > 0 s")
+        self.limits = limits
+        self.cycle = float(cycle)
+        self._otg = Ruckig(6, self.cycle)
+        self._inp = InputParameter(6)
+        self._out = OutputParameter(6)
+        self._inp.max_velocity = [limits.velocity] * 6
+        self._inp.max_acceleration = [limits.acceleration] * 6
+        self._inp.max_jerk = [limits.jerk] * 6
+        self.clipped = 0
+        """Number of targets that had to be clipped into the stroke."""
+        self.reset(theta0)
+
+    def reset(self, theta: np.ndarray) -> None:
+        """Start at rest at ``theta`` (with that as the target)."""
+        theta = _vector("theta0", theta)
+        self._inp.current_position = list(theta)
+        self._inp.current_velocity = [0.0] * 6
+        self._inp.current_acceleration = [0.0] * 6
+        self._inp.target_position = list(theta)
+        self._inp.target_velocity = [0.0] * 6
+        self._inp.target_acceleration = [0.0] * 6
+
+    def set_target(self, theta: np.ndarray, dtheta: np.ndarray | None = None) -> None:
+        """The next target state; positions are clipped into the stroke, speeds into the limit."""
+        theta = _vector("target theta", theta)
+        dtheta = np.zeros(6) if dtheta is None else _vector("target dtheta", dtheta)
+        lim = self.limits
+        clipped = np.clip(theta, lim.stroke_min, lim.stroke_max)
+        if np.any(clipped != theta):
+            self.clipped += 1
+            dtheta = np.where(clipped != theta, 0.0, dtheta)
+        self._inp.target_position = list(clipped)
+        self._inp.target_velocity = list(np.clip(dtheta, -lim.velocity, lim.velocity))
+
+    def stop(self) -> None:
+        """Controlled stop: come to rest as fast as the jerk limit allows, where that leads."""
+        self._inp.control_interface = ControlInterface.Velocity
+        self._inp.target_velocity = [0.0] * 6
+        self._inp.target_acceleration = [0.0] * 6
+
+    def step(self) -> Setpoint:
+        """One drive cycle of the stream."""
+        result = self._otg.update(self._inp, self._out)
+        if result not in (Result.Working, Result.Finished):
+            raise RuntimeError(f"ruckig online update failed: {result}")
+        # ruckig may round a position at the stroke end one ulp outside it
+        theta = np.clip(np.array(self._out.new_position), self.limits.stroke_min, self.limits.stroke_max)
+        sp = Setpoint(theta, np.array(self._out.new_velocity),
+                      np.array(self._out.new_acceleration), result == Result.Finished)
+        self._out.pass_to_input(self._inp)
+        return sp
+
+
+@dataclass(frozen=True)
+class ServoGains:
+    """Per-drive position/velocity servo: Q = Q_ff + kp (theta_sp - theta) + kd (dtheta_sp - dtheta)."""
+
+    kp: float = 7.0e4
+    """N/m (about 30 Hz on the reference machine's ~2 kg per actuator)."""
+    kd: float = 5.3e2
+    """N s/m (damping ratio about 0.7)."""
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "kd"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise InputError(f"servo {name} = {v!r}: expected a finite value >= 0")
+
+
+class DriveServo:
+    """Six CSP drives: servo on the encoder reading, force feed-forward, saturation."""
+
+    def __init__(self, limits: Limits, cycle: float, gains: ServoGains | None = None):
+        self.limits = limits
+        self.cycle = float(cycle)
+        self.gains = ServoGains() if gains is None else gains
+        self._last: np.ndarray | None = None
+        self.saturations = 0
+
+    def step(self, setpoint: Setpoint, theta_measured: np.ndarray, feed_forward: np.ndarray | None = None) -> np.ndarray:
+        """The force command of this cycle (always finite, within +-limits.force)."""
+        theta = _vector("theta measured", theta_measured)
+        dtheta = np.zeros(6) if self._last is None else (theta - self._last) / self.cycle
+        self._last = theta
+        ff = np.zeros(6) if feed_forward is None else _vector("feed forward", feed_forward)
+        g = self.gains
+        Q = ff + g.kp * (setpoint.theta - theta) + g.kd * (setpoint.dtheta - dtheta)
+        limit = self.limits.force
+        if np.any(np.abs(Q) > limit):
+            self.saturations += 1
+        return np.clip(Q, -limit, limit)
