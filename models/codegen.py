@@ -96,6 +96,21 @@ def generate_source(f: ca.Function) -> str:
     return cg.dump() + driver
 
 
+_warned_no_compiler = False
+
+
+def warn_no_compiler(err: Exception) -> None:
+    """One RuntimeWarning per process when a function falls back to CasADi's virtual machine."""
+    global _warned_no_compiler
+    if not _warned_no_compiler:
+        warnings.warn(
+            f"hexapod-mpc: {err}; falling back to the CasADi virtual machine (slower, same numbers)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        _warned_no_compiler = True
+
+
 class CompiledFunction:
     """A compiled ``casadi.Function`` with dense inputs and outputs, evaluated in batches."""
 
@@ -212,11 +227,7 @@ class FastFunction:
             except CompilerUnavailable as err:
                 if backend == "compiled":
                     raise
-                warnings.warn(
-                    f"hexapod-mpc: {err}; {self.name} runs on the CasADi virtual machine (slower, same numbers)",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
+                warn_no_compiler(err)
 
     def _bind(self, compiled: CompiledFunction) -> None:
         lib = ctypes.CDLL(str(compiled.path))

@@ -38,7 +38,6 @@ gravity_compensation       q                           Q (6)
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -47,7 +46,7 @@ import casadi as ca
 import numpy as np
 
 from . import decoupling, dynamics, pressure, screws, singularity
-from .codegen import CompiledFunction, densified
+from .codegen import CompiledFunction, densified, warn_no_compiler
 from .exceptions import CompilerUnavailable, ForwardKinematicsError, PoseInputError
 from .geometry import Geometry
 from .kinematics import leg_heights, platform_points, rotation_matrix, slider_points
@@ -55,20 +54,6 @@ from .machine import Machine
 
 POSE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
 BACKENDS = ("auto", "compiled", "vm")
-
-_warned_no_compiler = False
-
-
-def _warn_no_compiler(err: Exception) -> None:
-    global _warned_no_compiler
-    if not _warned_no_compiler:
-        warnings.warn(
-            f"hexapod-mpc: {err}; falling back to the CasADi virtual machine (slower, same numbers)",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-        _warned_no_compiler = True
-
 
 def _rows_to_sx(rows: list[list[ca.SX]]) -> ca.SX:
     return ca.vertcat(*[ca.horzcat(*r) for r in rows])
@@ -266,7 +251,7 @@ class NumericFunction:
             except CompilerUnavailable as err:
                 if backend == "compiled":
                     raise
-                _warn_no_compiler(err)
+                warn_no_compiler(err)
 
     @staticmethod
     def _shape(size: tuple[int, int]) -> tuple[int, ...]:

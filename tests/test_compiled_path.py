@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hexapod.models import Model, load_machine
-from hexapod.models import model as model_module
+from hexapod.models import codegen as codegen_module
 
 CHEAP = ["ik", "wrench", "pressure", "analysis", "jacobian_theta", "det_gradient_ik", "det_gradient_locked",
          "decoupling", "mass_matrix_pose", "gravity_compensation", "platform_points"]
@@ -82,7 +82,7 @@ def test_cache_is_reused_across_processes(tmp_path):
 def test_no_compiler_falls_back_with_one_warning(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
     monkeypatch.setenv("HEXAPOD_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(model_module, "_warned_no_compiler", False)
+    monkeypatch.setattr(codegen_module, "_warned_no_compiler", False)
     m = Model(load_machine(), backend="auto")
     Q = _box_poses(20, seed=4)
     with warnings.catch_warnings(record=True) as caught:

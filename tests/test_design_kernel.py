@@ -30,6 +30,13 @@ def _tuple(d: Design):
     return (d.l, d.psi_p, d.psi_b, d.R_p, d.R_b)
 
 
+def _assert_same(got, want):
+    """N_p and N_c identical (ratios of the same integers), D_e within 1e-9 relative."""
+    for g, (n_p, n_c, d_e) in zip(got, want, strict=True):
+        assert (g.N_p, g.N_c) == (n_p, n_c)
+        assert g.D_e == pytest.approx(d_e, rel=1e-9, abs=0)
+
+
 def test_det_and_alpha_do_not_depend_on_z():
     """Vertical rails: a translation dz leaves det(E) and every alpha_i unchanged (numpy reference)."""
     rng = np.random.default_rng(11)
@@ -49,10 +56,7 @@ def test_kernel_equals_vectorised_baseline(design, alpha_max):
     eps = (0.0, 0.002, 0.004, 0.01)
     got = evaluate_design(design, PoseGrid.from_axes(*AXES_SMALL), STROKE, eps, alpha_max)
     want = criteria_vectorised(_tuple(design), AXES_SMALL, STROKE, eps, alpha_max)
-    for g, (n_p, n_c, d_e) in zip(got, want):
-        assert g.N_p == n_p
-        assert g.N_c == n_c  # a ratio of the same two integers
-        assert g.D_e == pytest.approx(d_e, rel=1e-9, abs=0)
+    _assert_same(got, want)
 
 
 def test_kernel_equals_literal_loop_of_the_paper():
@@ -62,9 +66,7 @@ def test_kernel_equals_literal_loop_of_the_paper():
     for design in DESIGNS[:3]:
         got = evaluate_design(design, PoseGrid.from_axes(*axes), STROKE, eps, math.radians(50))
         want = criteria_literal(_tuple(design), axes, STROKE, eps, math.radians(50))
-        for g, (n_p, n_c, d_e) in zip(got, want):
-            assert (g.N_p, g.N_c) == (n_p, n_c)
-            assert g.D_e == pytest.approx(d_e, rel=1e-9, abs=0)
+        _assert_same(got, want)
 
 
 def test_no_feasible_pose_gives_zeros():
@@ -112,6 +114,4 @@ def test_many_heights_use_the_array_path_and_agree():
     for design in DESIGNS[:2]:
         got = evaluate_design(design, PoseGrid.from_axes(*axes), STROKE, eps, math.radians(45))
         want = criteria_vectorised(_tuple(design), axes, STROKE, eps, math.radians(45))
-        for g, (n_p, n_c, d_e) in zip(got, want):
-            assert (g.N_p, g.N_c) == (n_p, n_c)
-            assert g.D_e == pytest.approx(d_e, rel=1e-9, abs=0)
+        _assert_same(got, want)
