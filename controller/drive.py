@@ -70,8 +70,13 @@ class SetpointGenerator:
         self._inp.target_velocity = [0.0] * 6
         self._inp.target_acceleration = [0.0] * 6
 
-    def set_target(self, theta: np.ndarray, dtheta: np.ndarray | None = None) -> None:
-        """The next target state; positions are clipped into the stroke, speeds into the limit."""
+    def set_target(self, theta: np.ndarray, dtheta: np.ndarray | None = None,
+                   minimum_duration: float | None = None) -> None:
+        """The next target state; positions are clipped into the stroke, speeds into the limit.
+
+        ``minimum_duration`` (s): arrive no earlier than that from now (ruckig's time
+        synchronisation), so a target one NMPC interval ahead is reached when it is due.
+        """
         theta = _vector("target theta", theta)
         dtheta = np.zeros(6) if dtheta is None else _vector("target dtheta", dtheta)
         lim = self.limits
@@ -81,10 +86,12 @@ class SetpointGenerator:
             dtheta = np.where(clipped != theta, 0.0, dtheta)
         self._inp.target_position = list(clipped)
         self._inp.target_velocity = list(np.clip(dtheta, -lim.velocity, lim.velocity))
+        self._inp.minimum_duration = minimum_duration
 
     def stop(self) -> None:
         """Controlled stop: come to rest as fast as the jerk limit allows, where that leads."""
         self._inp.control_interface = ControlInterface.Velocity
+        self._inp.minimum_duration = None
         self._inp.target_velocity = [0.0] * 6
         self._inp.target_acceleration = [0.0] * 6
 

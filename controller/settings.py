@@ -26,7 +26,7 @@ from typing import Any, ClassVar, Self
 from hexapod.models.exceptions import InputError
 from hexapod.models.units import to_si
 
-__all__ = ["EstimatorSettings", "PlantSettings"]
+__all__ = ["EstimatorSettings", "MPCSettings", "PlantSettings"]
 
 _DEG = math.pi / 180.0
 
@@ -37,7 +37,7 @@ class _Spec:
 
     kind: str | None
     """A kind of :mod:`hexapod.models.units` (strings with units accepted), None (plain numbers
-    only) or "bool"."""
+    only), "bool" or "int"."""
     unit: str
     """Unit of a plain number in a file, shown in messages about file values."""
     si_unit: str
@@ -83,6 +83,12 @@ def _scalar_from_file(key: str, value: Any, spec: _Spec) -> float:
         if not isinstance(value, bool):
             raise InputError(f"{key} = {value!r}: expected true or false")
         return value
+    if spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"{key} = {value!r}: expected a whole number")
+        if not _in_range(float(value), spec):
+            raise InputError(f"{key} = {value!r}: expected {_expected(spec, 1.0, '')}")
+        return value
     if spec.kind is not None:
         si = to_si(key, value, spec.kind, spec.unit, InputError)
     else:
@@ -105,6 +111,10 @@ def _check_si(key: str, value: Any, spec: _Spec) -> Any:
         if not isinstance(value, bool):
             raise InputError(f"{key} = {value!r}: expected True or False")
         return value
+    if spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not _in_range(float(value), spec):
+            raise InputError(f"{key} = {value!r}: expected a whole number {_expected(spec, 1.0, '')}")
+        return int(value)
     values = tuple(value) if spec.length is not None else (value,)
     for i, v in enumerate(values):
         name = f"{key}[{i}]" if spec.length is not None else key
@@ -273,3 +283,92 @@ class EstimatorSettings(_SettingsMixin):
         from scipy.stats import chi2
 
         return float(chi2.ppf(self.gate_probability, 6))
+
+
+@dataclass(frozen=True)
+class MPCSettings(_SettingsMixin):
+    """The NMPC: horizon, rate, cost scales, slack penalty, OSQP options, failure handling.
+
+    The tracking cost of one stage is sum((e_j / scale_j)^2) over the pose error, the rate error
+    and the force deviation from gravity compensation; the stroke, singularity, pressure-angle,
+    actuator-speed and reach constraints are softened with one slack per group and stage,
+    penalised by ``slack_penalty`` times the slack in units of its ``*_slack_scale`` (an exact
+    penalty: the constraint holds whenever it can) plus a small quadratic term.
+    """
+
+    horizon: int = 20
+    """Number of shooting intervals N."""
+    rate: float = 100.0
+    """NMPC rate, Hz; one shooting interval lasts 1 / rate."""
+    position_scale: float = 1e-3
+    """Position error that costs as much as one unit, m."""
+    angle_scale: float = 0.01745
+    """Orientation error that costs one unit, rad (deg in a file: 1 deg by default)."""
+    velocity_scale: float = 0.05
+    """Platform speed error that costs one unit, m/s."""
+    rate_scale: float = 0.5
+    """Angle-rate error that costs one unit, rad/s (deg/s in a file)."""
+    force_scale: float = 100.0
+    """Deviation of an actuator force from gravity compensation that costs one unit, N."""
+    acceleration_scale: float = 20.0
+    """Pose acceleration that costs one unit (regularisation), m/s^2 and rad/s^2."""
+    terminal_factor: float = 5.0
+    """Weight of the last stage's tracking error relative to the others."""
+    slack_penalty: float = 1.0e4
+    """Exact-penalty weight per unit of scaled slack (linear term)."""
+    slack_quadratic: float = 1.0e2
+    """Quadratic weight per unit of scaled slack squared (keeps the QP strictly convex)."""
+    stroke_slack_scale: float = 1e-4
+    """Stroke violation worth one unit of slack, m."""
+    eps_slack_scale: float = 1e-4
+    """sigma * det(E) violation worth one unit of slack, m^3."""
+    alpha_slack_scale: float = 1e-3
+    """Pressure-angle excess |V_Ai|^2 cos^2(alpha_KP) - 1 worth one unit of slack."""
+    speed_slack_scale: float = 1e-3
+    """Actuator speed violation worth one unit of slack, m/s."""
+    reach_slack_scale: float = 1e-5
+    """Reach-margin violation (l^2 - g^2) worth one unit of slack, m^2."""
+    max_iter: int = 200
+    """OSQP iteration limit per NMPC step (warm started)."""
+    eps_abs: float = 1e-4
+    """OSQP absolute tolerance."""
+    eps_rel: float = 1e-4
+    """OSQP relative tolerance."""
+    failure_limit: int = 5
+    """Consecutive solver failures after which the loop makes a controlled stop; before that the
+    shifted previous plan is used."""
+    ipopt_tol: float = 1e-8
+    """IPOPT's convergence tolerance (the reference solver)."""
+    ipopt_max_iter: int = 200
+    """IPOPT iteration limit per NMPC step."""
+
+    _WHERE: ClassVar[str] = "mpc"
+    _SPECS: ClassVar[dict[str, _Spec]] = {
+        "horizon": _Spec("int", "", "", lo=2, hi=200),
+        "rate": _Spec(None, "Hz", "Hz", lo=1.0, hi=1000.0),
+        "position_scale": _Spec("length", "m", "m", lo=0.0, lo_open=True),
+        "angle_scale": _Spec("angle", "deg", "rad", lo=0.0, lo_open=True),
+        "velocity_scale": _Spec("velocity", "m/s", "m/s", lo=0.0, lo_open=True),
+        "rate_scale": _Spec(None, "deg/s", "rad/s", factor=_DEG, lo=0.0, lo_open=True),
+        "force_scale": _Spec("force", "N", "N", lo=0.0, lo_open=True),
+        "acceleration_scale": _Spec(None, "m/s^2", "m/s^2", lo=0.0, lo_open=True),
+        "terminal_factor": _Spec("ratio", "", "", lo=0.0, lo_open=True),
+        "slack_penalty": _Spec(None, "", "", lo=0.0, lo_open=True),
+        "slack_quadratic": _Spec(None, "", "", lo=0.0, lo_open=True),
+        "stroke_slack_scale": _Spec("length", "m", "m", lo=0.0, lo_open=True),
+        "eps_slack_scale": _Spec("volume", "m^3", "m^3", lo=0.0, lo_open=True),
+        "alpha_slack_scale": _Spec(None, "", "", lo=0.0, lo_open=True),
+        "speed_slack_scale": _Spec("velocity", "m/s", "m/s", lo=0.0, lo_open=True),
+        "reach_slack_scale": _Spec(None, "m^2", "m^2", lo=0.0, lo_open=True),
+        "max_iter": _Spec("int", "", "", lo=1),
+        "eps_abs": _Spec(None, "", "", lo=0.0, lo_open=True),
+        "eps_rel": _Spec(None, "", "", lo=0.0),
+        "failure_limit": _Spec("int", "", "", lo=1),
+        "ipopt_tol": _Spec(None, "", "", lo=0.0, lo_open=True),
+        "ipopt_max_iter": _Spec("int", "", "", lo=1),
+    }
+
+    @property
+    def step(self) -> float:
+        """Length of one shooting interval, s."""
+        return 1.0 / self.rate

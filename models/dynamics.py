@@ -87,6 +87,36 @@ def pose_dynamics(q: ca.SX, dq: ca.SX, geometry: Geometry, mass: MassProperties)
     return M_q, h, J_theta
 
 
+def pose_residual(q: ca.SX, dq: ca.SX, ddq: ca.SX, Q: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
+    """r = M_q(q) ddq + h(q, dq) - J_theta(q)^T Q, from the bodies' accelerations (no Hessians).
+
+    The same Lagrange equations as :func:`pose_dynamics`, evaluated the cheap way: for a body
+    whose point c(q) has velocity J_c dq, d/dt dT/d dq - dT/dq = J_c^T m (J_c ddq + dJ_c/dt dq);
+    for the platform's rotation (omega = W dq_rot, inertia J_base in base axes) it is
+    W^T (J_base domega/dt + omega x J_base omega); gravity enters as -J^T m g. The rates
+    dJ/dt dq are forward-mode directional derivatives. The Jacobian of r is about a third the
+    size of that of the Hessian form, which is what makes the NMPC's linearisation fast;
+    tests check both forms give the same r.
+    """
+    g = ca.DM(mass.gravity)
+    c = centre_of_mass(q, geometry)
+    theta = _theta(q, geometry)
+    J_c = ca.jacobian(c, q)
+    J_t = ca.jacobian(theta, q)
+    acc_c = ca.mtimes(J_c, ddq) + ca.jtimes(ca.mtimes(J_c, dq), q, dq)
+    acc_t = ca.mtimes(J_t, ddq) + ca.jtimes(ca.mtimes(J_t, dq), q, dq)
+    W = angular_velocity_map(q[3:6])
+    omega = ca.mtimes(W, dq[3:6])
+    domega = ca.mtimes(W, ddq[3:6]) + ca.jtimes(omega, q, dq)
+    I = inertia_base(q, mass)
+    rot = ca.mtimes(W.T, ca.mtimes(I, domega) + ca.cross(omega, ca.mtimes(I, omega)))
+    return (
+        mass.m * ca.mtimes(J_c.T, acc_c - g)
+        + ca.vertcat(ca.SX.zeros(3), rot)
+        + ca.mtimes(J_t.T, mass.m_s * (acc_t - g[2]) - Q)
+    )
+
+
 def actuator_inverse_dynamics(
     q: ca.SX, dtheta: ca.SX, ddtheta: ca.SX, geometry: Geometry, mass: MassProperties
 ) -> ca.SX:

@@ -203,6 +203,11 @@ class SymbolicModel:
         Q = dynamics.actuator_inverse_dynamics(q, w, dw, self.geometry, self.mass)
         return ca.Function("inverse_dynamics_actuator", [q, w, dw], [Q], ["q", "dtheta", "ddtheta"], ["Q"])
 
+    def _build_pose_residual(self) -> ca.Function:
+        q, dq, ddq, Q = (ca.SX.sym(n, 6) for n in ("q", "dq", "ddq", "Q"))
+        r = dynamics.pose_residual(q, dq, ddq, Q, self.geometry, self.mass)
+        return ca.Function("pose_residual", [q, dq, ddq, Q], [r], ["q", "dq", "ddq", "Q"], ["r"])
+
     def _build_forward_dynamics(self) -> ca.Function:
         q, dq, Q = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("Q", 6)
         M_q, h, J = dynamics.pose_dynamics(q, dq, self.geometry, self.mass)

@@ -91,6 +91,18 @@ def test_forward_dynamics_inverts_inverse_dynamics(model_vm, states):
     np.testing.assert_allclose(ddq, ddqs, rtol=1e-8, atol=1e-8)
 
 
+def test_pose_residual_is_the_lagrange_form(model_vm, states):
+    """The body-acceleration form the NMPC uses is the Hessian form of Lagrange's equations."""
+    qs, dqs, ddqs = states
+    Q = model_vm.num.inverse_dynamics_pose(qs, dqs, ddqs)["Q"]
+    r = model_vm.num.pose_residual(qs, dqs, ddqs, Q)["r"]
+    np.testing.assert_allclose(r, 0.0, atol=1e-9)  # N (generalized forces of size ~100 N)
+    Q_other = Q + np.random.default_rng(5).normal(0.0, 10.0, Q.shape)
+    r_other = model_vm.num.pose_residual(qs, dqs, ddqs, Q_other)["r"]
+    J = model_vm.num.jacobian_theta(qs)["J_theta"]
+    np.testing.assert_allclose(r_other, -np.einsum("nji,nj->ni", J, Q_other - Q), atol=1e-9)
+
+
 # -- kinetic and potential energy -------------------------------------------------------------------
 def test_kinetic_energy_both_forms_vs_direct(model_vm, states):
     qs, dqs, _ = states

@@ -1,0 +1,173 @@
+"""The controller side of the closed loop, one drive cycle at a time (DESIGN.md sections 4-5).
+
+>>> loop = ControlLoop(model, scenario, solver="rti", theta0=first_reading)
+>>> cmd = loop.step(t, theta_measured, Q_applied)    # every drive cycle (1 kHz)
+>>> drive.step(cmd.theta, cmd.dtheta, cmd.Q_ff)      # CSP position setpoint + torque offset
+
+Each cycle: the EKF fuses the reading (or, with ``None``, only predicts: a bridged gap, counted);
+every ``drive cycles per NMPC step`` cycles the NMPC solves from the estimate toward the
+reference over its horizon; its predicted state one interval ahead, mapped to the actuators
+(theta = IK(q_1), dtheta = J_theta dq_1), becomes the target of ruckig's online generator,
+timed to arrive at the end of the interval (``minimum_duration``); its first force is the
+feed-forward. ruckig produces the jerk-limited 1 kHz setpoint stream inside the stroke.
+:meth:`ControlLoop.stop` (and an NMPC ``stop`` status) switches to a controlled stop: ruckig
+brings the setpoints to rest under the jerk limit, the feed-forward becomes gravity
+compensation at the estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from hexapod.models import Model
+from hexapod.models.codegen import FastFunction
+
+from .drive import SetpointGenerator
+from .estimator import Estimator
+from .mpc import NMPC, STATUS_CODES, STOP, MPCStep
+from .scenario import Scenario
+
+__all__ = ["ControlLoop", "Command", "LOG_COLUMNS", "STOPPED_CODE"]
+
+_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+LOG_COLUMNS = (
+    ["t"] + [f"ref_{a}" for a in _AXES] + list(_AXES) + [f"est_{a}" for a in _AXES]
+    + [f"theta{i}" for i in range(1, 7)] + [f"Q{i}" for i in range(1, 7)]
+    + ["det_E", "alpha_max", "mpc_status", "solve_time", "slack"]
+)
+"""Columns of the simulation log (and of the HIL loop log)."""
+
+STOPPED_CODE = 4
+"""mpc_status of a cycle in a controlled stop (after 0 solved, 1 inaccurate, 2 fallback, 3 stop)."""
+
+
+@dataclass
+class Command:
+    """What the drives get this cycle."""
+
+    theta: np.ndarray
+    """Position setpoint, m (inside the stroke, jerk-limited)."""
+    dtheta: np.ndarray
+    """Velocity setpoint, m/s."""
+    Q_ff: np.ndarray
+    """Force feed-forward, N (inside the force bounds)."""
+    stopping: bool
+    """A controlled stop has been requested."""
+    mpc: MPCStep | None
+    """The NMPC step taken this cycle (None between NMPC steps)."""
+
+
+def _target_function(model: Model) -> ca.Function:
+    q, dq = ca.SX.sym("q", 6), ca.SX.sym("dq", 6)
+    theta, _ = model.sym.ik(q)
+    return ca.Function("nmpc_target", [q, dq], [theta, ca.jtimes(theta, q, dq)], ["q", "dq"], ["theta", "dtheta"])
+
+
+def _monitor_function(model: Model) -> ca.Function:
+    q = ca.SX.sym("q", 6)
+    _, _, det, alpha, _ = model.sym.analysis(q)
+    return ca.Function("loop_monitor", [q], [det, ca.mmax(alpha)], ["q"], ["det_E", "alpha_max"])
+
+
+class ControlLoop:
+    """Estimator + NMPC + ruckig: one :meth:`step` per drive cycle."""
+
+    def __init__(self, model: Model, scenario: Scenario, solver: str = "rti", *, theta0: np.ndarray,
+                 nmpc: NMPC | None = None, backend: str = "auto"):
+        self.model = model
+        self.scenario = scenario
+        self.machine = model.machine
+        self.cycle = float(self.machine.drive_cycle)
+        self.nmpc = NMPC(model, scenario.mpc, solver, backend) if nmpc is None else nmpc
+        self.ratio = int(round(self.nmpc.dt / self.cycle))
+        """Drive cycles per NMPC step."""
+        self.estimator = Estimator(model, scenario.estimator, theta0=theta0, backend=backend)
+        self.setpoints = SetpointGenerator(self.machine.limits, self.cycle, theta0)
+        self._target = FastFunction(_target_function(model), backend=backend)
+        self._monitor = FastFunction(_monitor_function(model), backend=backend)
+        self.reference = scenario.reference
+        self._k = 0
+        self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
+        self.stopping = False
+        self.stop_reason: str | None = None
+        self.stop_time: float | None = None
+        self.bridged = 0
+        """Cycles without a fresh reading (the estimator only predicted)."""
+        self.mpc_steps = 0
+        self.last_mpc: MPCStep | None = None
+        self.solve_times: list[float] = []
+        self.statuses: dict[str, int] = {k: 0 for k in STATUS_CODES}
+
+    # ------------------------------------------------------------------------------------------
+    def stop(self, t: float, reason: str) -> None:
+        """Controlled stop: setpoints decelerate to rest under the jerk limit, inside the stroke."""
+        if not self.stopping:
+            self.stopping = True
+            self.stop_reason = reason
+            self.stop_time = float(t)
+            self.setpoints.stop()
+
+    def references(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """q_ref, dq_ref (N+1, 6) on the NMPC grid from t."""
+        ts = t + self.nmpc.dt * np.arange(self.nmpc.N + 1)
+        return self.reference(ts)
+
+    def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> Command:
+        """One drive cycle at time t with the reading taken at t and the forces applied before."""
+        if theta_measured is None:
+            self.bridged += 1
+            reading = np.full(6, np.nan)
+        else:
+            reading = theta_measured
+        self.estimator.step(reading, Q_applied)
+        mpc_step = None
+        if self._k % self.ratio == 0 and not self.stopping:
+            q_ref, dq_ref = self.references(t)
+            mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref)
+            self.mpc_steps += 1
+            self.last_mpc = mpc_step
+            self.solve_times.append(mpc_step.solve_time)
+            self.statuses[mpc_step.status] += 1
+            if mpc_step.status == STOP:
+                self.stop(t, "nmpc: repeated solver failures")
+            else:
+                ins = self._target.inputs
+                ins[0][:], ins[1][:] = mpc_step.x_next[:6], mpc_step.x_next[6:]
+                theta_t, dtheta_t = self._target()
+                if np.all(np.isfinite(theta_t)) and np.all(np.isfinite(dtheta_t)):
+                    self.setpoints.set_target(theta_t, dtheta_t, minimum_duration=self.nmpc.dt)
+                self._Q_ff = mpc_step.Q
+        if self.stopping:
+            self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
+        self._k += 1
+        sp = self.setpoints.step()
+        return Command(sp.theta, sp.dtheta, self._Q_ff.copy(), self.stopping, mpc_step)
+
+    # ------------------------------------------------------------------------------------------
+    def monitor(self, q: np.ndarray) -> tuple[float, float]:
+        """(det E, max alpha) at pose q."""
+        self._monitor.inputs[0][:] = q
+        det, amax = self._monitor()
+        return float(det[0]), float(amax[0])
+
+    def log_row(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray,
+                cmd: Command) -> list[float | str]:
+        """One row of :data:`LOG_COLUMNS`; det_E and alpha_max at the plant's pose when known,
+        else at the estimate."""
+        q_ref, _ = self.reference(t)
+        q_true = self.estimator.q if plant_q is None else plant_q
+        det, amax = self.monitor(q_true)
+        if cmd.mpc is not None:
+            status: float | str = cmd.mpc.code
+            solve: float | str = cmd.mpc.solve_time
+        else:
+            status = STOPPED_CODE if self.stopping else (self.last_mpc.code if self.last_mpc else STATUS_CODES["solved"])
+            solve = ""
+        slack = float(np.max(self.last_mpc.slack)) if self.last_mpc is not None else 0.0
+        plant = [math.nan] * 6 if plant_q is None else list(plant_q)
+        return ([t] + list(q_ref) + plant + list(self.estimator.q) + list(theta) + list(Q)
+                + [det, amax, status, solve, slack])

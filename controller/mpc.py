@@ -1,0 +1,306 @@
+"""The NMPC: one OCP (:mod:`.ocp`), two solution methods behind one interface, and the fallbacks.
+
+>>> nmpc = NMPC(model, MPCSettings(), method="rti")     # or method="ipopt"
+>>> step = nmpc.step(x_hat, q_ref, dq_ref)             # q_ref, dq_ref: (N+1, 6) on the NMPC grid
+>>> step.status, step.Q, step.x_next, step.solve_time
+
+Methods (strategies with ``solve(x_hat, w_guess, qvec) -> SolveOutcome``):
+
+- :class:`RTISolver` — the real-time iteration: one SQP step per NMPC step. The OCP is
+  linearised at the previous solution shifted by one interval (every stage's Jacobian in one
+  compiled call), and one sparse QP is solved by OSQP. The QP's sparsity never changes: OSQP is
+  set up once and then only gets new values (``update``) and the previous primal and dual
+  solution (``warm_start``).
+- :class:`IpoptSolver` — the same OCP solved to convergence by IPOPT (exact Hessian by CasADi),
+  warm started from the shifted previous solution: the reference.
+
+Outcomes. ``step`` always returns a finite command inside the force bounds and says how it
+got it: ``"solved"``; ``"inaccurate"`` (OSQP met only its relaxed "solved inaccurate" tolerance: the
+iterate is used); ``"fallback"`` (the solver
+failed or returned something not finite: the previous plan, shifted to now, is used, and
+counted); ``"stop"`` (``failure_limit`` consecutive failures, or no plan to fall back on:
+the caller must make a controlled stop; the command is gravity compensation at the estimate).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from hexapod.models import Model
+from hexapod.models.codegen import FastFunction
+from hexapod.models.exceptions import InputError
+
+from .ocp import OCP
+from .settings import MPCSettings
+
+__all__ = ["NMPC", "MPCStep", "RTISolver", "IpoptSolver", "SolveOutcome", "METHODS"]
+
+METHODS = ("rti", "ipopt")
+
+SOLVED, INACCURATE, FALLBACK, STOP = "solved", "inaccurate", "fallback", "stop"
+STATUS_CODES = {SOLVED: 0, INACCURATE: 1, FALLBACK: 2, STOP: 3}
+"""Numeric code of each status (the ``mpc_status`` column of the simulation log)."""
+
+
+@dataclass
+class SolveOutcome:
+    """What a solution method returns for one NMPC step."""
+
+    w: np.ndarray | None
+    """The new primal solution (None on failure)."""
+    ok: bool
+    accurate: bool
+    status: str
+    """The solver's own status text."""
+    iterations: int
+
+
+@dataclass
+class MPCStep:
+    """One NMPC step's result."""
+
+    status: str
+    """solved, inaccurate, fallback or stop (module docstring)."""
+    Q: np.ndarray
+    """Actuator forces for the coming interval, N (finite, inside the force bounds)."""
+    x_next: np.ndarray
+    """Predicted state (q, dq) one interval ahead."""
+    plan: np.ndarray
+    """Predicted states (N+1, 12)."""
+    Q_plan: np.ndarray
+    """Planned forces (N, 6)."""
+    slack: np.ndarray
+    """Slack of each constraint group (stroke, eps, alpha, speed, reach) at stage 1, SI units."""
+    solve_time: float
+    """Wall time of the whole step (linearisation, QP or NLP, bookkeeping), s."""
+    iterations: int
+    solver_status: str
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def code(self) -> int:
+        return STATUS_CODES[self.status]
+
+
+class RTISolver:
+    """One SQP step per call: linearise at the guess, solve one QP with OSQP (warm started)."""
+
+    name = "rti"
+
+    def __init__(self, ocp: OCP):
+        self.ocp = ocp
+        s = ocp.settings
+        # OSQP sees the problem in scaled units: w = D w~ (each variable in the unit its cost
+        # weight gives it: 1 mm, 1 deg, 100 N, ...) and every row divided by its largest entry
+        # at the first linearisation. Without it, weights spread over 1e10 and ADMM stalls
+        # (200 iterations, 'solved inaccurate'); with it, ~20 iterations (measured).
+        D = np.ones(ocp.nw)
+        weighted = ocp.P_diag > 0
+        D[weighted] = 1.0 / np.sqrt(ocp.P_diag[weighted])
+        D[ocp.stages[0].x] = D[ocp.stages[1].x]
+        x_home = np.r_[ocp.machine.home, np.zeros(6)]
+        Ax, lo, hi = ocp.linearise(ocp.initial_guess(x_home, np.zeros(6)), x_home)
+        A = ocp.A_pattern.copy()
+        A.data = Ax
+        row_max = abs(A @ sp.diags(D)).max(axis=1).toarray().ravel()
+        E = 1.0 / np.where(row_max > 0, row_max, 1.0)
+        rows = A.indices
+        cols = np.repeat(np.arange(ocp.nw), np.diff(A.indptr))
+        self._D, self._E = D, E
+        self._fac = E[rows] * D[cols]
+        A.data = Ax * self._fac
+        P = sp.triu(sp.diags(ocp.P_diag * D * D, format="csc"), format="csc")
+        self.qp = osqp.OSQP()
+        self.qp.setup(P, np.zeros(ocp.nw), A, lo * E, hi * E, verbose=False, warm_starting=True, polishing=False,
+                      max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel, check_termination=10,
+                      adaptive_rho=True, adaptive_rho_interval=25, scaling=10)
+        self._y = np.zeros(ocp.m)
+        self._row_shift = self._row_shift_index()
+
+    def _row_shift_index(self) -> np.ndarray:
+        """Row k's dual -> row k+1's (same structure), for shifting the warm start."""
+        ocp = self.ocp
+        shift = np.arange(ocp.m)
+        for k in range(ocp.N - 1):
+            shift[ocp.rows_res[k]] = ocp.rows_res[k + 1]
+            shift[ocp.rows_con[k]] = ocp.rows_con[k + 1]
+        return shift
+
+    def solve(self, x_hat: np.ndarray, w_guess: np.ndarray, qvec: np.ndarray) -> SolveOutcome:
+        ocp = self.ocp
+        Ax, lo, hi = ocp.linearise(w_guess, x_hat)
+        if not (np.all(np.isfinite(Ax)) and np.all(np.isfinite(lo[np.isfinite(self.ocp.lo0)]))):
+            return SolveOutcome(None, False, False, "linearisation not finite", 0)
+        E, D = self._E, self._D
+        self.qp.update(q=qvec * D, l=lo * E, u=hi * E, Ax=Ax * self._fac)
+        self.qp.warm_start(x=w_guess / D, y=self._y[self._row_shift])
+        res = self.qp.solve()
+        info = res.info
+        status = info.status
+        it = int(info.iter)
+        x = None if res.x is None else res.x * self._D
+        if x is None or not np.all(np.isfinite(x)):
+            return SolveOutcome(None, False, False, status, it)
+        val = info.status_val
+        if val == osqp.SolverStatus.OSQP_SOLVED:
+            accurate = True
+        elif val == osqp.SolverStatus.OSQP_SOLVED_INACCURATE:
+            accurate = False
+        else:
+            return SolveOutcome(None, False, False, status, it)
+        self._y = np.array(res.y)
+        return SolveOutcome(np.array(x), True, accurate, status, it)
+
+    def reset(self) -> None:
+        self._y[:] = 0.0
+
+
+class IpoptSolver:
+    """The same OCP solved to convergence by IPOPT (exact Hessian), warm started."""
+
+    name = "ipopt"
+
+    def __init__(self, ocp: OCP):
+        self.ocp = ocp
+        s = ocp.settings
+        nlp = ocp.nlp()
+        self._bounds = {k: nlp[k] for k in ("lbg", "ubg", "lbx", "ubx")}
+        opts = {
+            "ipopt.tol": s.ipopt_tol, "ipopt.max_iter": s.ipopt_max_iter, "ipopt.print_level": 0,
+            "print_time": False, "ipopt.sb": "yes", "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": 1e-3, "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
+        }
+        self.solver = ca.nlpsol("nmpc_ipopt", "ipopt", {k: nlp[k] for k in ("x", "p", "f", "g")}, opts)
+        self._lam_g = None
+        self._lam_x = None
+        self.last_stats: dict = {}
+
+    def solve(self, x_hat: np.ndarray, w_guess: np.ndarray, qvec: np.ndarray) -> SolveOutcome:
+        ocp = self.ocp
+        lbx, ubx = self._bounds["lbx"].copy(), self._bounds["ubx"].copy()
+        x0 = ocp.stages[0].x
+        lbx[x0] = x_hat
+        ubx[x0] = x_hat
+        args = dict(x0=w_guess, p=qvec, lbx=lbx, ubx=ubx, lbg=self._bounds["lbg"], ubg=self._bounds["ubg"])
+        if self._lam_g is not None:
+            args["lam_g0"], args["lam_x0"] = self._lam_g, self._lam_x
+        sol = self.solver(**args)
+        st = self.solver.stats()
+        self.last_stats = st
+        it = int(st.get("iter_count", 0))
+        w = np.array(sol["x"]).ravel()
+        if not st.get("success", False) or not np.all(np.isfinite(w)):
+            return SolveOutcome(None, False, False, str(st.get("return_status")), it)
+        self._lam_g = np.array(sol["lam_g"]).ravel()
+        self._lam_x = np.array(sol["lam_x"]).ravel()
+        return SolveOutcome(w, True, True, str(st.get("return_status")), it)
+
+    def reset(self) -> None:
+        self._lam_g = self._lam_x = None
+
+
+class NMPC:
+    """The controller: references in, a force command and a predicted plan out, every step."""
+
+    def __init__(self, model: Model, settings: MPCSettings | None = None, method: str = "rti",
+                 backend: str = "auto", ocp: OCP | None = None):
+        if method not in METHODS:
+            raise InputError(f"solver = {method!r}: expected one of {', '.join(METHODS)}")
+        self.model = model
+        self.settings = MPCSettings() if settings is None else settings
+        self.ocp = OCP(model, self.settings, backend) if ocp is None else ocp
+        self.solver = RTISolver(self.ocp) if method == "rti" else IpoptSolver(self.ocp)
+        self.method = method
+        self.N = self.ocp.N
+        self.dt = self.ocp.dt
+        self.force_limit = self.ocp.force_limit
+        gc = FastFunction(model.sym.gravity_compensation, backend=backend)
+        self._gc = gc
+        self._w: np.ndarray | None = None     # last accepted solution
+        self._age = 0                          # steps since it was computed
+        self.failures = 0
+        """Solver failures so far."""
+        self.fallbacks = 0
+        """Steps that used the shifted previous plan."""
+        self.consecutive_failures = 0
+
+    def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
+        self._gc.inputs[0][:] = q
+        return np.clip(self._gc()[0], -self.force_limit, self.force_limit).copy()
+
+    def reset(self) -> None:
+        self._w = None
+        self._age = 0
+        self.consecutive_failures = 0
+        self.solver.reset()
+
+    def _check_refs(self, x_hat, q_ref, dq_ref):
+        x_hat = np.asarray(x_hat, dtype=float)
+        if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
+            raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
+        for name, r in (("q_ref", q_ref), ("dq_ref", dq_ref)):
+            r = np.asarray(r)
+            if r.shape != (self.N + 1, 6):
+                raise InputError(f"{name}: expected shape ({self.N + 1}, 6) (horizon + 1 stages), got {r.shape}")
+            if not np.all(np.isfinite(r)):
+                k, i = np.argwhere(~np.isfinite(r))[0]
+                raise InputError(f"{name}[{k}, {i}] = {r[k, i]}: not finite")
+        return x_hat
+
+    def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> MPCStep:
+        """One NMPC step from the state estimate x_hat toward the references."""
+        t0 = time.perf_counter()
+        x_hat = self._check_refs(x_hat, q_ref, dq_ref)
+        ocp = self.ocp
+        Q_g = self.gravity_compensation(x_hat[:6])
+        qvec = ocp.cost_vector(q_ref, dq_ref, Q_g)
+        if self._w is None:
+            guess = ocp.initial_guess(x_hat, Q_g)
+        else:
+            guess = self._w[ocp.shift_index]
+        guess[ocp.stages[0].x] = x_hat
+        out = self.solver.solve(x_hat, guess, qvec)
+        if out.ok:
+            w = out.w
+            self._w, self._age = w, 0
+            self.consecutive_failures = 0
+            status = SOLVED if out.accurate else INACCURATE
+        else:
+            self.failures += 1
+            self.consecutive_failures += 1
+            w = None
+            if self._w is not None and self._age + 1 < self.N and self.consecutive_failures < self.settings.failure_limit:
+                self._w = self._w[ocp.shift_index]
+                self._age += 1
+                w = self._w
+                self.fallbacks += 1
+                status = FALLBACK
+            else:
+                status = STOP
+        if w is None:
+            plan = np.tile(x_hat, (self.N + 1, 1))
+            Q_plan = np.tile(Q_g, (self.N, 1))
+            slack = np.zeros(5)
+        else:
+            plan = np.hstack((w[ocp.iq], w[ocp.idq]))
+            Q_plan = np.clip(w[ocp.iQ], -self.force_limit, self.force_limit)
+            slack = ocp.slacks(w)[0]
+        Q = Q_plan[0].copy()
+        if not np.all(np.isfinite(Q)):  # cannot happen after the checks above; never pass NaN on
+            Q, status = Q_g, STOP
+        return MPCStep(status=status, Q=Q, x_next=plan[1].copy(), plan=plan, Q_plan=Q_plan, slack=slack,
+                       solve_time=time.perf_counter() - t0, iterations=out.iterations,
+                       solver_status=out.status)
+
+    @property
+    def solution(self) -> np.ndarray | None:
+        """The last accepted primal solution w (None before the first)."""
+        return None if self._w is None else self._w.copy()
+
+

@@ -1,0 +1,397 @@
+"""The NMPC's optimal control problem, in one layout shared by both solution methods.
+
+Multiple shooting over N intervals of length dt = 1 / rate. Decision variables, stage by stage::
+
+    w = [x_0, Q_0, a_0,  x_1, s_1, Q_1, a_1,  ...,  x_N, s_N]
+
+x_k = (q_k, dq_k) the state (pose and pose rates), Q_k the six actuator forces (the input),
+a_k the pose acceleration held over interval k, s_k >= 0 five slacks (one per constraint group)
+at stage k. The dynamics are the pose-space Lagrangian model in implicit form,
+
+    M_q(q_k) a_k + h(q_k, dq_k) - J_theta(q_k)^T Q_k = 0         (6 rows, nonlinear)
+    q_{k+1} = q_k + dt dq_k + dt^2/2 a_k,  dq_{k+1} = dq_k + dt a_k   (12 rows, linear)
+
+(:func:`hexapod.models.dynamics.pose_residual`, the same equations as the plant's forward
+dynamics): keeping a_k as a variable avoids inverting M_q inside the prediction, so the
+linearisation needs the Jacobian of the residual (13.6k instructions) rather than that of the
+forward dynamics (~100k). Stage constraints at k = 1..N, each softened by its group's slack
+(``MPCSettings.*_slack_scale`` sets the slack's unit)::
+
+    stroke   theta_min <= IK(q)_i -/+ s_stroke * scale <= theta_max
+    eps      sigma det(E(q)) + s_eps * scale >= eps*
+    alpha    |V_Ai|^2 cos^2(alpha_KP) / det^2 - 1 - s_alpha * scale <= 0    (DESIGN.md section 2)
+    speed    |J_theta(q) dq|_i - s_speed * scale <= v_max
+    reach    l^2 - g_i^2 + s_reach * scale >= (l e_z_min)^2
+
+and the hard bounds |Q_k,i| <= Q_max, s >= 0. The cost is quadratic with a constant Hessian:
+tracking of (q, dq) at k = 1..N (the last stage weighted by ``terminal_factor``), force
+deviation from gravity compensation, a small acceleration term, and the exact penalty
+rho * s + s^2 on the slacks.
+
+:class:`OCP` holds the layout as index arrays: the constant part of the constraint matrix, the
+places of the stage Jacobians' nonzeros in it (filled each step from one compiled call that
+evaluates every stage), the cost, and the bounds. The real-time iteration (:mod:`.rti`) and
+IPOPT (:mod:`.ipopt`) both take their problem from here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from hexapod.models import Model
+from hexapod.models import dynamics
+from hexapod.models.codegen import FastFunction
+
+from .settings import MPCSettings
+
+__all__ = ["OCP", "CONSTRAINT_GROUPS", "StageLayout"]
+
+CONSTRAINT_GROUPS = ("stroke", "eps", "alpha", "speed", "reach")
+"""The five soft constraint groups, in the order of the slacks s_k."""
+
+NX, NQ, NA, NS = 12, 6, 6, len(CONSTRAINT_GROUPS)
+NZ = 24  # stage point z = (q, dq, a, Q): the residual's arguments
+NC = 25  # c = (theta 6, sigma det 1, alpha excess 6, J_theta dq 6, reach margin 6)
+
+#: -O1: the stage function compiles in ~10 s; -O2/-O3 run at the same speed (measured)
+STAGE_FLAGS = ("-O1", "-fPIC", "-shared")
+
+
+@dataclass(frozen=True)
+class StageLayout:
+    """Indices of one stage's variables in w (None where the stage has none)."""
+
+    x: np.ndarray
+    s: np.ndarray | None
+    Q: np.ndarray | None
+    a: np.ndarray | None
+
+
+def _stage_expressions(model: Model):
+    """SX: z = (q, dq, a, Q) -> residual r (6) and constraint values c (25)."""
+    sym = model.sym
+    q, dq, a, Q = (ca.SX.sym(n, 6) for n in ("q", "dq", "a", "Q"))
+    r = dynamics.pose_residual(q, dq, a, Q, sym.geometry, sym.mass)
+    theta, margin = sym.ik(q)
+    _, det, _ = sym.wrench(q)
+    _, excess = sym.pressure(q)
+    speed = ca.mtimes(ca.jacobian(theta, q), dq)
+    c = ca.vertcat(theta, model.sigma * det, excess, speed, margin)
+    return ca.vertcat(q, dq, a, Q), r, c
+
+
+class OCP:
+    """The NMPC problem for one machine and one set of settings (see the module docstring)."""
+
+    def __init__(self, model: Model, settings: MPCSettings | None = None, backend: str = "auto"):
+        self.model = model
+        self.settings = s = MPCSettings() if settings is None else settings
+        self.machine = model.machine
+        lim = self.machine.limits
+        self.N = N = s.horizon
+        self.dt = dt = s.step
+        self.force_limit = float(lim.force)
+
+        # -- variable layout --------------------------------------------------------------
+        stages: list[StageLayout] = []
+        n = 0
+        for k in range(N + 1):
+            x = np.arange(n, n + NX); n += NX
+            sl = None
+            if k >= 1:
+                sl = np.arange(n, n + NS); n += NS
+            Qi = ai = None
+            if k < N:
+                Qi = np.arange(n, n + NQ); n += NQ
+                ai = np.arange(n, n + NA); n += NA
+            stages.append(StageLayout(x, sl, Qi, ai))
+        self.stages = stages
+        self.nw = n
+        self.iq = np.array([st.x[:6] for st in stages])       # (N+1, 6)
+        self.idq = np.array([st.x[6:] for st in stages])      # (N+1, 6)
+        self.iQ = np.array([st.Q for st in stages[:N]])       # (N, 6)
+        self.ia = np.array([st.a for st in stages[:N]])       # (N, 6)
+        self.islack = np.array([st.s for st in stages[1:]])   # (N, 5)
+
+        # -- the stage function: values and Jacobians of every stage in one call ----------
+        z, r, c = _stage_expressions(model)
+        qv = z[0:12]
+        Jr = ca.jacobian(r, z)
+        Jc = ca.jacobian(c, qv)
+        self._Jr_rows, self._Jr_cols = (np.array(v) for v in Jr.sparsity().get_triplet())
+        self._Jc_rows, self._Jc_cols = (np.array(v) for v in Jc.sparsity().get_triplet())
+        lin_r = ca.mtimes(Jr, z) - r   # the linearised row is Jr z = Jr z_bar - r(z_bar)
+        lin_c = ca.mtimes(Jc, qv) - c
+        stage = ca.Function(
+            "nmpc_stage", [z], [Jr.nz[:], lin_r, Jc.nz[:], lin_c, r, c],
+            ["z"], ["Jr", "lin_r", "Jc", "lin_c", "r", "c"], {"cse": True},
+        )
+        self.stage_values = ca.Function("nmpc_stage_values", [z], [r, c], ["z"], ["r", "c"], {"cse": True})
+        """SX z -> (r, c): what IPOPT differentiates itself."""
+        Z = ca.MX.sym("Z", NZ, N + 1)
+        mapped = stage.map(N + 1, "serial")
+        self._eval = FastFunction(ca.Function("nmpc_stages", [Z], mapped(Z), ["Z"], stage.name_out()), STAGE_FLAGS, backend)
+        self._Z = self._eval.inputs[0].reshape(N + 1, NZ).T  # (24, N+1) view, column k = stage k
+        # z indices of each stage in w (a, Q of stage N are not variables: zeros in the call)
+        self.z_index = np.full((N + 1, NZ), -1)
+        for k, st in enumerate(stages):
+            self.z_index[k, 0:12] = st.x
+            if k < N:
+                self.z_index[k, 12:18] = st.a
+                self.z_index[k, 18:24] = st.Q
+
+        # -- constraint rows ----------------------------------------------------------------
+        rows: list = []          # COO entries (row, col, source, value)
+        self._build_rows(rows, lim)
+
+    # ------------------------------------------------------------------------------------------
+    def _build_rows(self, rows, lim) -> None:
+        s, N, dt = self.settings, self.N, self.dt
+        const_r, const_c, const_v = [], [], []      # constant entries
+        var_r, var_c, var_src = [], [], []          # entries filled from the stage call
+        lo, hi = [], []
+        lin_rows, lin_src = [], []                  # rows whose bounds shift by a linearisation
+        row = 0
+
+        def add_const(r, c, v):
+            const_r.append(r); const_c.append(c); const_v.append(v)
+
+        # x_0 = x_hat
+        for i in range(NX):
+            add_const(row + i, self.stages[0].x[i], 1.0)
+        self.rows_init = np.arange(row, row + NX)
+        lo += [0.0] * NX; hi += [0.0] * NX
+        row += NX
+        nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
+        off_c = nnz_r * (N + 1)  # value sources: [Jr of all stages, Jc of all stages]
+        group_scale = {
+            "stroke": s.stroke_slack_scale, "eps": s.eps_slack_scale, "alpha": s.alpha_slack_scale,
+            "speed": s.speed_slack_scale, "reach": s.reach_slack_scale,
+        }
+        inf = math.inf
+        l_legs = np.broadcast_to(np.asarray(self.machine.geometry.l, dtype=float), (6,))
+        margin_min = [float((li * lim.e_z_min) ** 2) for li in l_legs]
+        # (c index, group, slack sign, lower, upper)
+        con_spec = []
+        for i in range(6):
+            con_spec.append((i, "stroke", +1.0, lim.stroke_min, inf))
+            con_spec.append((i, "stroke", -1.0, -inf, lim.stroke_max))
+        con_spec.append((6, "eps", +1.0, lim.eps_star, inf))
+        for i in range(6):
+            con_spec.append((7 + i, "alpha", -1.0, -inf, 0.0))
+        for i in range(6):
+            con_spec.append((13 + i, "speed", +1.0, -lim.velocity, inf))
+            con_spec.append((13 + i, "speed", -1.0, -inf, lim.velocity))
+        for i in range(6):
+            con_spec.append((19 + i, "reach", +1.0, margin_min[i], inf))
+        self.con_spec = con_spec
+        self.rows_con = []       # per stage k=1..N: the rows of con_spec
+        self.rows_res = []
+        for k in range(N):
+            st, nxt = self.stages[k], self.stages[k + 1]
+            # kinematic integration (constant rows)
+            for i in range(6):
+                add_const(row + i, nxt.x[i], 1.0)
+                add_const(row + i, st.x[i], -1.0)
+                add_const(row + i, st.x[6 + i], -dt)
+                add_const(row + i, st.a[i], -0.5 * dt * dt)
+                add_const(row + 6 + i, nxt.x[6 + i], 1.0)
+                add_const(row + 6 + i, st.x[6 + i], -1.0)
+                add_const(row + 6 + i, st.a[i], -dt)
+            lo += [0.0] * 12; hi += [0.0] * 12
+            row += 12
+            # dynamics residual: Jr z = lin_r
+            zi = self.z_index[k]
+            for j, (rr, cc) in enumerate(zip(self._Jr_rows, self._Jr_cols)):
+                var_r.append(row + rr); var_c.append(zi[cc]); var_src.append(k * nnz_r + j)
+            self.rows_res.append(np.arange(row, row + 6))
+            for i in range(6):
+                lin_rows.append(row + i); lin_src.append(("r", k * 6 + i))
+            lo += [0.0] * 6; hi += [0.0] * 6
+            row += 6
+        for k in range(1, N + 1):
+            st = self.stages[k]
+            start = row
+            # Jc entries by c index
+            by_c: dict[int, list[tuple[int, int]]] = {}
+            for j, (rr, cc) in enumerate(zip(self._Jc_rows, self._Jc_cols)):
+                by_c.setdefault(int(rr), []).append((int(cc), j))
+            for ci, group, sign, l_, u_ in con_spec:
+                for cc, j in by_c.get(ci, []):
+                    var_r.append(row); var_c.append(st.x[cc]); var_src.append(off_c + k * nnz_c + j)
+                add_const(row, st.s[CONSTRAINT_GROUPS.index(group)], sign * group_scale[group])
+                lo.append(l_); hi.append(u_)
+                lin_rows.append(row); lin_src.append(("c", k * NC + ci))
+                row += 1
+            self.rows_con.append(np.arange(start, row))
+        # hard bounds: forces and slacks
+        F = self.force_limit
+        for k in range(N):
+            for i in range(6):
+                add_const(row, self.stages[k].Q[i], 1.0); lo.append(-F); hi.append(F); row += 1
+        for k in range(1, N + 1):
+            for i in range(NS):
+                add_const(row, self.stages[k].s[i], 1.0); lo.append(0.0); hi.append(inf); row += 1
+        self.m = row
+        self.lo0, self.hi0 = np.array(lo), np.array(hi)
+        # the sparse matrix and where each of its CSC entries comes from
+        n_const = len(const_v)
+        all_r = np.array(const_r + var_r)
+        all_c = np.array(const_c + var_c)
+        order = np.lexsort((all_r, all_c))   # CSC: by column, then row
+        A = sp.csc_matrix((np.arange(1, len(all_r) + 1, dtype=float)[order], (all_r[order], all_c[order])),
+                          shape=(self.m, self.nw))
+        A.sort_indices()
+        if A.nnz != len(all_r):
+            raise RuntimeError("OCP layout: duplicate constraint entries")
+        perm = (A.data - 1).astype(np.int64)    # CSC position -> entry number
+        self.A_pattern = A
+        self._A_const = np.zeros(A.nnz)
+        is_const = perm < n_const
+        self._A_const[is_const] = np.array(const_v)[perm[is_const]]
+        self._A_var_pos = np.nonzero(~is_const)[0]
+        self._A_var_src = np.array(var_src, dtype=np.int64)[perm[~is_const] - n_const]
+        lin_rows = np.array(lin_rows)
+        self._lin_rows_r = np.array([r for r, (kind, _) in zip(lin_rows, lin_src) if kind == "r"])
+        self._lin_src_r = np.array([i for kind, i in lin_src if kind == "r"])
+        self._lin_rows_c = np.array([r for r, (kind, _) in zip(lin_rows, lin_src) if kind == "c"])
+        self._lin_src_c = np.array([i for kind, i in lin_src if kind == "c"])
+        self._build_cost()
+
+    def _build_cost(self) -> None:
+        s, N = self.settings, self.N
+        P = np.zeros(self.nw)
+        wq = np.r_[[1 / s.position_scale**2] * 3, [1 / s.angle_scale**2] * 3]
+        wv = np.r_[[1 / s.velocity_scale**2] * 3, [1 / s.rate_scale**2] * 3]
+        for k in range(1, N + 1):
+            f = s.terminal_factor if k == N else 1.0
+            P[self.iq[k]] = f * wq
+            P[self.idq[k]] = f * wv
+        P[self.iQ.ravel()] = 1 / s.force_scale**2
+        P[self.ia.ravel()] = 1 / s.acceleration_scale**2
+        P[self.islack.ravel()] = 2 * s.slack_quadratic
+        self.P_diag = P
+        self.q_slack = np.zeros(self.nw)
+        self.q_slack[self.islack.ravel()] = s.slack_penalty
+        # the shift of the previous solution by one interval (the last stage repeated)
+        shift = np.arange(self.nw)
+        for k in range(N):
+            nxt = self.stages[min(k + 1, N)]
+            shift[self.stages[k].x] = nxt.x
+            if k >= 1:
+                shift[self.stages[k].s] = self.stages[min(k + 1, N)].s
+            shift[self.stages[k].Q] = self.stages[min(k + 1, N - 1)].Q
+            shift[self.stages[k].a] = self.stages[min(k + 1, N - 1)].a
+        self.shift_index = shift
+
+    # ------------------------------------------------------------------------------------------
+    def cost_vector(self, q_ref: np.ndarray, dq_ref: np.ndarray, Q_ref: np.ndarray) -> np.ndarray:
+        """Linear cost term for references q_ref, dq_ref (N+1, 6) and Q_ref (N, 6) or (6,)."""
+        w_ref = np.zeros(self.nw)
+        w_ref[self.iq] = q_ref
+        w_ref[self.idq] = dq_ref
+        w_ref[self.iQ] = Q_ref
+        return -self.P_diag * w_ref + self.q_slack
+
+    def objective(self, w: np.ndarray, qvec: np.ndarray) -> float:
+        """1/2 w^T P w + q^T w (the cost without its constant)."""
+        return float(0.5 * np.dot(self.P_diag * w, w) + np.dot(qvec, w))
+
+    def linearise(self, w_bar: np.ndarray, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Constraint matrix values (CSC order) and bounds of the QP linearised at w_bar."""
+        Z = self._Z
+        Z[:, :] = np.where(self.z_index >= 0, w_bar[np.maximum(self.z_index, 0)], 0.0).T
+        Jr, lin_r, Jc, lin_c, _, _ = self._eval()
+        values = np.concatenate((self._eval.flat_outputs[0], self._eval.flat_outputs[2]))
+        Ax = self._A_const.copy()
+        Ax[self._A_var_pos] = values[self._A_var_src]
+        lo, hi = self.lo0.copy(), self.hi0.copy()
+        lr = self._eval.flat_outputs[1][self._lin_src_r]
+        lc = self._eval.flat_outputs[3][self._lin_src_c]
+        lo[self._lin_rows_r] += lr
+        hi[self._lin_rows_r] += lr
+        lo[self._lin_rows_c] += lc
+        hi[self._lin_rows_c] += lc
+        lo[self.rows_init] = x_hat
+        hi[self.rows_init] = x_hat
+        return Ax, lo, hi
+
+    def stage_residuals(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(r (N+1, 6), c (N+1, 25)) evaluated at w (for diagnostics and tests)."""
+        Z = self._Z
+        Z[:, :] = np.where(self.z_index >= 0, w[np.maximum(self.z_index, 0)], 0.0).T
+        out = self._eval()
+        return out[4].T.copy(), out[5].T.copy()
+
+    def initial_guess(self, x_hat: np.ndarray, Q_hold: np.ndarray) -> np.ndarray:
+        """w with every state at x_hat (at rest), the forces at Q_hold, no slack."""
+        w = np.zeros(self.nw)
+        w[self.iq] = x_hat[:6]
+        w[self.idq] = x_hat[6:]
+        w[self.iQ] = Q_hold
+        return w
+
+    def violation(self, w: np.ndarray, x_hat: np.ndarray) -> dict[str, float]:
+        """Largest violation of the nonlinear OCP's equality and hard constraints at w."""
+        r, c = self.stage_residuals(w)
+        dyn = float(np.max(np.abs(r[: self.N])))
+        q, dq, a = w[self.iq], w[self.idq], w[self.ia]
+        kin = max(float(np.max(np.abs(q[1:] - q[:-1] - self.dt * dq[:-1] - 0.5 * self.dt**2 * a))),
+                  float(np.max(np.abs(dq[1:] - dq[:-1] - self.dt * a))))
+        init = float(np.max(np.abs(w[self.stages[0].x] - x_hat)))
+        return {"dynamics": dyn, "kinematics": kin, "initial": init}
+
+    def slacks(self, w: np.ndarray) -> np.ndarray:
+        """Slacks (N, 5) in SI units of their constraint (m, m^3, 1, m/s, m^2)."""
+        s = self.settings
+        scale = np.array([s.stroke_slack_scale, s.eps_slack_scale, s.alpha_slack_scale,
+                          s.speed_slack_scale, s.reach_slack_scale])
+        return np.maximum(w[self.islack], 0.0) * scale
+
+    # ------------------------------------------------------------------------------------------
+    def nlp(self) -> dict:
+        """The same problem as a CasADi NLP for IPOPT: {'x', 'p', 'f', 'g'} and bounds.
+
+        Parameters p = (x_hat (12), cost vector (nw)); g: the same rows as the QP (dynamics,
+        kinematics, stage constraints), nonlinear; the force and slack bounds and x_0 = x_hat are
+        variable bounds.
+        """
+        N, dt = self.N, self.dt
+        w = ca.MX.sym("w", self.nw)
+        p = ca.MX.sym("p", self.nw)
+        Zcols = []
+        for k in range(N + 1):
+            idx = self.z_index[k]
+            parts = [w[int(i)] if i >= 0 else ca.MX(0) for i in idx]
+            Zcols.append(ca.vertcat(*parts))
+        Z = ca.horzcat(*Zcols)
+        R, C = self.stage_values.map(N + 1, "serial")(Z)
+        s = self.settings
+        scale = {"stroke": s.stroke_slack_scale, "eps": s.eps_slack_scale, "alpha": s.alpha_slack_scale,
+                 "speed": s.speed_slack_scale, "reach": s.reach_slack_scale}
+        g, lbg, ubg = [], [], []
+        for k in range(N):
+            st, nxt = self.stages[k], self.stages[k + 1]
+            q, dq, a = w[st.x[:6]], w[st.x[6:]], w[st.a]
+            g.append(w[nxt.x[:6]] - q - dt * dq - 0.5 * dt * dt * a)
+            g.append(w[nxt.x[6:]] - dq - dt * a)
+            g.append(R[:, k])
+            lbg += [0.0] * 18; ubg += [0.0] * 18
+        for k in range(1, N + 1):
+            st = self.stages[k]
+            for ci, group, sign, l_, u_ in self.con_spec:
+                g.append(C[ci, k] + sign * scale[group] * w[int(st.s[CONSTRAINT_GROUPS.index(group)])])
+                lbg.append(l_); ubg.append(u_)
+        f = 0.5 * ca.dot(ca.DM(self.P_diag) * w, w) + ca.dot(p, w)
+        lbx = np.full(self.nw, -np.inf)
+        ubx = np.full(self.nw, np.inf)
+        lbx[self.iQ.ravel()] = -self.force_limit
+        ubx[self.iQ.ravel()] = self.force_limit
+        lbx[self.islack.ravel()] = 0.0
+        return {"x": w, "p": p, "f": f, "g": ca.vertcat(*g), "lbg": np.array(lbg), "ubg": np.array(ubg),
+                "lbx": lbx, "ubx": ubx}

@@ -1,0 +1,246 @@
+"""Closed-loop scenarios: a machine, a reference motion, and the plant, estimator and NMPC settings.
+
+A scenario file (TOML; angles in degrees, as everywhere at the boundary)::
+
+    name = "figure8"
+    machine = "reference"          # or a path to a machine TOML (relative to the scenario file)
+    duration = 10.0                # s
+    seed = 1                       # for the plant's noise
+    [reference]
+    kind = "figure8"               # figure8 | ramp | hold
+    centre = [0.0, 0.0, 0.40, 0.0, 0.0, 0.0]      # x y z (m), roll pitch yaw (deg)
+    amplitude = [0.04, 0.03, 0.0, 4.0, 4.0, 0.0]  # figure8: per axis, m and deg
+    period = 5.0                   # figure8: s per loop
+    ramp_in = 1.0                  # figure8: s to reach full speed (smooth)
+    # ramp: axis = "roll", target = 60.0 (deg or m), start = 0.5 (s), rate = 20.0 (deg/s or m/s)
+    [limits]                       # overrides of the machine's limits (same keys and units)
+    alpha_kp = 80
+    [mpc]                          # MPCSettings
+    [plant]                        # PlantSettings
+    [estimator]                    # EstimatorSettings
+    [servo]                        # kp (N/m), kd (N s/m) of the drives' position servo
+
+``examples/{figure8,constraints,singularity,stroke,disturbance,mismatch}.toml`` are shipped;
+``load_scenario("figure8")`` finds them by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hexapod.models import Machine, load_machine
+from hexapod.models.exceptions import HexapodError, InputError
+from hexapod.models.fileio import read_toml
+
+from .drive import ServoGains
+from .settings import EstimatorSettings, MPCSettings, PlantSettings
+
+__all__ = ["Scenario", "Reference", "ScenarioFileError", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]
+
+AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+SHIPPED = ("figure8", "constraints", "singularity", "stroke", "disturbance", "mismatch")
+_DEG = math.pi / 180.0
+_SCALE = np.r_[1.0, 1.0, 1.0, _DEG, _DEG, _DEG]  # file units (m, deg) -> SI
+
+
+class ScenarioFileError(InputError):
+    """A scenario file that cannot be used (the message names the key and the value)."""
+
+
+def _smoothstep(u):
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u), 6.0 * u * (1.0 - u)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A platform reference q(t), dq(t) (SI), vectorised over t."""
+
+    kind: str
+    centre: np.ndarray
+    amplitude: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    period: float = 5.0
+    ramp_in: float = 1.0
+    axis: int = 3
+    target: float = 0.0
+    start: float = 0.0
+    rate: float = 1.0
+
+    def __call__(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) at times t: arrays (len(t), 6) (or (6,) for a scalar t)."""
+        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
+        q = np.tile(self.centre, (t_arr.size, 1))
+        dq = np.zeros_like(q)
+        if self.kind == "figure8":
+            w = 2.0 * math.pi / self.period
+            T = self.ramp_in
+            if T > 0:
+                u = np.clip(t_arr / T, 0.0, 1.0)
+                # phase rate w * smoothstep(t / T): phase = w T (u^3 - u^4 / 2) while ramping in
+                phase = np.where(t_arr < T, w * T * (u**3 - 0.5 * u**4), w * T * 0.5 + w * (t_arr - T))
+                dphase = w * _smoothstep(t_arr / T)[0]
+            else:
+                phase, dphase = w * t_arr, np.full_like(t_arr, w)
+            # x, roll follow sin(phase); y, pitch follow sin(2 phase) / 2 x-amplitude shape: a figure 8
+            pattern = np.stack([np.sin(phase), np.sin(2 * phase), np.sin(phase),
+                                np.sin(phase), np.sin(2 * phase), np.sin(phase)], axis=1)
+            dpattern = np.stack([np.cos(phase), 2 * np.cos(2 * phase), np.cos(phase),
+                                 np.cos(phase), 2 * np.cos(2 * phase), np.cos(phase)], axis=1) * dphase[:, None]
+            q = q + self.amplitude * pattern
+            dq = self.amplitude * dpattern
+        elif self.kind == "ramp":
+            span = self.target - self.centre[self.axis]
+            T = 1.5 * abs(span) / self.rate if span != 0 else 1.0
+            s, ds = _smoothstep((t_arr - self.start) / T)
+            q[:, self.axis] = self.centre[self.axis] + span * s
+            dq[:, self.axis] = span * ds / T
+        if np.ndim(t) == 0:
+            return q[0], dq[0]
+        return q, dq
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a closed-loop run needs (SI inside)."""
+
+    name: str
+    machine: Machine
+    reference: Reference
+    duration: float = 10.0
+    seed: int = 1
+    mpc: MPCSettings = field(default_factory=MPCSettings)
+    plant: PlantSettings = field(default_factory=PlantSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    servo: ServoGains = field(default_factory=ServoGains)
+
+
+_TOP = ("name", "machine", "duration", "seed", "reference", "limits", "mpc", "plant", "estimator", "servo")
+_REF_KEYS = {"figure8": ("kind", "centre", "amplitude", "period", "ramp_in"),
+             "ramp": ("kind", "centre", "axis", "target", "start", "rate"),
+             "hold": ("kind", "centre")}
+_LIMIT_KEYS = {"velocity": 1.0, "acceleration": 1.0, "jerk": 1.0, "force": 1.0, "eps_star": 1.0,
+               "alpha_kp": _DEG, "e_z_min": 1.0}
+
+
+def _number(key: str, value: Any, lo: float | None = None, lo_open: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ScenarioFileError(f"{key} = {value!r}: expected a finite number")
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise ScenarioFileError(f"{key} = {value!r}: expected {'>' if lo_open else '>='} {lo:g}")
+    return float(value)
+
+
+def _pose(key: str, value: Any) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != 6:
+        raise ScenarioFileError(f"{key} = {value!r}: expected 6 numbers (x y z in m, roll pitch yaw in deg)")
+    return np.array([_number(f"{key}[{i}]", v) for i, v in enumerate(value)]) * _SCALE
+
+
+def _reference(table: Any, machine: Machine) -> Reference:
+    if not isinstance(table, dict):
+        raise ScenarioFileError(f"reference = {table!r}: expected a table [reference]")
+    kind = table.get("kind", "hold")
+    if kind not in _REF_KEYS:
+        raise ScenarioFileError(f"reference.kind = {kind!r}: expected one of {', '.join(_REF_KEYS)}")
+    for key in table:
+        if key not in _REF_KEYS[kind]:
+            raise ScenarioFileError(f"unknown key reference.{key} for kind {kind!r}: expected one of {', '.join(_REF_KEYS[kind])}")
+    centre = _pose("reference.centre", table["centre"]) if "centre" in table else np.asarray(machine.home, dtype=float)
+    if kind == "figure8":
+        amp = _pose("reference.amplitude", table.get("amplitude", [0.04, 0.03, 0.0, 4.0, 4.0, 0.0]))
+        period = _number("reference.period", table.get("period", 5.0), 0.0, True)
+        ramp_in = _number("reference.ramp_in", table.get("ramp_in", 1.0), 0.0)
+        return Reference("figure8", centre, amp, period, ramp_in)
+    if kind == "ramp":
+        axis_name = table.get("axis", "roll")
+        if axis_name not in AXES:
+            raise ScenarioFileError(f"reference.axis = {axis_name!r}: expected one of {', '.join(AXES)}")
+        axis = AXES.index(axis_name)
+        scale = _SCALE[axis]
+        if "target" not in table:
+            raise ScenarioFileError("reference.target: missing (the ramp's end value, m or deg)")
+        target = _number("reference.target", table["target"]) * scale
+        start = _number("reference.start", table.get("start", 0.0), 0.0)
+        rate = _number("reference.rate", table.get("rate", 20.0), 0.0, True) * scale
+        return Reference("ramp", centre, axis=axis, target=target, start=start, rate=rate)
+    return Reference("hold", centre)
+
+
+def _machine(data: dict, base: Path | None) -> Machine:
+    source = data.get("machine", "reference")
+    if not isinstance(source, str):
+        raise ScenarioFileError(f"machine = {source!r}: expected \"reference\" or a path to a machine file")
+    if source != "reference" and base is not None and not Path(source).is_absolute():
+        source = str(base / source)
+    machine = load_machine(source)
+    limits = data.get("limits", {})
+    if not isinstance(limits, dict):
+        raise ScenarioFileError(f"limits = {limits!r}: expected a table [limits]")
+    changes = {}
+    for key, value in limits.items():
+        if key not in _LIMIT_KEYS:
+            raise ScenarioFileError(f"unknown key limits.{key}: expected one of {', '.join(_LIMIT_KEYS)}")
+        changes[key] = _number(f"limits.{key}", value, 0.0, key != "eps_star" and key != "e_z_min") * _LIMIT_KEYS[key]
+    if "alpha_kp" in changes and not 0 < changes["alpha_kp"] < math.pi / 2:
+        raise ScenarioFileError(f"limits.alpha_kp = {limits['alpha_kp']!r}: expected 0 < alpha_kp < 90 deg")
+    if "e_z_min" in changes and not changes["e_z_min"] < 1:
+        raise ScenarioFileError(f"limits.e_z_min = {limits['e_z_min']!r}: expected < 1")
+    if changes:
+        machine = dataclasses.replace(machine, limits=dataclasses.replace(machine.limits, **changes))
+    return machine
+
+
+def scenario_from_dict(data: dict, name: str = "scenario", base: Path | None = None) -> Scenario:
+    """Validate a parsed scenario document (errors name the key and the value)."""
+    if not isinstance(data, dict):
+        raise ScenarioFileError(f"scenario {name!r}: expected a TOML document")
+    for key in data:
+        if key not in _TOP:
+            raise ScenarioFileError(f"unknown key {key!r}: expected one of {', '.join(_TOP)}")
+    try:
+        machine = _machine(data, base)
+        reference = _reference(data.get("reference", {"kind": "hold"}), machine)
+        duration = _number("duration", data.get("duration", 10.0), 0.0, True)
+        seed = data.get("seed", 1)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ScenarioFileError(f"seed = {seed!r}: expected a whole number >= 0")
+        mpc = MPCSettings.from_dict(data.get("mpc", {}), "mpc")
+        plant = PlantSettings.from_dict(data.get("plant", {}), "plant")
+        estimator = EstimatorSettings.from_dict(data.get("estimator", {}), "estimator")
+        servo_t = data.get("servo", {})
+        if not isinstance(servo_t, dict):
+            raise ScenarioFileError(f"servo = {servo_t!r}: expected a table [servo]")
+        for key in servo_t:
+            if key not in ("kp", "kd"):
+                raise ScenarioFileError(f"unknown key servo.{key}: expected one of kp, kd")
+        servo = ServoGains(**{k: _number(f"servo.{k}", v, 0.0) for k, v in servo_t.items()})
+    except ScenarioFileError:
+        raise
+    except HexapodError as err:  # settings and machine errors: the same message, one type
+        raise ScenarioFileError(str(err)) from err
+    cycles = machine.drive_cycle * mpc.rate
+    ratio = 1.0 / cycles
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ScenarioFileError(
+            f"mpc.rate = {mpc.rate:g} Hz: expected a whole number of drive cycles "
+            f"({machine.drive_cycle * 1e3:g} ms) per NMPC step")
+    return Scenario(str(data.get("name", name)), machine, reference, duration, seed, mpc, plant, estimator, servo)
+
+
+def examples_dir() -> Path:
+    return Path(__file__).resolve().parent.parent / "examples"
+
+
+def load_scenario(source: str | Path) -> Scenario:
+    """A scenario from a TOML file, or a shipped one by name (``"figure8"``)."""
+    path = Path(source)
+    if not path.exists() and str(source) in SHIPPED:
+        path = examples_dir() / f"{source}.toml"
+    data = read_toml(path, "scenario file", ScenarioFileError)
+    return scenario_from_dict(data, name=path.stem, base=path.parent)
