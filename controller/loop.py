@@ -7,8 +7,8 @@
 Each cycle: the EKF fuses the reading (or, with ``None``, only predicts: a bridged gap, counted);
 every ``drive cycles per NMPC step`` cycles the NMPC solves from the estimate toward the
 reference over its horizon; its predicted state one interval ahead, mapped to the actuators
-(theta = IK(q_1), dtheta = J_theta dq_1), becomes the target of ruckig's online generator,
-timed to arrive at the end of the interval (``minimum_duration``); its first force is the
+(theta = IK(q_2), dtheta = J_theta dq_2, two intervals ahead: :data:`LOOKAHEAD`), becomes the
+target of ruckig's online generator, timed to arrive when due (``minimum_duration``); its first force is the
 feed-forward. ruckig produces the jerk-limited 1 kHz setpoint stream inside the stroke.
 :meth:`ControlLoop.stop` (and an NMPC ``stop`` status) switches to a controlled stop: ruckig
 brings the setpoints to rest under the jerk limit, the feed-forward becomes gravity
@@ -40,6 +40,15 @@ LOG_COLUMNS = (
     + ["det_E", "alpha_max", "mpc_status", "solve_time", "slack"]
 )
 """Columns of the simulation log (and of the HIL loop log)."""
+
+LOOKAHEAD = 2
+"""The setpoint target is the NMPC's predicted state this many intervals ahead: with one, a
+target velocity that the current setpoint state cannot reach within one interval makes ruckig
+back up to gain speed, which near a stroke end fed a downward oscillation (seen in the
+``stroke`` scenario); two intervals leave ruckig room and track as well on ``figure8``."""
+
+ESTIMATOR_RESET_AFTER = 20
+"""Consecutive rejected readings (20 ms) after which the estimator restarts from the reading."""
 
 STOPPED_CODE = 4
 """mpc_status of a cycle in a controlled stop (after 0 solved, 1 inaccurate, 2 fallback, 3 stop)."""
@@ -90,11 +99,15 @@ class ControlLoop:
         self._target = FastFunction(_target_function(model), backend=backend)
         self._monitor = FastFunction(_monitor_function(model), backend=backend)
         self.reference = scenario.reference
+        self.lookahead = min(LOOKAHEAD, self.nmpc.N)
+        """NMPC stage whose state becomes ruckig's target (re-targeted every NMPC step)."""
         self._k = 0
         self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
         self.stopping = False
         self.stop_reason: str | None = None
         self.stop_time: float | None = None
+        self.estimator_resets = 0
+        """Times the estimator was re-initialised from a reading after a lock-out."""
         self.bridged = 0
         """Cycles without a fresh reading (the estimator only predicted)."""
         self.mpc_steps = 0
@@ -124,6 +137,12 @@ class ControlLoop:
         else:
             reading = theta_measured
         self.estimator.step(reading, Q_applied)
+        if (self.estimator.consecutive_rejections >= ESTIMATOR_RESET_AFTER and theta_measured is not None
+                and np.all(np.isfinite(theta_measured))):
+            # the gate has locked the filter out (a real jump, an unmodelled force): restart it
+            # from forward kinematics of the reading rather than coast on the prediction
+            self.estimator.reset(theta0=theta_measured, dq0=self.estimator.dq)
+            self.estimator_resets += 1
         mpc_step = None
         if self._k % self.ratio == 0 and not self.stopping:
             q_ref, dq_ref = self.references(t)
@@ -136,10 +155,10 @@ class ControlLoop:
                 self.stop(t, "nmpc: repeated solver failures")
             else:
                 ins = self._target.inputs
-                ins[0][:], ins[1][:] = mpc_step.x_next[:6], mpc_step.x_next[6:]
+                ins[0][:], ins[1][:] = mpc_step.plan[self.lookahead, :6], mpc_step.plan[self.lookahead, 6:]
                 theta_t, dtheta_t = self._target()
                 if np.all(np.isfinite(theta_t)) and np.all(np.isfinite(dtheta_t)):
-                    self.setpoints.set_target(theta_t, dtheta_t, minimum_duration=self.nmpc.dt)
+                    self.setpoints.set_target(theta_t, dtheta_t, minimum_duration=self.lookahead * self.nmpc.dt)
                 self._Q_ff = mpc_step.Q
         if self.stopping:
             self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)

@@ -17,9 +17,10 @@ linearisation needs the Jacobian of the residual (13.6k instructions) rather tha
 forward dynamics (~100k). Stage constraints at k = 1..N, each softened by its group's slack
 (``MPCSettings.*_slack_scale`` sets the slack's unit)::
 
-    stroke   theta_min <= IK(q)_i -/+ s_stroke * scale <= theta_max
-    eps      sigma det(E(q)) + s_eps * scale >= eps*
-    alpha    |V_Ai|^2 cos^2(alpha_KP) / det^2 - 1 - s_alpha * scale <= 0    (DESIGN.md section 2)
+    stroke   theta_min + b <= IK(q)_i -/+ s_stroke * scale <= theta_max - b
+    eps      sigma det(E(q)) + s_eps * scale >= eps* + b_eps
+    alpha    |V_Ai|^2 cos^2(alpha_KP - b_alpha) - 1 - s_alpha * scale <= 0   (DESIGN.md section 2;
+             V_Ai = column i of E^-1, so the row is a quotient by det^2)
     speed    |J_theta(q) dq|_i - s_speed * scale <= v_max
     reach    l^2 - g_i^2 + s_reach * scale >= (l e_z_min)^2
 
@@ -72,14 +73,20 @@ class StageLayout:
     a: np.ndarray | None
 
 
-def _stage_expressions(model: Model):
-    """SX: z = (q, dq, a, Q) -> residual r (6) and constraint values c (25)."""
+def _stage_expressions(model: Model, alpha_limit: float):
+    """SX: z = (q, dq, a, Q) -> residual r (6) and constraint values c (25).
+
+    The pressure-angle rows are |V_Ai|^2 cos^2(alpha_limit) - 1, from the model's excess at
+    alpha_KP: |V|^2 = (excess + 1) / cos^2(alpha_KP).
+    """
     sym = model.sym
     q, dq, a, Q = (ca.SX.sym(n, 6) for n in ("q", "dq", "a", "Q"))
     r = dynamics.pose_residual(q, dq, a, Q, sym.geometry, sym.mass)
     theta, margin = sym.ik(q)
     _, det, _ = sym.wrench(q)
     _, excess = sym.pressure(q)
+    ratio = (math.cos(alpha_limit) / math.cos(model.machine.limits.alpha_kp)) ** 2
+    excess = (excess + 1.0) * ratio - 1.0
     speed = ca.mtimes(ca.jacobian(theta, q), dq)
     c = ca.vertcat(theta, model.sigma * det, excess, speed, margin)
     return ca.vertcat(q, dq, a, Q), r, c
@@ -119,7 +126,7 @@ class OCP:
         self.islack = np.array([st.s for st in stages[1:]])   # (N, 5)
 
         # -- the stage function: values and Jacobians of every stage in one call ----------
-        z, r, c = _stage_expressions(model)
+        z, r, c = _stage_expressions(model, lim.alpha_kp - s.alpha_backoff)
         qv = z[0:12]
         Jr = ca.jacobian(r, z)
         Jc = ca.jacobian(c, qv)
@@ -179,9 +186,9 @@ class OCP:
         # (c index, group, slack sign, lower, upper)
         con_spec = []
         for i in range(6):
-            con_spec.append((i, "stroke", +1.0, lim.stroke_min, inf))
-            con_spec.append((i, "stroke", -1.0, -inf, lim.stroke_max))
-        con_spec.append((6, "eps", +1.0, lim.eps_star, inf))
+            con_spec.append((i, "stroke", +1.0, lim.stroke_min + s.stroke_backoff, inf))
+            con_spec.append((i, "stroke", -1.0, -inf, lim.stroke_max - s.stroke_backoff))
+        con_spec.append((6, "eps", +1.0, lim.eps_star + s.eps_backoff, inf))
         for i in range(6):
             con_spec.append((7 + i, "alpha", -1.0, -inf, 0.0))
         for i in range(6):

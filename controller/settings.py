@@ -328,6 +328,13 @@ class MPCSettings(_SettingsMixin):
     """Actuator speed violation worth one unit of slack, m/s."""
     reach_slack_scale: float = 1e-5
     """Reach-margin violation (l^2 - g^2) worth one unit of slack, m^2."""
+    stroke_backoff: float = 1e-4
+    """The NMPC keeps the sliders this far inside the stroke, m (the servo and the linearisation
+    add a few um on top of the plan)."""
+    eps_backoff: float = 1e-4
+    """The NMPC asks sigma det(E) >= eps* + eps_backoff, m^3."""
+    alpha_backoff: float = 0.003491
+    """The NMPC asks alpha_i <= alpha_KP - alpha_backoff, rad (deg in a file: 0.2 deg)."""
     max_iter: int = 200
     """OSQP iteration limit per NMPC step (warm started)."""
     eps_abs: float = 1e-4
@@ -360,6 +367,9 @@ class MPCSettings(_SettingsMixin):
         "alpha_slack_scale": _Spec(None, "", "", lo=0.0, lo_open=True),
         "speed_slack_scale": _Spec("velocity", "m/s", "m/s", lo=0.0, lo_open=True),
         "reach_slack_scale": _Spec(None, "m^2", "m^2", lo=0.0, lo_open=True),
+        "stroke_backoff": _Spec("length", "m", "m", lo=0.0),
+        "eps_backoff": _Spec("volume", "m^3", "m^3", lo=0.0),
+        "alpha_backoff": _Spec("angle", "deg", "rad", lo=0.0),
         "max_iter": _Spec("int", "", "", lo=1),
         "eps_abs": _Spec(None, "", "", lo=0.0, lo_open=True),
         "eps_rel": _Spec(None, "", "", lo=0.0),

@@ -101,6 +101,7 @@ def summarise(log: np.ndarray, machine: Machine, model: Model, loop: ControlLoop
         "stop_time": loop.stop_time,
         "estimator_rejections": int(loop.estimator.rejections),
         "bridged_cycles": int(loop.bridged),
+        "estimator_resets": int(loop.estimator_resets),
         "max_slack": float(np.max(log[:, _col("slack")])) if len(log) else 0.0,
         "drive_saturation_cycles": int(plant_saturations),
         "setpoint_targets_clipped": int(loop.setpoints.clipped),
