@@ -1,0 +1,56 @@
+"""``hexapod simulate``: the closed loop (plant, drives, estimator, NMPC, ruckig) without CAN."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+from hexapod.controller.mpc import METHODS
+from hexapod.controller.scenario import SHIPPED, load_scenario
+from hexapod.controller.simulate import simulate, write_outputs
+from hexapod.models import load_machine
+from hexapod.models.exceptions import InputError
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("simulate", help="closed-loop NMPC simulation of a scenario (no CAN)")
+    p.add_argument("scenario", metavar="SCENARIO", help=f"scenario TOML, or a shipped one: {', '.join(SHIPPED)}")
+    p.add_argument("--solver", choices=METHODS, default="rti", help="rti (OSQP, default) or ipopt (to convergence)")
+    p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (overrides the scenario's)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time, s (default: the scenario's)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(run=run_simulate)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.machine:
+        machine = load_machine(args.machine)
+        scenario = dataclasses.replace(scenario, machine=dataclasses.replace(machine, limits=machine.limits))
+    if args.duration is not None and not (args.duration > 0 and args.duration <= 3600):
+        raise InputError(f"--duration = {args.duration!r} s: expected 0 < duration <= 3600 s")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {str(out)!r}: exists and is not a folder")
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(round((args.duration or scenario.duration) / scenario.machine.drive_cycle)),
+                   unit="cycle", desc=scenario.name, file=sys.stderr)
+
+        def progress(k: int, n: int) -> None:
+            if k % 100 == 99 or k == n - 1:
+                bar.update(k + 1 - bar.n)
+    result = simulate(scenario, args.solver, duration=args.duration, progress=progress)
+    paths = write_outputs(result, out)
+    s = result.summary
+    print(f"{s['scenario']} ({s['solver']}): {s['cycles']} cycles, rms position error "
+          f"{s['rms_position_error'] * 1e3:.3f} mm, max violation stroke {s['max_violation']['stroke']:.3g} m "
+          f"eps {s['max_violation']['eps']:.3g} m^3 alpha {s['max_violation']['alpha']:.3g} rad, "
+          f"NMPC median {s['solve_time']['median'] * 1e3:.2f} ms, fallbacks {s['fallbacks']}")
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0
