@@ -1,1 +1,28 @@
-"""hexapod.hil: not implemented yet (see the project's issues)."""
+"""hexapod.hil: hardware in the loop -- CiA 402 drives over CAN, simulated drives, the full loop.
+
+- :mod:`.settings`   :class:`HilSettings`: bus (interface, channel, bitrate), node ids, scaling,
+                     heartbeat and supervision limits (frozen, from TOML, checked)
+- :mod:`.protocol`   the wire format: COB-IDs, PDO layouts, scaling, CiA 402 words, EMCY codes
+- :mod:`.cia402`     the CiA 402 state machine of a drive
+- :mod:`.drive`      six simulated CiA 402 drives (canopen LocalNode + state machine, CSP servo,
+                     SYNC-triggered TPDOs, heartbeat, EMCY) moving the simulated plant
+- :mod:`.master`     the CANopen master: canopen for NMT/SDO/heartbeat/EMCY, struct PDOs at 1 kHz
+- :mod:`.faults`     fault specs (``loss:rate=0.05`` ...) and the injector
+- :mod:`.runner`     :func:`run_hil`: the loop, lockstep or real time, supervision and reactions
+- :mod:`.report`     can.log, loop.csv, summary.json, plots
+- :mod:`.baseline`   :class:`PoseLoop`, a controller without NMPC for tests and overhead figures
+- ``hexapod_drive.eds``  the drive's object dictionary
+
+The protocol is documented in docs/hil.md.
+"""
+
+from .exceptions import BusError, ConfigurationError, HilError, HilInputError
+from .faults import FAULT_KINDS, Fault, FaultInjector, parse_fault
+from .master import Cia402Master, FrameLog
+from .drive import DriveSimulator, eds_path
+from .runner import Event, HilResult, run_hil
+from .settings import HilSettings
+
+__all__ = ["BusError", "ConfigurationError", "HilError", "HilInputError", "FAULT_KINDS", "Fault", "FaultInjector",
+           "parse_fault", "Cia402Master", "FrameLog", "DriveSimulator", "eds_path", "Event", "HilResult", "run_hil",
+           "HilSettings"]

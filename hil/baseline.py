@@ -1,0 +1,111 @@
+"""A minimal controller with the interface the HIL loop needs: estimator, ruckig, gravity
+feed-forward, no NMPC.
+
+>>> loop = PoseLoop(model, theta0, moves=[(0.0, home), (0.2, pose_a)])
+>>> cmd = loop.step(t, theta_or_None, Q_applied)
+
+It exists to test the HIL machinery independently of the NMPC (the tests and the fault matrix)
+and to measure the HIL's own cost per cycle (``benchmarks/bench_hil.py``). At each move time the
+target becomes the IK of that pose; :class:`~hexapod.controller.SetpointGenerator` (ruckig
+online) takes the setpoints there under the velocity, acceleration and jerk limits, inside the
+stroke; the force feed-forward is the gravity compensation at the estimated pose; the
+:class:`~hexapod.controller.Estimator` fuses the readings (``None`` = a bridged cycle: the
+estimator only predicts). Its log rows have the columns of
+:data:`hexapod.controller.loop.LOG_COLUMNS`, with the current move's pose as the reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from hexapod.controller import Estimator, EstimatorSettings, SetpointGenerator
+from hexapod.models import Model
+from hexapod.models.codegen import FastFunction
+from hexapod.models.exceptions import InputError
+
+__all__ = ["PoseCommand", "PoseLoop"]
+
+
+@dataclass
+class PoseCommand:
+    theta: np.ndarray
+    dtheta: np.ndarray
+    Q_ff: np.ndarray
+    stopping: bool
+    mpc: None = None
+
+
+def _helpers(model: Model) -> ca.Function:
+    q, th = ca.SX.sym("q", 6), ca.SX.sym("theta", 6)
+    _, _, det, alpha, _ = model.sym.analysis(q)
+    g = model.sym.gravity_compensation(q)
+    return ca.Function("hil_pose_loop", [q, th], [g, det, ca.mmax(alpha)], ["q", "theta"], ["Q", "det_E", "alpha_max"])
+
+
+class PoseLoop:
+    """Point-to-point moves through the estimator and ruckig (see the module docstring)."""
+
+    def __init__(self, model: Model, theta0: np.ndarray, moves: Sequence[tuple[float, np.ndarray]],
+                 estimator: EstimatorSettings | None = None, backend: str = "auto"):
+        if not moves:
+            raise InputError("moves: expected at least one (time, pose)")
+        self.model = model
+        self.machine = model.machine
+        self.cycle = float(self.machine.drive_cycle)
+        self.moves = sorted(((float(t), np.asarray(q, dtype=float)) for t, q in moves), key=lambda m: m[0])
+        self.estimator = Estimator(model, estimator, theta0=theta0, backend=backend)
+        self.setpoints = SetpointGenerator(self.machine.limits, self.cycle, theta0)
+        self._fn = FastFunction(_helpers(model), backend=backend)
+        self._next = 0
+        self._ref = self.moves[0][1]
+        self.stopping = False
+        self.stop_reason: str | None = None
+        self.stop_time: float | None = None
+        self.bridged = 0
+
+    def reference(self, t: float) -> np.ndarray:
+        """The pose of the last move started at or before t."""
+        ref = self.moves[0][1]
+        for tm, q in self.moves:
+            if tm <= t + 1e-12:
+                ref = q
+        return ref
+
+    def stop(self, t: float, reason: str) -> None:
+        if not self.stopping:
+            self.stopping, self.stop_reason, self.stop_time = True, reason, float(t)
+            self.setpoints.stop()
+
+    def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> PoseCommand:
+        if theta_measured is None:
+            self.bridged += 1
+            reading = np.full(6, np.nan)
+        else:
+            reading = theta_measured
+        self.estimator.step(reading, Q_applied)
+        while not self.stopping and self._next < len(self.moves) and self.moves[self._next][0] <= t + 1e-12:
+            q = self.moves[self._next][1]
+            theta_t = self.model.num.ik(q)["theta"]
+            self.setpoints.set_target(theta_t)
+            self._ref = q
+            self._next += 1
+        fn = self._fn
+        fn.inputs[0][:] = self.estimator.q
+        fn()
+        sp = self.setpoints.step()
+        return PoseCommand(sp.theta, sp.dtheta, fn.outputs[0].copy(), self.stopping)
+
+    def log_row(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray, cmd: PoseCommand) -> list[float]:
+        q_true = self.estimator.q if plant_q is None else plant_q
+        fn = self._fn
+        fn.inputs[0][:] = q_true
+        fn()
+        det, amax = float(fn.outputs[1][0]), float(fn.outputs[2][0])
+        plant = [math.nan] * 6 if plant_q is None else list(plant_q)
+        status = 4 if self.stopping else 0
+        return [t] + list(self._ref) + plant + list(self.estimator.q) + list(theta) + list(Q) + [det, amax, status, math.nan, 0.0]

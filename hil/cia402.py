@@ -1,0 +1,126 @@
+"""The CiA 402 power drive state machine, as the simulated drive runs it.
+
+canopen's ``LocalNode`` gives the object dictionary and the SDO server but no device profile:
+this class is the drive's state machine (CiA 402 figure "state machine", transitions 0-16),
+driven by the controlword 0x6040 and by the drive's own faults, and it composes the statusword
+0x6041::
+
+    >>> sm = StateMachine()                         # SWITCH ON DISABLED after initialisation
+    >>> sm.controlword(0x06); sm.controlword(0x07); sm.controlword(0x0F)
+    >>> sm.state
+    <DriveState.OPERATION_ENABLED: 4>
+
+Commands are decoded from bits 0-3 and 7 as CiA 402 table "device control commands"; fault
+reset acts on the rising edge of bit 7. Quick stop option code 0x605A = 6 is implemented: the
+drive decelerates on its quick-stop ramp and stays in QUICK STOP ACTIVE, holding position, until
+``disable voltage`` (transition 12) or ``enable operation`` (transition 16). A fault (transition
+13) leads to FAULT REACTION ACTIVE, in which the drive decelerates on the quick-stop ramp (fault
+reaction option code 0x605E = 2); :meth:`fault_reaction_done` then enters FAULT (transition 14).
+"""
+
+from __future__ import annotations
+
+from .protocol import (STATE_STATUSWORD, SW_FOLLOWS_COMMAND, SW_REMOTE, SW_VOLTAGE_ENABLED, Controlword,
+                       DriveState)
+
+__all__ = ["StateMachine", "decode_command"]
+
+_POWERED = (DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON, DriveState.OPERATION_ENABLED,
+            DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
+
+
+def decode_command(cw: int) -> Controlword:
+    """The device control command of a controlword (bit 7 set reads as FAULT_RESET)."""
+    if cw & 0x80:
+        return Controlword.FAULT_RESET
+    if not cw & 0x02:
+        return Controlword.DISABLE_VOLTAGE
+    if not cw & 0x04:
+        return Controlword.QUICK_STOP
+    if not cw & 0x01:
+        return Controlword.SHUTDOWN
+    if not cw & 0x08:
+        return Controlword.SWITCH_ON  # the same bits as DISABLE_OPERATION
+    return Controlword.ENABLE_OPERATION
+
+
+class StateMachine:
+    """One drive's CiA 402 state, its transitions and its statusword."""
+
+    def __init__(self) -> None:
+        # transitions 0 and 1 (initialisation) are immediate in the simulation
+        self.state = DriveState.SWITCH_ON_DISABLED
+        self._last_cw = 0
+        self.fault_pending = False
+        """A fault condition that is still present (fault reset does not clear it)."""
+
+    @property
+    def torque_on(self) -> bool:
+        """The power stage produces force (the brake is released)."""
+        return self.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE,
+                              DriveState.FAULT_REACTION_ACTIVE)
+
+    def controlword(self, cw: int) -> tuple[DriveState, DriveState]:
+        """Apply a controlword; returns (state before, state after)."""
+        before = self.state
+        rising_reset = bool(cw & 0x80) and not self._last_cw & 0x80
+        self._last_cw = cw
+        cmd = decode_command(cw)
+        s = self.state
+        S = DriveState
+        if s == S.FAULT:
+            if rising_reset and not self.fault_pending:
+                self.state = S.SWITCH_ON_DISABLED  # 15
+        elif s == S.FAULT_REACTION_ACTIVE or cmd == Controlword.FAULT_RESET:
+            pass  # no command acts during the fault reaction; a reset outside FAULT does nothing
+        elif cmd == Controlword.DISABLE_VOLTAGE:
+            if s in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON, S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE):
+                self.state = S.SWITCH_ON_DISABLED  # 7, 10, 9, 12
+        elif cmd == Controlword.QUICK_STOP:
+            if s == S.OPERATION_ENABLED:
+                self.state = S.QUICK_STOP_ACTIVE  # 11
+            elif s in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON):
+                self.state = S.SWITCH_ON_DISABLED  # 7, 10
+        elif cmd == Controlword.SHUTDOWN:
+            if s in (S.SWITCH_ON_DISABLED, S.SWITCHED_ON, S.OPERATION_ENABLED):
+                self.state = S.READY_TO_SWITCH_ON  # 2, 6, 8
+        elif cmd == Controlword.SWITCH_ON:
+            if s == S.READY_TO_SWITCH_ON:
+                self.state = S.SWITCHED_ON  # 3
+            elif s == S.OPERATION_ENABLED:
+                self.state = S.SWITCHED_ON  # 5 (disable operation)
+        elif cmd == Controlword.ENABLE_OPERATION:
+            if s == S.READY_TO_SWITCH_ON:
+                self.state = S.OPERATION_ENABLED  # 3 + 4
+            elif s == S.SWITCHED_ON:
+                self.state = S.OPERATION_ENABLED  # 4
+            elif s == S.QUICK_STOP_ACTIVE:
+                self.state = S.OPERATION_ENABLED  # 16 (quick stop option code 6)
+        return before, self.state
+
+    def fault(self) -> DriveState:
+        """A fault occurred (transition 13); returns the state before."""
+        before = self.state
+        self.fault_pending = True
+        if self.state != DriveState.FAULT:
+            self.state = DriveState.FAULT_REACTION_ACTIVE if self.torque_on else DriveState.FAULT
+        return before
+
+    def fault_reaction_done(self) -> None:
+        """The fault reaction (quick-stop ramp) has come to rest (transition 14)."""
+        if self.state == DriveState.FAULT_REACTION_ACTIVE:
+            self.state = DriveState.FAULT
+
+    def clear_fault_condition(self) -> None:
+        """The cause of the fault is gone: a fault reset may now leave FAULT."""
+        self.fault_pending = False
+
+    def statusword(self, extra: int = 0) -> int:
+        """Statusword 0x6041: the state's bits, voltage enabled, remote, CSP 'follows command',
+        and ``extra`` (following error, internal limit, warning)."""
+        sw = STATE_STATUSWORD[self.state] | SW_REMOTE | extra
+        if self.state in _POWERED:
+            sw |= SW_VOLTAGE_ENABLED
+        if self.state == DriveState.OPERATION_ENABLED:
+            sw |= SW_FOLLOWS_COMMAND
+        return sw

@@ -1,0 +1,40 @@
+"""Exceptions of the hardware-in-the-loop package.
+
+They extend the project's hierarchy (:mod:`hexapod.models.exceptions`)::
+
+    HexapodError
+     +-- InputError (also a ValueError)
+     |    +-- HilInputError                 bad HIL settings, fault spec, node ids, interface, ...
+     +-- HilError (also a RuntimeError)      the HIL run could not go on
+          +-- BusError                       the CAN interface could not be opened or failed
+          +-- ConfigurationError             a drive refused or answered wrongly during set-up
+                                             (SDO abort or timeout, wrong device type, mode
+                                             not accepted, state machine did not enable)
+
+Faults that happen while the loop runs (lost frames, a lost heartbeat, an EMCY, a drive in
+FAULT, bus-off) are not exceptions: they are events with a reaction, recorded in the run's
+log and summary (:class:`hexapod.hil.runner.Event`). Messages name the quantity, the index
+(node id), the value and the limit where there is one.
+"""
+
+from __future__ import annotations
+
+from hexapod.models.exceptions import HexapodError, InputError
+
+__all__ = ["BusError", "ConfigurationError", "HilError", "HilInputError"]
+
+
+class HilInputError(InputError):
+    """Bad input to the HIL package: settings, fault specs, bus configuration."""
+
+
+class HilError(HexapodError, RuntimeError):
+    """The HIL run could not go on (set-up failed, the bus failed before the loop started)."""
+
+
+class BusError(HilError):
+    """The CAN interface could not be opened or failed outside the cyclic loop."""
+
+
+class ConfigurationError(HilError):
+    """A drive refused or answered wrongly while the master configured it."""

@@ -1,0 +1,300 @@
+"""Fault injection: the fault specs of ``hexapod hil --fault`` and the injector the simulated
+drives consult on every frame.
+
+A spec is ``KIND:key=value,key=value`` (times in s from the first control cycle, node = CANopen
+node id)::
+
+    loss:rate=0.05[,node=N][,at=T][,duration=D]   each frame to or from the drives is lost with
+                                                   probability rate (seeded)
+    burst:at=2.0,cycles=20                         nothing gets through, both ways, for 20 cycles
+    delay:cycles=2[,node=N][,at=T][,duration=D]    the drives' TPDOs arrive 2 cycles late
+    heartbeat:node=3,at=1.5                        node 3 stops producing its heartbeat
+    drive-fault:node=5,at=2.5[,code=0x2310]        node 5 goes to FAULT (EMCY with that code)
+    spike:node=2,at=1.0,counts=50000               one TPDO1 of node 2 reports its position
+                                                   off by 50000 counts (the servo is unaffected)
+    stale:node=4,at=3.0[,duration=D]               node 4 repeats its last TPDOs unchanged
+    bus-off:at=4.0                                 the master's controller goes bus-off: it can
+                                                   neither send nor receive from then on
+
+Where faults act: frame loss, bursts and delays are applied where the drives receive and
+transmit (a frame lost towards a drive was sent by the master and is in its CAN log; a frame
+lost from a drive never reached the master); ``spike`` and ``stale`` corrupt what a drive
+reports, not what its servo sees; ``bus-off`` acts on the master's bus handle
+(:class:`BusOffBus`). Faults never act before the first control cycle (set-up is clean).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from .exceptions import HilInputError
+
+__all__ = ["FAULT_KINDS", "Fault", "FaultInjector", "BusOffBus", "parse_fault", "faults_from_config"]
+
+# kind -> (required keys, optional keys with defaults)
+_KEYS: dict[str, tuple[tuple[str, ...], dict[str, Any]]] = {
+    "loss": (("rate",), {"node": None, "at": 0.0, "duration": math.inf}),
+    "burst": (("at", "cycles"), {}),
+    "delay": (("cycles",), {"node": None, "at": 0.0, "duration": math.inf}),
+    "heartbeat": (("node", "at"), {}),
+    "drive-fault": (("node", "at"), {"code": 0x2310}),
+    "spike": (("node", "at", "counts"), {}),
+    "stale": (("node", "at"), {"duration": math.inf}),
+    "bus-off": (("at",), {}),
+}
+FAULT_KINDS = tuple(_KEYS)
+_INT_KEYS = {"node", "cycles", "counts", "code"}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault (SI: times in s)."""
+
+    kind: str
+    """One of :data:`FAULT_KINDS`."""
+    at: float = 0.0
+    """Start time, s from the first control cycle."""
+    node: int | None = None
+    """CANopen node id, None: every drive."""
+    rate: float = 0.0
+    """loss: probability of losing each frame."""
+    cycles: int = 0
+    """burst: length in drive cycles; delay: latency in drive cycles."""
+    duration: float = math.inf
+    """loss, delay, stale: how long the fault lasts, s."""
+    counts: int = 0
+    """spike: offset of the reported position, counts."""
+    code: int = 0x2310
+    """drive-fault: EMCY error code."""
+    spec: str = ""
+    """The text the fault was parsed from."""
+
+    def describe(self) -> str:
+        return self.spec or self.kind
+
+
+def parse_fault(spec: str, node_ids: tuple[int, ...] = (1, 2, 3, 4, 5, 6), where: str = "--fault") -> Fault:
+    """Parse ``KIND:key=value,...``; raises HilInputError naming the key, the value and the limit."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise HilInputError(f"{where} {spec!r}: expected KIND:key=value,... with KIND one of {', '.join(FAULT_KINDS)}")
+    text = spec.strip()
+    kind, _, rest = text.partition(":")
+    kind = kind.strip()
+    if kind not in _KEYS:
+        raise HilInputError(f"{where} {spec!r}: unknown fault kind {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
+    required, optional = _KEYS[kind]
+    values: dict[str, Any] = dict(optional)
+    given: set[str] = set()
+    for item in filter(None, (p.strip() for p in rest.split(","))):
+        key, eq, raw = item.partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not eq or not raw:
+            raise HilInputError(f"{where} {spec!r}: {item!r} is not key=value")
+        if key not in required and key not in optional:
+            raise HilInputError(f"{where} {spec!r}: unknown key {key!r} for {kind}; expected {', '.join((*required, *optional))}")
+        if key in given:
+            raise HilInputError(f"{where} {spec!r}: key {key!r} given twice")
+        given.add(key)
+        values[key] = _number(where, spec, key, raw)
+    missing = [k for k in required if k not in given]
+    if missing:
+        raise HilInputError(f"{where} {spec!r}: {kind} needs {', '.join(missing)}")
+    _check(where, spec, kind, values, node_ids)
+    return Fault(kind=kind, spec=text, **values)
+
+
+def _number(where: str, spec: str, key: str, raw: str) -> float | int:
+    try:
+        if key in _INT_KEYS:
+            return int(raw, 0)
+        value = float(raw)
+    except ValueError:
+        what = "a whole number" if key in _INT_KEYS else "a number"
+        raise HilInputError(f"{where} {spec!r}: {key} = {raw!r}: expected {what}") from None
+    if not math.isfinite(value):
+        raise HilInputError(f"{where} {spec!r}: {key} = {raw!r}: expected a finite number")
+    return value
+
+
+def _check(where: str, spec: str, kind: str, v: dict[str, Any], node_ids: tuple[int, ...]) -> None:
+    def bad(key: str, limit: str) -> HilInputError:
+        return HilInputError(f"{where} {spec!r}: {key} = {v[key]!r}: expected {limit}")
+
+    if "at" in v and v["at"] < 0:
+        raise bad("at", ">= 0 s")
+    if v.get("node") is not None and v["node"] not in node_ids:
+        raise bad("node", f"one of the drives' node ids {', '.join(map(str, node_ids))}")
+    if kind == "loss" and not 0.0 < v["rate"] <= 1.0:
+        raise bad("rate", "0 < rate <= 1")
+    if kind in ("burst", "delay") and not 1 <= v["cycles"] <= 1_000_000:
+        raise bad("cycles", "1 <= cycles <= 1000000")
+    if "duration" in v and not v["duration"] > 0:
+        raise bad("duration", "> 0 s")
+    if kind == "spike" and not (v["counts"] != 0 and abs(v["counts"]) < 2**31):
+        raise bad("counts", "a non-zero count within int32")
+    if kind == "drive-fault" and not 0x1000 <= v["code"] <= 0xFFFF:
+        raise bad("code", "an EMCY error code 0x1000..0xFFFF")
+
+
+def faults_from_config(items: list[Any], node_ids: tuple[int, ...], where: str = "faults") -> list[Fault]:
+    """Faults from a config list of spec strings (a scenario's ``faults = [...]``)."""
+    if not isinstance(items, list):
+        raise HilInputError(f"{where} = {items!r}: expected a list of fault specs")
+    return [parse_fault(s, node_ids, f"{where}[{i}]") for i, s in enumerate(items)]
+
+
+@dataclass
+class _Counters:
+    dropped_to: dict[int, int] = field(default_factory=dict)
+    dropped_from: dict[int, int] = field(default_factory=dict)
+    delayed: dict[int, int] = field(default_factory=dict)
+    corrupted: dict[int, int] = field(default_factory=dict)
+    repeated: dict[int, int] = field(default_factory=dict)
+
+
+class FaultInjector:
+    """Answers, for each frame a simulated drive receives or transmits, what the faults do to it.
+
+    Times are drive cycles k (k = 0 at the first control cycle; set-up frames have k < 0 and are
+    never touched). The random frame loss draws one number per frame from a seeded generator,
+    in the order the simulation handles frames: a lockstep run is reproducible.
+    """
+
+    def __init__(self, faults: list[Fault], cycle: float, seed: int = 0):
+        self.faults = list(faults)
+        self.cycle = float(cycle)
+        self.rng = np.random.default_rng(seed)
+        self.counters = _Counters()
+
+        def k(t: float) -> int:
+            return int(round(t / self.cycle))
+
+        def window(f: Fault) -> tuple[int, float]:
+            end = math.inf if math.isinf(f.duration) else k(f.at + f.duration)
+            return k(f.at), end
+
+        self._loss = [(f.node, f.rate, *window(f)) for f in faults if f.kind == "loss"]
+        self._burst = [(k(f.at), k(f.at) + f.cycles) for f in faults if f.kind == "burst"]
+        self._delay = [(f.node, f.cycles, *window(f)) for f in faults if f.kind == "delay"]
+        self._stale = [(f.node, *window(f)) for f in faults if f.kind == "stale"]
+        self._heartbeat = {f.node: k(f.at) for f in faults if f.kind == "heartbeat"}
+        self._drive_fault = [(f.node, k(f.at), f.code) for f in faults if f.kind == "drive-fault"]
+        self._spike = [(f.node, k(f.at), f.counts) for f in faults if f.kind == "spike"]
+
+    # -- the line ------------------------------------------------------------------------------
+    def _lost(self, node: int, k: int) -> bool:
+        if k < 0:
+            return False
+        for start, end in self._burst:
+            if start <= k < end:
+                return True
+        lost = False
+        for n, rate, start, end in self._loss:
+            if (n is None or n == node) and start <= k < end:
+                lost = self.rng.random() < rate or lost
+        return lost
+
+    def lost_to(self, node: int, k: int) -> bool:
+        """A frame towards drive ``node`` in cycle k is lost."""
+        if self._lost(node, k):
+            self.counters.dropped_to[node] = self.counters.dropped_to.get(node, 0) + 1
+            return True
+        return False
+
+    def lost_from(self, node: int, k: int) -> bool:
+        """A frame from drive ``node`` in cycle k is lost."""
+        if self._lost(node, k):
+            self.counters.dropped_from[node] = self.counters.dropped_from.get(node, 0) + 1
+            return True
+        return False
+
+    def delay(self, node: int, k: int) -> int:
+        """Cycles by which drive ``node``'s TPDOs of cycle k are held back (0: none)."""
+        if k < 0:
+            return 0
+        d = 0
+        for n, cycles, start, end in self._delay:
+            if (n is None or n == node) and start <= k < end:
+                d = max(d, cycles)
+        if d:
+            self.counters.delayed[node] = self.counters.delayed.get(node, 0) + 1
+        return d
+
+    # -- the drives ----------------------------------------------------------------------------
+    def stale(self, node: int, k: int) -> bool:
+        """Drive ``node`` repeats its previous TPDOs unchanged in cycle k."""
+        for n, start, end in self._stale:
+            if n == node and start <= k < end and k >= 0:
+                self.counters.repeated[node] = self.counters.repeated.get(node, 0) + 1
+                return True
+        return False
+
+    def spike(self, node: int, k: int) -> int:
+        """Offset in counts of drive ``node``'s reported position in cycle k."""
+        total = 0
+        for n, at, counts in self._spike:
+            if n == node and at == k:
+                total += counts
+        if total:
+            self.counters.corrupted[node] = self.counters.corrupted.get(node, 0) + 1
+        return total
+
+    def heartbeat_silent(self, node: int, k: int) -> bool:
+        at = self._heartbeat.get(node)
+        return at is not None and k >= at >= 0
+
+    def drive_fault(self, node: int, k: int) -> int | None:
+        """EMCY code of a fault that drive ``node`` suffers in cycle k, else None."""
+        for n, at, code in self._drive_fault:
+            if n == node and at == k:
+                return code
+        return None
+
+    def summary(self) -> dict[str, Any]:
+        c = self.counters
+        return {"dropped_to_drive": dict(sorted(c.dropped_to.items())), "dropped_from_drive": dict(sorted(c.dropped_from.items())),
+                "delayed": dict(sorted(c.delayed.items())), "corrupted": dict(sorted(c.corrupted.items())),
+                "repeated": dict(sorted(c.repeated.items()))}
+
+
+class BusOffBus(can.BusABC):
+    """A python-can bus in front of another that goes bus-off at a given time: from then on
+    ``send`` raises :class:`can.CanOperationError` and nothing is received, as a CAN controller
+    in bus-off state. ``now()`` gives the HIL time (s) against which ``at`` is compared.
+    """
+
+    def __init__(self, bus: can.BusABC, at: float, now: Any, **kwargs: Any):
+        self._inner = bus
+        self._at = float(at)
+        self._now = now
+        super().__init__(channel=getattr(bus, "channel_info", "bus-off"), **kwargs)
+        self.channel_info = f"bus-off injector in front of {bus.channel_info}"
+
+    @property
+    def is_off(self) -> bool:
+        return self._now() >= self._at - 1e-12
+
+    @property
+    def state(self) -> can.BusState:
+        return can.BusState.ERROR if self.is_off else self._inner.state
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.is_off:
+            raise can.CanOperationError("bus-off (injected): the controller does not transmit")
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.is_off:  # what arrives is not received: drain it
+            while self._inner.recv(0.0) is not None:
+                pass
+            return None, False
+        return self._inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._inner.shutdown()

@@ -1,0 +1,459 @@
+"""The CANopen master of the six drives: set-up with canopen, the 1 kHz path over python-can.
+
+>>> master = Cia402Master(settings, machine.limits, machine.drive_cycle, bus)
+>>> with master.receiving():          # a python-can Notifier feeds canopen while SDOs run
+...     theta0 = master.setup()       # NMT reset, boot-up, SDO configuration, PDO mapping, enable
+>>> master.start()                    # NMT start: PDOs flow
+>>> master.begin_cycle(t, counter)    # SYNC (+ the master's heartbeat when due)
+>>> master.collect(counter)           # TPDOs, heartbeats, EMCYs received since
+>>> master.send_setpoint(leg, controlword, theta, force)
+
+What canopen does here (``canopen.Network`` on the given bus, one ``RemoteNode`` per drive with
+the shipped EDS): the NMT commands, the boot-up wait, every SDO transfer of the set-up (device
+type check, mode of operation, heartbeat producer/consumer times, following error window,
+software position limits, quick-stop ramp, scaling, and the PDO communication and mapping
+parameters through canopen's ``PdoMap.save``), the heartbeat consumer (``NmtMaster.on_heartbeat``
+keeps each node's state and the time it was last heard) and the EMCY consumer
+(``EmcyConsumer.on_emcy``, with a callback).
+
+What goes past canopen: SYNC, the RPDOs and the TPDOs of every drive cycle are packed and
+unpacked with :mod:`struct` (the layouts of :mod:`.protocol`, which ``setup`` writes into the
+drives' mapping objects) and sent and read on the python-can bus directly. canopen's PDO path
+costs several times more per frame than the drive cycle leaves (measured by
+``benchmarks/bench_hil.py``, see docs/hil.md). Every frame, sent or received, goes to the CAN
+log. Heartbeat and EMCY frames are read on the same path and handed to canopen with
+``Network.notify``, stamped with HIL time, so that the supervision is judged on the run's clock
+(simulated time in lockstep).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import canopen
+import numpy as np
+
+from hexapod.models import Limits
+
+from .bus import frame
+from .drive import eds_path
+from .exceptions import BusError, ConfigurationError
+from .protocol import (COB_SYNC, DEVICE_TYPE, HEARTBEAT_BASE, MODE_CSP, RPDO1, RPDO1_BASE, TPDO1, TPDO1_BASE, TPDO2,
+                       TPDO2_BASE, Controlword, DriveState, NmtState, Scaling, frame_bits, state_from_statusword)
+from .settings import HilSettings
+
+__all__ = ["Cia402Master", "FrameLog"]
+
+
+class FrameLog:
+    """Every frame the master sends or receives, written with a python-can writer.
+
+    ``writer``: a python-can ``Listener`` (``can.Logger(path)`` picks the format by suffix:
+    ``.log`` candump, ``.asc``, ``.blf``) or None. Timestamps are HIL time: s from the first SYNC
+    (simulated in lockstep, where the frames of one cycle get 1 us steps in transmission order so
+    that the order survives tools that sort). Frames before the first SYNC (set-up) are held and
+    written when :meth:`start_cyclic` is called, with negative times (wall-clock seconds before
+    the first SYNC).
+    """
+
+    def __init__(self, writer: can.Listener | None, channel: str = "can0"):
+        self.writer = writer
+        self.channel = channel
+        self._setup: list[tuple[float, can.Message]] | None = []
+        self.time = 0.0
+        self._step = 0
+        self.frames = 0
+        self.bits = [0, 0]
+        """(nominal, worst case) bits of the frames logged since the first SYNC."""
+
+    def start_cyclic(self) -> None:
+        if self._setup is None:
+            return
+        end = time.perf_counter()
+        held, self._setup = self._setup, None
+        if self.writer is not None:
+            for wall, msg in held:
+                msg.timestamp = wall - end
+                self.writer.on_message_received(msg)
+
+    def set_time(self, t: float) -> None:
+        """Frames logged from now on are stamped t, t + 1 us, ..."""
+        self.time = t
+        self._step = 0
+
+    def log(self, msg: can.Message, rx: bool) -> None:
+        self.frames += 1
+        self.count(msg)
+        if self.writer is None:
+            return
+        out = msg  # the frame is the master's (sent, or received from its own bus handle): stamp it in place
+        out.is_rx = rx
+        out.channel = self.channel
+        if self._setup is not None:
+            self._setup.append((time.perf_counter(), out))
+            return
+        out.timestamp = self.time + 1e-6 * self._step
+        self._step += 1
+        self.writer.on_message_received(out)
+
+    def count(self, msg: can.Message) -> None:
+        if self._setup is None:
+            nominal, worst = _BITS[min(len(msg.data), 8)]
+            self.bits[0] += nominal
+            self.bits[1] += worst
+
+
+_BITS = [frame_bits(n) for n in range(9)]
+
+
+class Cia402Master:
+    """CANopen master of the six drives of one machine (leg i = ``settings.node_ids[i]``)."""
+
+    def __init__(self, settings: HilSettings, limits: Limits, cycle: float, bus: can.BusABC, *,
+                 frame_log: FrameLog | None = None, clock: Callable[[], float] | None = None, eds: Path | None = None):
+        self.settings = settings
+        self.limits = limits
+        self.cycle = float(cycle)
+        self.bus = bus
+        self.log = FrameLog(None) if frame_log is None else frame_log
+        self.clock = clock if clock is not None else (lambda: self.log.time)
+        """HIL time now, s (stamps heartbeats and EMCYs handed to canopen)."""
+        self.scaling = Scaling(settings.count_scale, settings.rated_force)
+        self.network = canopen.Network(bus)  # fed by _dispatch (Notifier in set-up, polled when cyclic)
+        path = str(eds_path() if eds is None else eds)
+        self.nodes: list[canopen.RemoteNode] = []
+        self.emcys: list[tuple[float, int, int, int]] = []
+        """(HIL time, leg, error code, error register) of every EMCY received."""
+        for leg, nid in enumerate(settings.node_ids):
+            node = self.network.add_node(nid, path)
+            node.sdo.RESPONSE_TIMEOUT = settings.sdo_timeout
+            node.emcy.add_callback(self._emcy_callback(leg))
+            self.nodes.append(node)
+        self._tpdo1 = {TPDO1_BASE + nid: leg for leg, nid in enumerate(settings.node_ids)}
+        self._tpdo2 = {TPDO2_BASE + nid: leg for leg, nid in enumerate(settings.node_ids)}
+        self._leg_of = {nid: leg for leg, nid in enumerate(settings.node_ids)}
+        n = 6
+        # last TPDO1 / TPDO2 of each drive and the SYNC counter it carried (lists: cheaper than
+        # numpy for single-element updates at 12 frames per cycle)
+        self.statusword = [0] * n
+        self.position = [0] * n
+        self.counter1 = [-1] * n
+        self.velocity = [0] * n
+        self.torque = [0] * n
+        self.counter2 = [-1] * n
+        self._prev1: list[bytes | None] = [None] * n
+        self._prev2: list[bytes | None] = [None] * n
+        self.repeated = [False] * n
+        """In the last collect, drive i sent a TPDO identical to its previous one (stale)."""
+        self.late = [False] * n
+        """In the last collect, drive i sent a TPDO with an older SYNC counter (late)."""
+        self.sent = {"broadcast": 0, **{nid: 0 for nid in settings.node_ids}}
+        self.received = {nid: 0 for nid in settings.node_ids}
+        self.received_other = 0
+        self.lost = {nid: 0 for nid in settings.node_ids}
+        self.late_frames = {nid: 0 for nid in settings.node_ids}
+        self.bus_failure: str | None = None
+        """Why the bus failed (bus-off, send error), None while it works."""
+        self._notifier: can.Notifier | None = None
+        self._heartbeat_every = max(1, int(round(settings.heartbeat_period / self.cycle)))
+        self._cyclic = False
+        self._expected = 0
+        self._boot_callbacks: dict[int, bool] = {}
+
+    # -- receiving -------------------------------------------------------------------------------
+    def _emcy_callback(self, leg: int) -> Callable[[Any], None]:
+        def on_emcy(entry: Any) -> None:
+            self.emcys.append((float(entry.timestamp), leg, int(entry.code), int(entry.register)))
+        return on_emcy
+
+    def _dispatch(self, msg: can.Message) -> None:
+        self.log.log(msg, rx=True)
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        cob, data = msg.arbitration_id, msg.data
+        leg = self._tpdo1.get(cob)
+        if leg is not None:
+            self._count_rx(leg)
+            if len(data) >= TPDO1.size:
+                raw = bytes(data[:TPDO1.size])
+                sw, pos, ctr = TPDO1.unpack(raw)
+                if raw == self._prev1[leg]:
+                    self.repeated[leg] = True
+                self._prev1[leg] = raw
+                self.statusword[leg], self.position[leg], self.counter1[leg] = sw, pos, ctr
+                if self._cyclic and ctr != self._expected:
+                    self.late[leg] = True
+            return
+        leg = self._tpdo2.get(cob)
+        if leg is not None:
+            self._count_rx(leg)
+            if len(data) >= TPDO2.size:
+                raw = bytes(data[:TPDO2.size])
+                vel, tq, ctr = TPDO2.unpack(raw)
+                if raw == self._prev2[leg]:
+                    self.repeated[leg] = True
+                self._prev2[leg] = raw
+                self.velocity[leg], self.torque[leg], self.counter2[leg] = vel, tq, ctr
+            return
+        leg = self._leg_of.get(cob & 0x7F)
+        if leg is not None:
+            self._count_rx(leg)
+        else:
+            self.received_other += 1
+        self.network.notify(cob, data, self.clock())
+
+    def _count_rx(self, leg: int) -> None:
+        self.received[self.settings.node_ids[leg]] += 1
+
+    @contextlib.contextmanager
+    def receiving(self) -> Iterator[None]:
+        """Feed canopen from a python-can Notifier thread (for the blocking SDO and NMT calls of
+        the set-up); the cyclic phase reads the bus itself, in the cycle."""
+        listener = _Listener(self._dispatch)
+        self._notifier = can.Notifier(self.bus, [listener], timeout=0.005)
+        try:
+            yield
+        finally:
+            self._notifier.stop(timeout=5.0)
+            self._notifier = None
+
+    # -- set-up ------------------------------------------------------------------------------------
+    def setup(self) -> np.ndarray:
+        """Reset, configure and enable every drive; returns their positions (m) read by SDO.
+
+        Raises :class:`ConfigurationError` naming the node, the object and the value when a drive
+        does not boot, refuses a value, is not a CiA 402 drive, does not accept CSP, or does not
+        reach OPERATION ENABLED.
+        """
+        s = self.settings
+        booted = threading.Event()
+        seen: set[int] = set()
+
+        def on_heartbeat(node_id: int) -> Callable[[int], None]:
+            def callback(state: int) -> None:
+                if state == NmtState.BOOT_UP:
+                    seen.add(node_id)
+                    if len(seen) == len(self.nodes):
+                        booted.set()
+            return callback
+
+        for node in self.nodes:
+            if not self._boot_callbacks.get(node.id):
+                node.nmt.add_heartbeat_callback(on_heartbeat(node.id))
+                self._boot_callbacks[node.id] = True
+        try:
+            self.network.nmt.send_command(0x82)  # reset communication, all nodes
+        except can.CanError as err:
+            raise BusError(f"cannot send on {self.bus.channel_info}: {err}") from err
+        if not booted.wait(timeout=max(1.0, 4 * s.sdo_timeout)):
+            missing = [node.id for node in self.nodes if node.id not in seen]
+            raise ConfigurationError(f"node {missing[0]}: no boot-up message after NMT reset communication "
+                                     f"(missing: {', '.join(map(str, missing))})")
+        theta0 = np.empty(6)
+        for leg, node in enumerate(self.nodes):
+            self._configure(node)
+            theta0[leg] = self.scaling.position(self._sdo_read(node, 0x6064, None))
+        for node in self.nodes:
+            self._enable(node)
+        return theta0
+
+    def _sdo_write(self, node: canopen.RemoteNode, index: int, sub: int | None, value: Any) -> None:
+        try:
+            var = node.sdo[index] if sub is None else node.sdo[index][sub]
+            var.raw = value
+        except canopen.SdoAbortedError as err:
+            raise ConfigurationError(f"node {node.id}: SDO write 0x{index:04X}{'' if sub is None else f':{sub}'} = {value!r} refused ({err})") from err
+        except canopen.SdoCommunicationError as err:
+            raise ConfigurationError(f"node {node.id}: SDO write 0x{index:04X}{'' if sub is None else f':{sub}'}: {err}") from err
+
+    def _sdo_read(self, node: canopen.RemoteNode, index: int, sub: int | None) -> Any:
+        try:
+            var = node.sdo[index] if sub is None else node.sdo[index][sub]
+            return var.raw
+        except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
+            raise ConfigurationError(f"node {node.id}: SDO read 0x{index:04X}{'' if sub is None else f':{sub}'}: {err}") from err
+
+    def _configure(self, node: canopen.RemoteNode) -> None:
+        s, lim, sc = self.settings, self.limits, self.scaling
+        device = self._sdo_read(node, 0x1000, None)
+        if device & 0xFFFF != DEVICE_TYPE & 0xFFFF:
+            raise ConfigurationError(f"node {node.id}: device type 0x1000 = 0x{device:08X}, not a CiA 402 drive (expected 0x{DEVICE_TYPE:08X})")
+        writes = [
+            (0x2100, None, s.scale_pm),
+            (0x6076, None, int(round(s.rated_force * 1000))),
+            (0x6060, None, MODE_CSP),
+            (0x1006, None, int(round(self.cycle * 1e6))),
+            (0x1019, None, s.sync_overflow),
+            (0x6065, None, int(round(s.following_error_window / s.count_scale))),
+            (0x6066, None, int(round(s.following_error_timeout * 1000))),
+            (0x607D, 1, sc.counts(lim.stroke_min)),
+            (0x607D, 2, sc.counts(lim.stroke_max)),
+            (0x6085, None, int(round(lim.acceleration / s.count_scale))),
+            (0x2102, None, float(lim.jerk)),
+            (0x605A, None, 6),   # quick stop: decelerate on the quick-stop ramp, stay in QUICK STOP ACTIVE
+            (0x605E, None, 2),   # fault reaction: decelerate on the quick-stop ramp
+            (0x6007, None, 1),   # communication lost (heartbeat): fault
+            (0x1017, None, int(round(s.heartbeat_period * 1000))),
+            (0x1016, 1, (s.master_node_id << 16) | int(round(s.heartbeat_timeout * 1000))),
+        ]
+        for index, sub, value in writes:
+            self._sdo_write(node, index, sub, value)
+        mode = self._sdo_read(node, 0x6061, None)
+        if mode != MODE_CSP:
+            raise ConfigurationError(f"node {node.id}: modes of operation display 0x6061 = {mode}, expected {MODE_CSP} (cyclic synchronous position)")
+        self._map(node)
+
+    def _map(self, node: canopen.RemoteNode) -> None:
+        """Write the PDO layouts of :mod:`.protocol` with canopen (disable, map, enable)."""
+        layouts = [
+            (node.rpdo, 1, RPDO1_BASE, ((0x6040, 0), (0x607A, 0), (0x60B2, 0))),
+            (node.tpdo, 1, TPDO1_BASE, ((0x6041, 0), (0x6064, 0), (0x2001, 0))),
+            (node.tpdo, 2, TPDO2_BASE, ((0x606C, 0), (0x6077, 0), (0x2001, 0))),
+        ]
+        try:
+            node.rpdo.read(from_od=True)
+            node.tpdo.read(from_od=True)
+            for pdo, number, base, entries in layouts:
+                m = pdo[number]
+                m.clear()
+                for index, sub in entries:
+                    m.add_variable(index, sub)
+                m.cob_id = base + node.id
+                m.trans_type = 1  # synchronous, every SYNC
+                m.enabled = True
+                m.save()
+        except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
+            raise ConfigurationError(f"node {node.id}: PDO mapping refused ({err})") from err
+
+    def state_of(self, node: canopen.RemoteNode) -> DriveState | None:
+        return state_from_statusword(self._sdo_read(node, 0x6041, None))
+
+    def _enable(self, node: canopen.RemoteNode) -> None:
+        """CiA 402 state machine to OPERATION ENABLED by SDO (fault reset first if in FAULT)."""
+        state = self.state_of(node)
+        if state == DriveState.FAULT:
+            self._sdo_write(node, 0x6040, None, Controlword.FAULT_RESET)
+            self._sdo_write(node, 0x6040, None, Controlword.DISABLE_VOLTAGE)
+        for cw, expected in ((Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON),
+                             (Controlword.SWITCH_ON, DriveState.SWITCHED_ON),
+                             (Controlword.ENABLE_OPERATION, DriveState.OPERATION_ENABLED)):
+            self._sdo_write(node, 0x6040, None, int(cw))
+            state = self.state_of(node)
+            if state != expected:
+                raise ConfigurationError(
+                    f"node {node.id}: controlword 0x{int(cw):04X} left the drive in {getattr(state, 'name', state)}, expected {expected.name}")
+
+    # -- cyclic ------------------------------------------------------------------------------------
+    def start(self) -> None:
+        """NMT start (all nodes): the drives go OPERATIONAL, PDOs flow from the next SYNC."""
+        self.log.start_cyclic()
+        self._send(frame(0x000, bytes([0x01, 0x00])), None)
+        for node in self.nodes:
+            node.nmt.timestamp = 0.0  # supervised from the first SYNC on
+        self._cyclic = True
+
+    def _send(self, msg: can.Message, node_id: int | None) -> bool:
+        if self.bus_failure is not None:
+            return False
+        try:
+            self.bus.send(msg)
+        except can.CanError as err:
+            self.bus_failure = str(err) or type(err).__name__
+            return False
+        self.log.log(msg, rx=False)
+        self.sent["broadcast" if node_id is None else node_id] += 1
+        return True
+
+    def begin_cycle(self, k: int, counter: int) -> None:
+        """SYNC with the counter (and the master's heartbeat every heartbeat period)."""
+        self._expected = counter
+        self.late = [False] * 6
+        self.repeated = [False] * 6
+        self._send(frame(COB_SYNC, bytes([counter])), None)
+        if k % self._heartbeat_every == 0:
+            self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes([NmtState.OPERATIONAL])), None)
+
+    def collect(self, deadline: float | None = None) -> None:
+        """Read what arrived: everything waiting (deadline None, lockstep), or until every TPDO of
+        this SYNC is in or ``time.perf_counter()`` passes the deadline (real time)."""
+        bus = self.bus
+        if deadline is None:
+            msg = bus.recv(0.0)
+            while msg is not None:
+                self._dispatch(msg)
+                msg = bus.recv(0.0)
+            return
+        while True:
+            if self.complete():
+                msg = bus.recv(0.0)
+                if msg is None:
+                    return
+            else:
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    return
+                msg = bus.recv(left)
+                if msg is None:
+                    return
+            self._dispatch(msg)
+
+    def complete(self) -> bool:
+        """Both TPDOs of every drive carry this cycle's SYNC counter."""
+        e = self._expected
+        return all(c == e for c in self.counter1) and all(c == e for c in self.counter2)
+
+    def fresh(self) -> tuple[np.ndarray, np.ndarray]:
+        """(TPDO1 fresh, TPDO2 fresh) per leg: received with this cycle's counter and not a repeat."""
+        e, rep = self._expected, self.repeated
+        f1 = np.array([c == e and not r for c, r in zip(self.counter1, rep)])
+        f2 = np.array([c == e and not r for c, r in zip(self.counter2, rep)])
+        return f1, f2
+
+    def account(self, expected: np.ndarray) -> None:
+        """Count this cycle's lost feedback: each expected (leg) TPDO not received fresh."""
+        f1, f2 = self.fresh()
+        for leg in np.flatnonzero(expected):
+            nid = self.settings.node_ids[leg]
+            self.lost[nid] += int(not f1[leg]) + int(not f2[leg])
+            self.late_frames[nid] += int(self.late[leg])
+
+    def send_setpoint(self, leg: int, controlword: int, theta: float, force: float) -> bool:
+        """RPDO1 of one drive: controlword, target position (m -> counts), torque offset (N)."""
+        nid = self.settings.node_ids[leg]
+        data = RPDO1.pack(int(controlword), self.scaling.counts(theta), self.scaling.force_units(force))
+        return self._send(frame(RPDO1_BASE + nid, data), nid)
+
+    def heartbeat_age(self, t: float) -> np.ndarray:
+        """Seconds since each drive's heartbeat was last heard (at HIL time t)."""
+        return np.array([t - (node.nmt.timestamp if node.nmt.timestamp is not None else 0.0) for node in self.nodes])
+
+    def nmt_states(self) -> list[str]:
+        return [node.nmt.state for node in self.nodes]
+
+    # -- end ---------------------------------------------------------------------------------------
+    def shutdown(self) -> None:
+        """NMT pre-operational for all nodes (PDOs stop); the bus stays open (the caller owns it)."""
+        if self._notifier is not None:
+            self._notifier.stop(timeout=5.0)
+            self._notifier = None
+        self._send(frame(0x000, bytes([0x80, 0x00])), None)
+        self._cyclic = False
+
+
+class _Listener(can.Listener):
+    def __init__(self, callback: Callable[[can.Message], None]):
+        self._callback = callback
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._callback(msg)
+
+    def stop(self) -> None:
+        pass
+
+

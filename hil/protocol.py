@@ -1,0 +1,192 @@
+"""The CANopen protocol between the master and the six drives: COB-IDs, PDO layouts, scaling.
+
+This module is the one place where the wire format is written down in code; ``docs/hil.md``
+documents the same tables for people and ``hil/hexapod_drive.eds`` for CANopen tools.
+Every multi-byte field is little endian (CiA 301).
+
+=========  ===================  =====  ====================================================
+COB-ID     object               bytes  layout
+=========  ===================  =====  ====================================================
+0x000      NMT command          2      command u8, node id u8 (0 = all)
+0x080      SYNC                 1      counter u8, 1..0x1019 (the drives echo it in 0x2001)
+0x080+n    EMCY                 8      error code u16, error register u8, 5 bytes: sim time
+                                       of the fault in ms (u32) and 0
+0x180+n    TPDO1 (on SYNC)      7      statusword 0x6041 u16, position actual 0x6064 i32,
+                                       SYNC counter of the sample 0x2001 u8
+0x280+n    TPDO2 (on SYNC)      7      velocity actual 0x606C i32, torque actual 0x6077 i16,
+                                       SYNC counter of the sample 0x2001 u8
+0x200+n    RPDO1 (to the drive) 8      controlword 0x6040 u16, target position 0x607A i32,
+                                       torque offset 0x60B2 i16; applied at the next SYNC
+0x580+n    SDO server -> client 8      CiA 301 SDO
+0x600+n    SDO client -> server 8      CiA 301 SDO
+0x700+n    heartbeat            1      NMT state (0 boot-up, 4 stopped, 5 operational,
+                                       0x7F pre-operational); the master's id is 127
+=========  ===================  =====  ====================================================
+
+Scaling: positions in counts of ``count_scale`` m (0.1 um), velocity in counts/s, forces
+(torque offset, torque actual) in thousandths of the rated force 0x6076.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import IntEnum
+
+__all__ = [
+    "COB_NMT", "COB_SYNC", "EMCY_BASE", "TPDO1_BASE", "TPDO2_BASE", "RPDO1_BASE", "SDO_TX_BASE",
+    "SDO_RX_BASE", "HEARTBEAT_BASE", "TPDO1", "TPDO2", "RPDO1", "EMCY", "Controlword", "DriveState",
+    "EmcyCode", "NmtState", "Scaling", "state_from_statusword", "frame_bits", "MODE_CSP", "DEVICE_TYPE",
+    "SW_FOLLOWING_ERROR", "SW_INTERNAL_LIMIT", "SW_REMOTE", "SW_TARGET_REACHED", "SW_FOLLOWS_COMMAND",
+    "SW_WARNING", "SW_FAULT",
+]
+
+COB_NMT = 0x000
+COB_SYNC = 0x080
+EMCY_BASE = 0x080
+TPDO1_BASE = 0x180
+RPDO1_BASE = 0x200
+TPDO2_BASE = 0x280
+SDO_TX_BASE = 0x580
+SDO_RX_BASE = 0x600
+HEARTBEAT_BASE = 0x700
+
+TPDO1 = struct.Struct("<HiB")
+"""statusword, position actual (counts), SYNC counter of the sample."""
+TPDO2 = struct.Struct("<ihB")
+"""velocity actual (counts/s), torque actual (thousandths of rated force), SYNC counter."""
+RPDO1 = struct.Struct("<Hih")
+"""controlword, target position (counts), torque offset (thousandths of rated force)."""
+EMCY = struct.Struct("<HBIB")
+"""error code, error register, time of the fault (ms since the first SYNC), 0."""
+
+MODE_CSP = 8
+"""Modes of operation 0x6060: cyclic synchronous position."""
+DEVICE_TYPE = 0x00020192
+"""0x1000: CiA 402 (0x0192), servo drive (0x0002)."""
+
+
+class NmtState(IntEnum):
+    """NMT states as sent in the heartbeat."""
+
+    BOOT_UP = 0x00
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
+
+
+class Controlword(IntEnum):
+    """CiA 402 device control commands (controlword 0x6040, bits 0-3 and 7)."""
+
+    DISABLE_VOLTAGE = 0x0000
+    SHUTDOWN = 0x0006
+    SWITCH_ON = 0x0007
+    DISABLE_OPERATION = 0x0007
+    ENABLE_OPERATION = 0x000F
+    QUICK_STOP = 0x0002
+    FAULT_RESET = 0x0080
+
+
+class DriveState(IntEnum):
+    """CiA 402 power drive states (decoded from the statusword)."""
+
+    NOT_READY_TO_SWITCH_ON = 0
+    SWITCH_ON_DISABLED = 1
+    READY_TO_SWITCH_ON = 2
+    SWITCHED_ON = 3
+    OPERATION_ENABLED = 4
+    QUICK_STOP_ACTIVE = 5
+    FAULT_REACTION_ACTIVE = 6
+    FAULT = 7
+
+
+# statusword bits of the state (mask, value) per CiA 402, and the extra bits used here
+_STATE_BITS = {
+    DriveState.NOT_READY_TO_SWITCH_ON: (0x4F, 0x00),
+    DriveState.SWITCH_ON_DISABLED: (0x4F, 0x40),
+    DriveState.READY_TO_SWITCH_ON: (0x6F, 0x21),
+    DriveState.SWITCHED_ON: (0x6F, 0x23),
+    DriveState.OPERATION_ENABLED: (0x6F, 0x27),
+    DriveState.QUICK_STOP_ACTIVE: (0x6F, 0x07),
+    DriveState.FAULT_REACTION_ACTIVE: (0x4F, 0x0F),
+    DriveState.FAULT: (0x4F, 0x08),
+}
+STATE_STATUSWORD = {state: value for state, (_, value) in _STATE_BITS.items()}
+"""The state bits of the statusword of each state (bit 4 'voltage enabled' is added by the drive
+when its power stage is on)."""
+SW_FAULT = 1 << 3
+SW_VOLTAGE_ENABLED = 1 << 4
+SW_WARNING = 1 << 7
+SW_REMOTE = 1 << 9
+SW_TARGET_REACHED = 1 << 10
+SW_INTERNAL_LIMIT = 1 << 11
+SW_FOLLOWS_COMMAND = 1 << 12
+"""CSP: the drive follows the target position."""
+SW_FOLLOWING_ERROR = 1 << 13
+"""CSP: following error (|target - actual| > 0x6065 for longer than 0x6066)."""
+
+
+def state_from_statusword(statusword: int) -> DriveState | None:
+    """The CiA 402 state the statusword reports (None for a pattern that is no state)."""
+    for state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCHED_ON,
+                  DriveState.READY_TO_SWITCH_ON, DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT,
+                  DriveState.SWITCH_ON_DISABLED, DriveState.NOT_READY_TO_SWITCH_ON):
+        mask, value = _STATE_BITS[state]
+        if statusword & mask == value:
+            return state
+    return None
+
+
+class EmcyCode(IntEnum):
+    """EMCY error codes the simulated drives send (CiA 301 / CiA 402 code table)."""
+
+    ERROR_RESET = 0x0000
+    """No error any more (sent on fault reset)."""
+    OVER_CURRENT = 0x2310
+    """Continuous over-current: the default of an injected ``drive-fault``."""
+    HEARTBEAT = 0x8130
+    """Life guard or heartbeat error: the master's heartbeat was not heard for 0x1016's time."""
+    FOLLOWING_ERROR = 0x8611
+    """Following error: |target - actual| > 0x6065 for longer than 0x6066."""
+
+
+ERROR_REGISTER = {EmcyCode.ERROR_RESET: 0x00, EmcyCode.OVER_CURRENT: 0x03, EmcyCode.HEARTBEAT: 0x11,
+                  EmcyCode.FOLLOWING_ERROR: 0x21}
+"""Error register 0x1001 sent with each code (bit 0 generic, 1 current, 4 communication,
+5 device profile specific)."""
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """Counts and force units <-> SI, for one configuration."""
+
+    count_scale: float
+    """m per count."""
+    rated_force: float
+    """N (0x6076); one force unit is rated_force / 1000."""
+
+    def counts(self, theta: float) -> int:
+        return int(round(theta / self.count_scale))
+
+    def position(self, counts: int) -> float:
+        return counts * self.count_scale
+
+    def force_units(self, force: float) -> int:
+        u = int(round(force * 1000.0 / self.rated_force))
+        return -32768 if u < -32768 else 32767 if u > 32767 else u
+
+    def force(self, units: int) -> float:
+        return units * self.rated_force / 1000.0
+
+
+def cob(base: int, node: int) -> int:
+    return base + node
+
+
+def frame_bits(dlc: int) -> tuple[int, int]:
+    """(nominal, worst case with bit stuffing) bits of a classical CAN frame with an 11-bit id and
+    ``dlc`` data bytes, including the 3-bit intermission: 47 + 8 dlc, and the stuff bits of the
+    34 + 8 dlc stuffed bits, at most one per four after the first five."""
+    nominal = 47 + 8 * dlc
+    stuffed = 34 + 8 * dlc
+    return nominal, nominal + (stuffed - 1) // 4
