@@ -116,6 +116,8 @@ class RTISolver:
         self._fac = E[rows] * D[cols]
         A.data = Ax * self._fac
         P = sp.triu(sp.diags(ocp.P_diag * D * D, format="csc"), format="csc")
+        self.qp_time = 0.0
+        """Wall time of the last OSQP solve (the update's refactorisation is part of it), s."""
         self.qp = osqp.OSQP()
         self.qp.setup(P, np.zeros(ocp.nw), A, lo * E, hi * E, verbose=False, warm_starting=True, polishing=False,
                       max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel, check_termination=10,
@@ -138,9 +140,11 @@ class RTISolver:
         if not (np.all(np.isfinite(Ax)) and np.all(np.isfinite(lo[np.isfinite(self.ocp.lo0)]))):
             return SolveOutcome(None, False, False, "linearisation not finite", 0)
         E, D = self._E, self._D
+        t0 = time.perf_counter()
         self.qp.update(q=qvec * D, l=lo * E, u=hi * E, Ax=Ax * self._fac)
         self.qp.warm_start(x=w_guess / D, y=self._y[self._row_shift])
-        res = self.qp.solve()
+        res = self.qp.solve(raise_error=False)
+        self.qp_time = time.perf_counter() - t0
         info = res.info
         status = info.status
         it = int(info.iter)

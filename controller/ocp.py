@@ -273,8 +273,9 @@ class OCP:
     def _build_cost(self) -> None:
         s, N = self.settings, self.N
         P = np.zeros(self.nw)
-        wq = np.r_[[1 / s.position_scale**2] * 3, [1 / s.angle_scale**2] * 3]
-        wv = np.r_[[1 / s.velocity_scale**2] * 3, [1 / s.rate_scale**2] * 3]
+        axis = np.asarray(s.axis_weights, dtype=float)
+        wq = axis * np.r_[[1 / s.position_scale**2] * 3, [1 / s.angle_scale**2] * 3]
+        wv = axis * np.r_[[1 / s.velocity_scale**2] * 3, [1 / s.rate_scale**2] * 3]
         for k in range(1, N + 1):
             f = s.terminal_factor if k == N else 1.0
             P[self.iq[k]] = f * wq

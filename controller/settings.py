@@ -312,6 +312,9 @@ class MPCSettings(_SettingsMixin):
     """Deviation of an actuator force from gravity compensation that costs one unit, N."""
     acceleration_scale: float = 20.0
     """Pose acceleration that costs one unit (regularisation), m/s^2 and rad/s^2."""
+    axis_weights: tuple[float, float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    """Relative tracking weight of x, y, z, roll, pitch, yaw (and of their rates): the priority
+    of each axis when the reference asks for more than the limits allow."""
     terminal_factor: float = 5.0
     """Weight of the last stage's tracking error relative to the others."""
     slack_penalty: float = 1.0e4
@@ -359,6 +362,7 @@ class MPCSettings(_SettingsMixin):
         "rate_scale": _Spec(None, "deg/s", "rad/s", factor=_DEG, lo=0.0, lo_open=True),
         "force_scale": _Spec("force", "N", "N", lo=0.0, lo_open=True),
         "acceleration_scale": _Spec(None, "m/s^2", "m/s^2", lo=0.0, lo_open=True),
+        "axis_weights": _Spec("ratio", "", "", lo=0.0, length=6),
         "terminal_factor": _Spec("ratio", "", "", lo=0.0, lo_open=True),
         "slack_penalty": _Spec(None, "", "", lo=0.0, lo_open=True),
         "slack_quadratic": _Spec(None, "", "", lo=0.0, lo_open=True),

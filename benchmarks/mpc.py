@@ -1,0 +1,92 @@
+"""NMPC benchmark: RTI (OSQP) against IPOPT on the same OCP, N = 20, in one run.
+
+    python -m benchmarks.mpc [--seconds 3]
+
+Prints, for the ``figure8`` scenario on the reference machine: the per-step time of the
+real-time iteration (median, p99, max; and its parts: stage linearisation, OSQP), the per-step
+time of IPOPT to convergence, their ratio, the closed-loop tracking of both, and the
+estimator's step time. Every number comes from this run on this machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from hexapod.controller import Estimator, EstimatorSettings, Plant, PlantSettings
+from hexapod.controller.scenario import load_scenario
+from hexapod.controller.simulate import simulate
+
+
+def _stats(xs) -> str:
+    xs = np.asarray(xs) * 1e3
+    return f"median {np.median(xs):7.3f} ms  p99 {np.percentile(xs, 99):7.3f} ms  max {np.max(xs):7.3f} ms"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=3.0, help="simulated time of each closed loop")
+    args = ap.parse_args()
+    sc = load_scenario("figure8")
+    print(f"figure8, horizon N = {sc.mpc.horizon}, NMPC at {sc.mpc.rate:g} Hz, {args.seconds:g} s closed loop each")
+    simulate(sc, "rti", duration=0.05)  # compile and warm the caches
+    res = {}
+    parts: dict[str, list[float]] = {"linearise": [], "osqp": []}
+    from hexapod.controller import mpc as mpc_mod
+    from hexapod.controller import ocp as ocp_mod
+
+    lin0 = ocp_mod.OCP.linearise
+    solve0 = mpc_mod.RTISolver.solve
+
+    def lin(self, *a):
+        t = time.perf_counter()
+        out = lin0(self, *a)
+        parts["linearise"].append(time.perf_counter() - t)
+        return out
+
+    def solve(self, *a):
+        out = solve0(self, *a)
+        parts["osqp"].append(self.qp_time)
+        return out
+
+    ocp_mod.OCP.linearise = lin
+    mpc_mod.RTISolver.solve = solve
+    res["rti"] = simulate(sc, "rti", duration=args.seconds)
+    ocp_mod.OCP.linearise = lin0
+    mpc_mod.RTISolver.solve = solve0
+    res["ipopt"] = simulate(sc, "ipopt", duration=args.seconds)
+    times = {}
+    for name, r in res.items():
+        st = r.log[:, r.log.shape[1] - 2]
+        st = st[np.isfinite(st)]
+        times[name] = st
+        s = r.summary
+        print(f"{name:6s} step: {_stats(st)}   rms position error {s['rms_position_error'] * 1e6:7.2f} um"
+              f"  rms orientation error {np.degrees(s['rms_orientation_error']):.4f} deg  fallbacks {s['fallbacks']}")
+    print(f"  RTI parts: linearisation {_stats(parts['linearise'])}")
+    print(f"             OSQP update+solve {_stats(parts['osqp'])}")
+    print(f"IPOPT / RTI per-step time (median): {np.median(times['ipopt']) / np.median(times['rti']):.1f}x")
+    e_rti, e_ip = res["rti"].summary["rms_position_error"], res["ipopt"].summary["rms_position_error"]
+    print(f"closed-loop rms position error RTI / IPOPT: {e_rti / e_ip:.3f}")
+
+    machine = sc.machine
+    from hexapod.models import Model
+
+    model = Model(machine)
+    plant = Plant(machine, PlantSettings(encoder_noise=2e-7), rng=np.random.default_rng(0))
+    est = Estimator(model, EstimatorSettings(), theta0=plant.measure())
+    Q = model.num.gravity_compensation(machine.home)["Q"]
+    ts = []
+    for _ in range(3000):
+        plant.step(Q)
+        th = plant.measure()
+        t = time.perf_counter()
+        est.step(th, Q)
+        ts.append(time.perf_counter() - t)
+    print(f"estimator step (compiled EKF): {_stats(ts)}")
+
+
+if __name__ == "__main__":
+    main()

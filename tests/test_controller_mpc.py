@@ -1,0 +1,281 @@
+"""The NMPC: its linearisation against finite differences, RTI against IPOPT on a converged
+problem, the fallback path under forced solver failures, and the closed loop of every shipped
+scenario with its constraints re-checked on the logged true poses by the independent numpy
+re-derivation (tests/reference_numpy.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from tests import reference_numpy as rn
+from tests.conftest import REF
+
+from hexapod.cli.main import main
+from hexapod.controller.loop import LOG_COLUMNS
+from hexapod.controller.mpc import NMPC, IpoptSolver, RTISolver, SolveOutcome
+from hexapod.controller.ocp import OCP
+from hexapod.controller.scenario import ScenarioFileError, load_scenario, scenario_from_dict
+from hexapod.controller.settings import MPCSettings
+from hexapod.controller.simulate import simulate
+from hexapod.models import Model, load_machine
+
+HOME = np.r_[0.0, 0.0, 0.40, 0.0, 0.0, 0.0]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return Model(load_machine())
+
+
+@pytest.fixture(scope="module")
+def ocp(model):
+    return OCP(model, MPCSettings(horizon=8, eps_abs=1e-8, eps_rel=1e-8, max_iter=20000))
+
+
+def _random_w(ocp, rng):
+    w = np.zeros(ocp.nw)
+    q = HOME + rng.normal(0, [0.01, 0.01, 0.01, 0.05, 0.05, 0.05], (ocp.N + 1, 6))
+    w[ocp.iq] = q
+    w[ocp.idq] = rng.normal(0, 0.1, (ocp.N + 1, 6))
+    w[ocp.iQ] = rng.normal(16, 5, (ocp.N, 6))
+    w[ocp.ia] = rng.normal(0, 1, (ocp.N, 6))
+    w[ocp.islack] = rng.random((ocp.N, 5))
+    return w
+
+
+def test_linearisation_matches_finite_differences(ocp):
+    """A w (QP rows) equals g(w_bar) + J (w - w_bar) to first order, J by central differences."""
+    rng = np.random.default_rng(3)
+    w_bar = _random_w(ocp, rng)
+    x_hat = w_bar[ocp.stages[0].x]
+    Ax, lo, hi = ocp.linearise(w_bar, x_hat)
+    A = ocp.A_pattern.copy()
+    A.data = Ax
+    dw = rng.normal(0, 1, ocp.nw) * 1e-6
+    lin = A @ dw  # change of every row predicted by the linearisation
+    r0, c0 = ocp.stage_residuals(w_bar)
+    rp, cp = ocp.stage_residuals(w_bar + dw)
+    rm, cm = ocp.stage_residuals(w_bar - dw)
+    dr = (rp - rm) / 2
+    dc = (cp - cm) / 2
+    for k in range(ocp.N):
+        np.testing.assert_allclose(lin[ocp.rows_res[k]], dr[k], rtol=1e-5, atol=1e-10)
+    for k in range(1, ocp.N + 1):
+        rows = ocp.rows_con[k - 1]
+        slack = dw[ocp.stages[k].s]
+        expected = []
+        for (ci, group, sign, _, _), row in zip(ocp.con_spec, rows):
+            scale = getattr(ocp.settings, f"{group}_slack_scale")
+            g = ("stroke", "eps", "alpha", "speed", "reach").index(group)
+            expected.append(dc[k, ci] + sign * scale * slack[g])
+        np.testing.assert_allclose(lin[rows], expected, rtol=1e-5, atol=1e-10)
+
+
+def test_constraint_values_match_numpy(ocp):
+    """c = (IK, sigma det E, alpha excess, J_theta dq, reach margin) against numpy."""
+    rng = np.random.default_rng(4)
+    w = _random_w(ocp, rng)
+    _, c = ocp.stage_residuals(w)
+    lim = ocp.machine.limits
+    alpha_lim = lim.alpha_kp - ocp.settings.alpha_backoff
+    sigma = ocp.model.sigma
+    for k in range(1, ocp.N + 1):
+        q, dq = w[ocp.iq[k]], w[ocp.idq[k]]
+        theta = rn.ik(q, REF.a, REF.b, REF.l)[0]
+        np.testing.assert_allclose(c[k, 0:6], theta, atol=1e-12)
+        assert c[k, 6] == pytest.approx(sigma * rn.det_E(q, REF.a, REF.b, REF.l), rel=1e-10)
+        alpha = rn.pressure_angles(q, REF.a, REF.b, REF.l)
+        # the smooth form is <= 0 exactly when alpha_i <= the limit: 1/cos^2 alpha_i * cos^2 lim - 1
+        np.testing.assert_allclose(c[k, 7:13], np.cos(alpha_lim) ** 2 / np.cos(alpha) ** 2 - 1, atol=1e-9)
+        J = rn.fd_jacobian(lambda x: rn.ik(x, REF.a, REF.b, REF.l)[0], q)
+        np.testing.assert_allclose(c[k, 13:19], J @ dq, rtol=1e-6, atol=1e-9)
+
+
+def test_rti_iterated_agrees_with_ipopt(model):
+    """Full SQP steps of the RTI at a fixed state converge to IPOPT's solution of the same OCP,
+    with the pressure-angle limit active (roll 30 deg, reference at 36 deg: alpha hits 45 deg
+    near 32 deg)."""
+    settings = MPCSettings(horizon=8, eps_abs=1e-9, eps_rel=1e-9, max_iter=50000)
+    ocp = OCP(model, settings)
+    x_hat = np.r_[0.0, 0.0, 0.40, math.radians(30.0), 0, 0, np.zeros(6)]
+    q_ref = np.tile(np.r_[0.0, 0.0, 0.40, math.radians(36.0), 0, 0], (ocp.N + 1, 1))
+    nm = NMPC(model, settings, "rti", ocp=ocp)
+    qvec = ocp.cost_vector(q_ref, np.zeros_like(q_ref), nm.gravity_compensation(x_hat[:6]))
+    guess = ocp.initial_guess(x_hat, nm.gravity_compensation(x_hat[:6]))
+    rti = RTISolver(ocp)
+    w = guess
+    for _ in range(25):
+        out = rti.solve(x_hat, w, qvec)
+        assert out.ok
+        step = np.max(np.abs(out.w - w))
+        w = out.w
+    assert step < 1e-7
+    ip = IpoptSolver(ocp).solve(x_hat, guess, qvec)
+    assert ip.ok and ip.accurate
+    np.testing.assert_allclose(w[ocp.iq], ip.w[ocp.iq], atol=1e-6)      # m, rad
+    np.testing.assert_allclose(w[ocp.iQ], ip.w[ocp.iQ], atol=1e-3)      # N
+    _, c = ocp.stage_residuals(ip.w)
+    assert np.max(c[1:, 7:13]) > -1e-6, "the alpha limit should be active in this problem"
+    viol = ocp.violation(w, x_hat)
+    assert viol["dynamics"] < 1e-6 and viol["kinematics"] < 1e-9
+
+
+def test_fallback_then_controlled_stop(model, monkeypatch):
+    settings = MPCSettings(failure_limit=3)
+    nm = NMPC(model, settings, "rti")
+    x = np.r_[HOME, np.zeros(6)]
+    q_ref = np.tile(HOME + np.r_[0.005, 0, 0, 0, 0, 0], (nm.N + 1, 1))
+    dq_ref = np.zeros_like(q_ref)
+    first = nm.step(x, q_ref, dq_ref)
+    assert first.status == "solved"
+    plan = nm.solution
+
+    def failing(x_hat, w, qvec):
+        return SolveOutcome(None, False, False, "forced failure", 0)
+
+    monkeypatch.setattr(nm.solver, "solve", failing)
+    statuses = []
+    for k in range(4):
+        st = nm.step(x, q_ref, dq_ref)
+        statuses.append(st.status)
+        assert np.all(np.isfinite(st.Q)) and np.all(np.abs(st.Q) <= nm.force_limit)
+        if st.status == "fallback":
+            # the previous plan, shifted by k + 1 intervals
+            np.testing.assert_allclose(st.Q, np.clip(plan[nm.ocp.iQ][k + 1], -400, 400))
+    assert statuses == ["fallback", "fallback", "stop", "stop"]
+    assert nm.failures == 4 and nm.fallbacks == 2
+
+
+def test_osqp_iteration_limit_is_a_failure_not_a_silent_command(model):
+    nm = NMPC(model, MPCSettings(max_iter=1, failure_limit=2), "rti")
+    x = np.r_[HOME, np.zeros(6)]
+    q_ref = np.tile(HOME + np.r_[0.02, 0, 0, 0.1, 0, 0], (nm.N + 1, 1))
+    st = nm.step(x, q_ref, np.zeros_like(q_ref))
+    assert st.status == "stop"  # no previous plan to fall back on
+    np.testing.assert_allclose(st.Q, nm.gravity_compensation(HOME))
+
+
+# -- closed loop ------------------------------------------------------------------------------
+def _true_limits(log, machine, sigma, every=5):
+    """Max violations of stroke, eps and alpha on the logged true poses, by numpy."""
+    lim = machine.limits
+    q_cols = [LOG_COLUMNS.index(a) for a in ("x", "y", "z", "roll", "pitch", "yaw")]
+    stroke = eps = alpha = -np.inf
+    alpha_max = -np.inf
+    for row in log[::every]:
+        q = row[q_cols]
+        theta, _ = rn.ik(q, REF.a, REF.b, REF.l)
+        stroke = max(stroke, np.max(theta - lim.stroke_max), np.max(lim.stroke_min - theta))
+        eps = max(eps, lim.eps_star - sigma * rn.det_E(q, REF.a, REF.b, REF.l))
+        a = np.max(rn.pressure_angles(q, REF.a, REF.b, REF.l))
+        alpha = max(alpha, a - lim.alpha_kp)
+        alpha_max = max(alpha_max, a)
+    return stroke, eps, alpha
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cache = {}
+
+    def run(name, **kw):
+        if name not in cache:
+            cache[name] = simulate(load_scenario(name), "rti", **kw)
+        return cache[name]
+
+    return run
+
+
+@pytest.mark.parametrize("name", ["figure8", "constraints", "singularity", "stroke", "disturbance", "mismatch"])
+def test_constraints_hold_in_closed_loop(runs, model, name):
+    duration = {"figure8": 6.0, "mismatch": 5.0}.get(name)
+    res = runs(name, duration=duration)
+    machine = res.scenario.machine
+    stroke, eps, alpha = _true_limits(res.log, machine, model.sigma)
+    assert stroke <= 0 and eps <= 0 and alpha <= 0, (stroke, eps, alpha)
+    s = res.summary
+    assert s["max_violation"]["stroke"] <= 0 and s["max_violation"]["eps"] <= 0 and s["max_violation"]["alpha"] <= 0
+    assert not s["stopped"] and s["failures"] == 0
+    assert np.all(np.isfinite(res.log[:, LOG_COLUMNS.index("Q1"):LOG_COLUMNS.index("Q1") + 6]))
+    assert np.all(np.abs(res.log[:, LOG_COLUMNS.index("Q1"):LOG_COLUMNS.index("Q1") + 6]) <= machine.limits.force)
+
+
+def test_figure8_tracking(runs):
+    s = runs("figure8", duration=6.0).summary
+    assert s["rms_position_error"] < 0.3e-3 and s["max_position_error"] < 0.6e-3
+    assert s["rms_orientation_error"] < math.radians(0.1) and s["max_orientation_error"] < math.radians(0.2)
+    assert s["max_estimation_error"]["position"] < 20e-6
+
+
+def test_constraints_scenario_alpha_is_the_active_limit(runs):
+    """alpha_KP = 45 deg is reached near 32 deg of roll; roll stops there; x, y, z still track."""
+    res = runs("constraints")
+    log = res.log
+    roll = log[:, LOG_COLUMNS.index("roll")]
+    amax = log[:, LOG_COLUMNS.index("alpha_max")]
+    lim = res.scenario.machine.limits.alpha_kp
+    assert amax.max() > lim - math.radians(0.5)
+    # numpy: pure roll about the home pose reaches alpha = 45 deg at 32.3 deg
+    assert 30.0 < math.degrees(roll.max()) < 33.0
+    pos = np.linalg.norm(log[:, 7:10] - log[:, 1:4], axis=1)
+    assert pos.max() < 0.5e-3   # the other axes keep tracking while roll is held
+    assert np.degrees(np.abs(log[:, 11:13] - log[:, 5:7])).max() < 0.5
+
+
+def test_singularity_scenario_eps_is_the_active_limit(runs, model):
+    res = runs("singularity")
+    log = res.log
+    sdet = model.sigma * log[:, LOG_COLUMNS.index("det_E")]
+    lim = res.scenario.machine.limits
+    assert sdet.min() < lim.eps_star + 2e-4
+    roll = math.degrees(log[:, LOG_COLUMNS.index("roll")].max())
+    assert 52.0 < roll < 56.0   # numpy: sigma det(E) = eps* at 54.7 deg of pure roll
+    assert log[:, LOG_COLUMNS.index("alpha_max")].max() < lim.alpha_kp
+
+
+# -- files and the command line ---------------------------------------------------------------------
+@pytest.mark.parametrize("change, fragment", [
+    ({"bogus": 1}, "unknown key 'bogus'"),
+    ({"reference": {"kind": "spiral"}}, "reference.kind = 'spiral'"),
+    ({"reference": {"kind": "ramp", "axis": "w", "target": 1}}, "reference.axis = 'w'"),
+    ({"mpc": {"horizon": 1}}, "mpc.horizon = 1"),
+    ({"mpc": {"horizon": 2.5}}, "mpc.horizon = 2.5"),
+    ({"mpc": {"rate": 300}}, "mpc.rate = 300 Hz"),
+    ({"plant": {"encoder_noise": -1}}, "plant.encoder_noise = -1"),
+    ({"limits": {"alpha_kp": 95}}, "limits.alpha_kp = 95"),
+    ({"duration": 0}, "duration = 0"),
+])
+def test_bad_scenarios_rejected(change, fragment):
+    base = {"name": "x", "reference": {"kind": "hold"}}
+    base.update(change)
+    with pytest.raises(ScenarioFileError, match=fragment.replace("(", r"\(").replace(".", r"\.")):
+        scenario_from_dict(base)
+
+
+def test_simulate_cli_writes_the_log(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert main(["simulate", "disturbance", "--duration", "0.3", "--out", str(out)]) == 0
+    header = (out / "log.csv").read_text().splitlines()
+    assert header[0].split(",") == LOG_COLUMNS
+    assert len(header) == 301
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("rms_position_error", "max_position_error", "rms_orientation_error", "max_orientation_error",
+                "max_violation", "solve_time", "mpc_steps", "failures", "fallbacks", "estimator_rejections"):
+        assert key in summary
+    assert summary["mpc_steps"] == 30
+    assert (out / "tracking.png").stat().st_size > 0 and (out / "constraints.png").stat().st_size > 0
+    row = header[1].split(",")
+    assert row[LOG_COLUMNS.index("solve_time")] != "" and header[2].split(",")[LOG_COLUMNS.index("solve_time")] == ""
+
+
+def test_simulate_cli_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[mpc]\nhorizon = 0\n')
+    out = tmp_path / "out"
+    assert main(["simulate", str(bad), "--out", str(out)]) == 2
+    assert "mpc.horizon = 0" in capsys.readouterr().err
+    assert not out.exists()
+
