@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from hexapod import __version__
 from hexapod.models.exceptions import HexapodError, InputError
 
-from . import analyze, plan, simulate, sweep, workspace
+from . import analyze, hil, plan, simulate, sweep, workspace
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_parser(sub)
     plan.add_parsers(sub)
     simulate.add_parser(sub)
+    hil.add_parser(sub)
     return parser
 
 

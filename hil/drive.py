@@ -12,7 +12,8 @@ Each drive is a canopen :class:`~canopen.LocalNode` with the object dictionary o
 - the CiA 402 state machine (:mod:`.cia402`), driven by the controlword from SDO or RPDO;
 - cyclic synchronous position (0x6060 = 8): the RPDO received since the last SYNC is applied
   at the SYNC (target clamped to the software position limits 0x607D, bit 11 of the statusword
-  while clamped); without a fresh RPDO the previous target is held;
+  while clamped); without a fresh RPDO the target is extrapolated at its last velocity for
+  :data:`EXTRAPOLATE` cycles, then held;
 - a position/velocity servo per drive, ``Q = Q_ff + kp (theta* - theta) + kd (dtheta* - dtheta)``
   with dtheta* the target's finite difference and dtheta the encoder's, saturated at the force
   limit, acting on the plant over the drive cycle (the plant is one for all six drives: the
@@ -69,6 +70,10 @@ def eds_path() -> Path:
     """The drive's object dictionary, shipped with the package."""
     return Path(str(resources.files("hexapod.hil").joinpath("hexapod_drive.eds")))
 
+
+EXTRAPOLATE = 3
+"""Cycles for which a drive without a fresh RPDO extrapolates its target at the last target
+velocity (then it holds the target)."""
 
 _FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h", (32, False): "I", (32, True): "i"}
 
@@ -209,6 +214,8 @@ class SimulatedDrive:
         self.master_heartbeat: float | None = None
         self.last_reports: dict[int, bytes] = {}
         self.rpdo_missing = 0
+        """Cycles in OPERATION ENABLED without a fresh RPDO."""
+        self._missing = 0
 
     # -- dictionary hooks ----------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
@@ -295,20 +302,27 @@ class SimulatedDrive:
         cfg, dt = self.config, self.sim.cycle
         operational = self.node.nmt.state == "OPERATIONAL"
         self.prev_encoder, self.encoder = self.encoder, encoder
-        if sync and operational:
-            if self.pending is not None:
-                cw, target, ff = self._decode_rpdo(self.pending)
-                self.pending = None
-                self.controlword(cw, t)
-                if self.sm.state == DriveState.OPERATION_ENABLED:
-                    clamped = min(max(target, cfg.limit_min), cfg.limit_max)
-                    self.internal_limit = clamped != target
-                    self.prev_target_v = (self.target - self.prev_target) / dt
-                    self.prev_target, self.target = self.target, clamped
-                    self.ff = ff
-            else:
-                self.rpdo_missing += 1
-                self._hold_target()
+        if operational and self.pending is not None:
+            # the RPDO received since the last cycle is applied in this cycle (at its SYNC; a drive
+            # that missed the SYNC applies it on its own clock, which keeps the cycle)
+            cw, target, ff = self._decode_rpdo(self.pending)
+            self.pending = None
+            self._missing = 0
+            self.controlword(cw, t)
+            if self.sm.state == DriveState.OPERATION_ENABLED:
+                clamped = min(max(target, cfg.limit_min), cfg.limit_max)
+                self.internal_limit = clamped != target
+                self.prev_target_v = (self.target - self.prev_target) / dt
+                self.prev_target, self.target = self.target, clamped
+                self.ff = ff
+        elif operational and self.sm.state == DriveState.OPERATION_ENABLED:
+            # no setpoint this cycle: extrapolate the target for EXTRAPOLATE cycles, then hold
+            self.rpdo_missing += 1
+            self._missing += 1
+            step = self.target - self.prev_target if self._missing <= EXTRAPOLATE else 0.0
+            self.prev_target_v = (self.target - self.prev_target) / dt
+            self.prev_target = self.target
+            self.target = min(max(self.target + step, cfg.limit_min), cfg.limit_max)
         else:
             self._hold_target()
         inj = self.sim.injector
@@ -451,6 +465,7 @@ class DriveSimulator:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.error: BaseException | None = None
+        self._started = False
         encoder = plant.measure()
         for d in self.drives:
             d.encoder = float(encoder[d.leg])
@@ -478,7 +493,7 @@ class DriveSimulator:
         if msg.is_error_frame or msg.is_remote_frame:
             return 0
         cob, data = msg.arbitration_id, msg.data
-        k = self.k + 1  # the cycle these frames are for
+        k = self.k + 1 if self._started else -1  # the cycle these frames are for (-1: set-up)
         inj = self.injector
         if cob == COB_SYNC:
             counter = data[0] if len(data) else 0
@@ -507,6 +522,7 @@ class DriveSimulator:
                     d.node.nmt.on_command(cob, data, msg.timestamp)
                     if d.node.nmt.state == "OPERATIONAL" and before != "OPERATIONAL":
                         d.load_configuration()
+                        self._started = True
                         self.record(self.t, "nmt", d.node_id, f"{before} -> OPERATIONAL")
             return 0
         if SDO_RX_BASE < cob <= SDO_RX_BASE + 127:

@@ -390,9 +390,10 @@ class _Cycles:
                     prev = last_fresh_pos[leg]
                     if prev is not None:
                         jump = abs(theta[leg] - prev[1])
-                        if jump > vmax * (t - prev[0]) + 1e-3:
+                        if jump > vmax * (t - prev[0]) + 1e-3:  # faster than the velocity limit allows
                             ev.add(t, "implausible_position", ids[leg], "passed to the estimator",
-                                   f"jump {jump * 1e3:.3f} mm in {round((t - prev[0]) / dt)} cycle(s)")
+                                   f"jump {jump * 1e3:.3f} mm in {round((t - prev[0]) / dt)} cycle(s) from the last plausible reading")
+                            continue
                     last_fresh_pos[leg] = (t, theta[leg])
                 reading_gap = 0
             else:

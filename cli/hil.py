@@ -1,0 +1,100 @@
+"""``hexapod hil``: the closed loop over CAN with CiA 402 drives (simulated, or real ones)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hexapod.models import Model
+from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import read_toml
+
+
+def add_parser(sub: Any) -> None:
+    from hexapod.controller.mpc import METHODS
+    from hexapod.controller.scenario import SHIPPED
+    from hexapod.hil.faults import FAULT_KINDS
+    from hexapod.hil.report import CAN_LOG_SUFFIXES
+    from hexapod.hil.settings import DRIVES
+
+    p = sub.add_parser("hil", help="hardware in the loop: NMPC + estimator + CiA 402 drives over CAN")
+    p.add_argument("scenario", nargs="?", default="figure8", metavar="SCENARIO",
+                   help=f"scenario TOML, or a shipped one: {', '.join(SHIPPED)} (default figure8)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="HIL time, s (default: the scenario's)")
+    p.add_argument("--realtime", action="store_true", help="pace the drive cycle by the wall clock (default: lockstep)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help=f"inject a fault, repeatable: KIND:key=value,... with KIND one of {', '.join(FAULT_KINDS)}")
+    p.add_argument("--interface", default=None, help="python-can interface (default virtual)")
+    p.add_argument("--channel", default=None, help="interface channel (socketcan: can0)")
+    p.add_argument("--bitrate", type=int, default=None, help="bit/s (default 1000000)")
+    p.add_argument("--drives", choices=DRIVES, default=None, help="simulated (default) or external (real drives on the bus)")
+    p.add_argument("--node-ids", type=int, nargs=6, default=None, metavar="ID", help="node ids of legs 1..6 (default 1..6)")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="TOML with a [hil] table (HilSettings keys) and optionally faults = [\"SPEC\", ...]")
+    p.add_argument("--solver", choices=METHODS, default="rti", help="NMPC solver (default rti)")
+    p.add_argument("--can-log", default="can.log", metavar="NAME", help=f"CAN log file name in DIR ({', '.join(CAN_LOG_SUFFIXES)})")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(run=run_hil_command)
+
+
+def run_hil_command(args: argparse.Namespace) -> int:
+    from hexapod.controller import Plant
+    from hexapod.controller.loop import ControlLoop
+    from hexapod.controller.scenario import load_scenario
+    from hexapod.hil.faults import faults_from_config, parse_fault
+    from hexapod.hil.report import CAN_LOG_SUFFIXES, run_to_directory
+    from hexapod.hil.settings import HilSettings
+
+    # every input is checked before anything is written or any bus is opened
+    scenario = load_scenario(args.scenario)
+    duration = scenario.duration if args.duration is None else args.duration
+    if not (duration > 0 and duration <= 3600):
+        raise InputError(f"--duration = {duration!r} s: expected 0 < duration <= 3600 s")
+    table: dict[str, Any] = {}
+    config_faults: list[Any] = []
+    if args.config:
+        doc = read_toml(args.config, "HIL config", InputError)
+        unknown = [k for k in doc if k not in ("hil", "faults")]
+        if unknown:
+            raise InputError(f"{args.config}: unknown key {unknown[0]!r}: expected hil, faults")
+        table = doc.get("hil", {})
+        config_faults = doc.get("faults", [])
+    overrides = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate, "drives": args.drives,
+                 "node_ids": tuple(args.node_ids) if args.node_ids else None}
+    settings = HilSettings.from_dict(table, **overrides)
+    faults = faults_from_config(config_faults, settings.node_ids) + [parse_fault(s, settings.node_ids) for s in args.fault]
+    machine = scenario.machine
+    settings.check_machine(machine.limits, machine.drive_cycle)
+    if Path(args.can_log).suffix not in CAN_LOG_SUFFIXES or Path(args.can_log).name != args.can_log:
+        raise InputError(f"--can-log {args.can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {str(out)!r}: exists and is not a folder")
+    model = Model(machine)
+    plant = None
+    if settings.drives == "simulated":
+        q0, _ = scenario.reference(0.0)
+        plant = Plant(machine, scenario.plant, rng=np.random.default_rng(scenario.seed), q0=q0)
+
+    def make_loop(theta0: np.ndarray) -> ControlLoop:
+        return ControlLoop(model, scenario, args.solver, theta0=theta0)
+
+    result, s, paths = run_to_directory(
+        machine, make_loop, settings, out, duration=duration, model=model, plant=plant, faults=faults,
+        realtime=args.realtime, can_log=args.can_log,
+        extra={"scenario": scenario.name, "solver": args.solver})
+    t = s["timing"]
+    print(f"hil {result.mode} {scenario.name} on {settings.interface}: {s['cycles']} cycles, frames sent {s['frames']['sent']} "
+          f"received {s['frames']['received']} lost {s['frames']['lost']}, {len(s['events'])} events, "
+          f"rms position error {s.get('rms_position_error', float('nan')) * 1e3:.3f} mm")
+    print(f"  timing: period mean {t['period_mean'] * 1e3:.3f} ms (min {t['period_min'] * 1e3:.3f}, max {t['period_max'] * 1e3:.3f}), "
+          f"jitter p99 {t['jitter_p99'] * 1e6:.0f} us, deadline misses {t['deadline_misses']}")
+    if s["stop"]["reason"] and not s["stop"]["normal_end"]:
+        print(f"  controlled stop at t = {s['stop']['time']:.3f} s: {s['stop']['reason']}")
+    print(f"report: {out}")
+    for path in paths:
+        print(f"  wrote {path}")
+    return 0
