@@ -12,8 +12,9 @@ Each drive is a canopen :class:`~canopen.LocalNode` with the object dictionary o
 - the CiA 402 state machine (:mod:`.cia402`), driven by the controlword from SDO or RPDO;
 - cyclic synchronous position (0x6060 = 8): the RPDO received since the last SYNC is applied
   at the SYNC (target clamped to the software position limits 0x607D, bit 11 of the statusword
-  while clamped); without a fresh RPDO the target is extrapolated at its last velocity for
-  :data:`EXTRAPOLATE` cycles, then held;
+  while clamped); without a fresh RPDO the target is extrapolated at its last velocity and
+  acceleration (no jerk), and after the setpoint time out 0x2103 (cycles) the drive faults
+  (EMCY 0x8250) and stops on its quick-stop ramp;
 - a position/velocity servo per drive, ``Q = Q_ff + kp (theta* - theta) + kd (dtheta* - dtheta)``
   with dtheta* the target's finite difference and dtheta the encoder's, saturated at the force
   limit, acting on the plant over the drive cycle (the plant is one for all six drives: the
@@ -70,10 +71,6 @@ def eds_path() -> Path:
     """The drive's object dictionary, shipped with the package."""
     return Path(str(resources.files("hexapod.hil").joinpath("hexapod_drive.eds")))
 
-
-EXTRAPOLATE = 3
-"""Cycles for which a drive without a fresh RPDO extrapolates its target at the last target
-velocity (then it holds the target)."""
 
 _FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h", (32, False): "I", (32, True): "i"}
 
@@ -176,6 +173,7 @@ class _Config:
     consumer_node: int
     consumer_ms: int
     sync_overflow: int
+    setpoint_timeout: int
 
 
 class SimulatedDrive:
@@ -249,7 +247,7 @@ class SimulatedDrive:
             limit_min=self._u(0x607D, 1, "<i") * scale, limit_max=self._u(0x607D, 2, "<i") * scale,
             qs_decel=self._u(0x6085, 0, "<I") * scale, qs_jerk=self._u(0x2102, 0, "<f"),
             heartbeat_ms=self._u(0x1017, 0, "<H"), consumer_node=(consumer >> 16) & 0x7F, consumer_ms=consumer & 0xFFFF,
-            sync_overflow=self._u(0x1019, 0, "<B"))
+            sync_overflow=self._u(0x1019, 0, "<B"), setpoint_timeout=self._u(0x2103, 0, "<H"))
         self.rpdo = _Pdo(self.node, 0x1400, 0x1600)
         self.tpdos = [_Pdo(self.node, 0x1800, 0x1A00), _Pdo(self.node, 0x1801, 0x1A01)]
         self.ramp = _QuickStopRamp(self.sim.cycle, self.config.qs_decel, self.config.qs_jerk)
@@ -316,13 +314,18 @@ class SimulatedDrive:
                 self.prev_target, self.target = self.target, clamped
                 self.ff = ff
         elif operational and self.sm.state == DriveState.OPERATION_ENABLED:
-            # no setpoint this cycle: extrapolate the target for EXTRAPOLATE cycles, then hold
+            # no setpoint this cycle: extrapolate the target at its last velocity and acceleration
+            # (second differences held: no jerk); after 0x2103 cycles, fault (setpoint timeout)
             self.rpdo_missing += 1
             self._missing += 1
-            step = self.target - self.prev_target if self._missing <= EXTRAPOLATE else 0.0
-            self.prev_target_v = (self.target - self.prev_target) / dt
+            step = self.target - self.prev_target
+            accel_step = step - self.prev_target_v * dt
+            self.prev_target_v = step / dt
             self.prev_target = self.target
-            self.target = min(max(self.target + step, cfg.limit_min), cfg.limit_max)
+            self.target = min(max(self.target + step + accel_step, cfg.limit_min), cfg.limit_max)
+            if self._missing > cfg.setpoint_timeout:
+                self._missing = 0
+                self.fault(EmcyCode.RPDO_TIMEOUT, t, f"no setpoint (RPDO) for {cfg.setpoint_timeout + 1} cycles")
         else:
             self._hold_target()
         inj = self.sim.injector
@@ -511,7 +514,7 @@ class DriveSimulator:
         if cob == self._master_hb:
             for d in self.drives:
                 if inj is None or not inj.lost_to(d.node_id, k):
-                    d.master_heartbeat = self.t
+                    d.master_heartbeat = k * self.cycle if self._started else self.t
                     self.frames_received[d.node_id] += 1
             return 0
         if cob == COB_NMT:

@@ -296,6 +296,7 @@ class Cia402Master:
             (0x607D, 2, sc.counts(lim.stroke_max)),
             (0x6085, None, int(round(lim.acceleration / s.count_scale))),
             (0x2102, None, float(lim.jerk)),
+            (0x2103, None, s.max_gap),   # setpoint time out, cycles: the drive's side of the gap limit
             (0x605A, None, 6),   # quick stop: decelerate on the quick-stop ramp, stay in QUICK STOP ACTIVE
             (0x605E, None, 2),   # fault reaction: decelerate on the quick-stop ramp
             (0x6007, None, 1),   # communication lost (heartbeat): fault

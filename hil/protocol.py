@@ -146,12 +146,14 @@ class EmcyCode(IntEnum):
     """Continuous over-current: the default of an injected ``drive-fault``."""
     HEARTBEAT = 0x8130
     """Life guard or heartbeat error: the master's heartbeat was not heard for 0x1016's time."""
+    RPDO_TIMEOUT = 0x8250
+    """RPDO time out: no setpoint for longer than the setpoint time out 0x2103."""
     FOLLOWING_ERROR = 0x8611
     """Following error: |target - actual| > 0x6065 for longer than 0x6066."""
 
 
 ERROR_REGISTER = {EmcyCode.ERROR_RESET: 0x00, EmcyCode.OVER_CURRENT: 0x03, EmcyCode.HEARTBEAT: 0x11,
-                  EmcyCode.FOLLOWING_ERROR: 0x21}
+                  EmcyCode.RPDO_TIMEOUT: 0x11, EmcyCode.FOLLOWING_ERROR: 0x21}
 """Error register 0x1001 sent with each code (bit 0 generic, 1 current, 4 communication,
 5 device profile specific)."""
 
