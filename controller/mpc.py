@@ -43,6 +43,10 @@ __all__ = ["NMPC", "MPCStep", "RTISolver", "IpoptSolver", "SolveOutcome", "METHO
 
 METHODS = ("rti", "ipopt")
 
+OSQP_OPTIONS = dict(verbose=False, warm_starting=True, polishing=False, check_termination=10,
+                    adaptive_rho=True, adaptive_rho_interval=25, scaling=0)
+"""OSQP settings of the RTI besides the tolerances and the iteration limit (MPCSettings)."""
+
 SOLVED, INACCURATE, FALLBACK, STOP = "solved", "inaccurate", "fallback", "stop"
 STATUS_CODES = {SOLVED: 0, INACCURATE: 1, FALLBACK: 2, STOP: 3}
 """Numeric code of each status (the ``mpc_status`` column of the simulation log)."""
@@ -101,8 +105,8 @@ class RTISolver:
         # at the first linearisation. Without it, weights spread over 1e10 and ADMM stalls
         # (200 iterations, 'solved inaccurate'); with it, ~20 iterations (measured).
         D = np.ones(ocp.nw)
-        weighted = ocp.P_diag > 0
-        D[weighted] = 1.0 / np.sqrt(ocp.P_diag[weighted])
+        weighted = ocp.P_track > 0
+        D[weighted] = 1.0 / np.sqrt(ocp.P_track[weighted])
         D[ocp.stages[0].x] = D[ocp.stages[1].x]
         x_home = np.r_[ocp.machine.home, np.zeros(6)]
         Ax, lo, hi = ocp.linearise(ocp.initial_guess(x_home, np.zeros(6)), x_home)
@@ -115,13 +119,13 @@ class RTISolver:
         self._D, self._E = D, E
         self._fac = E[rows] * D[cols]
         A.data = Ax * self._fac
-        P = sp.triu(sp.diags(ocp.P_diag * D * D, format="csc"), format="csc")
+        Dm = sp.diags(D)
+        P = sp.triu(Dm @ ocp.P @ Dm, format="csc")
         self.qp_time = 0.0
         """Wall time of the last OSQP solve (the update's refactorisation is part of it), s."""
         self.qp = osqp.OSQP()
-        self.qp.setup(P, np.zeros(ocp.nw), A, lo * E, hi * E, verbose=False, warm_starting=True, polishing=False,
-                      max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel, check_termination=10,
-                      adaptive_rho=True, adaptive_rho_interval=25, scaling=10)
+        self.qp.setup(P, np.zeros(ocp.nw), A, lo * E, hi * E, **OSQP_OPTIONS,
+                      max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel)
         self._y = np.zeros(ocp.m)
         self._row_shift = self._row_shift_index()
 

@@ -2,31 +2,32 @@
 
 Multiple shooting over N intervals of length dt = 1 / rate. Decision variables, stage by stage::
 
-    w = [x_0, Q_0, a_0,  x_1, s_1, Q_1, a_1,  ...,  x_N, s_N]
+    w = [x_0, Q_0,  x_1, s_1, Q_1,  ...,  x_N, s_N]
 
 x_k = (q_k, dq_k) the state (pose and pose rates), Q_k the six actuator forces (the input),
-a_k the pose acceleration held over interval k, s_k >= 0 five slacks (one per constraint group)
-at stage k. The dynamics are the pose-space Lagrangian model in implicit form,
+s_k >= 0 seven slacks (one per constraint group
+and side)
+at stage k (:data:`SLACK_SLOTS`). The dynamics are the pose-space Lagrangian model in implicit form,
 
-    M_q(q_k) a_k + h(q_k, dq_k) - J_theta(q_k)^T Q_k = 0         (6 rows, nonlinear)
-    q_{k+1} = q_k + dt dq_k + dt^2/2 a_k,  dq_{k+1} = dq_k + dt a_k   (12 rows, linear)
+    M_q(q_k) a_k + h(q_k, dq_k) - J_theta(q_k)^T Q_k = 0,  a_k = (dq_{k+1} - dq_k) / dt   (6 rows)
+    q_{k+1} = q_k + dt/2 (dq_k + dq_{k+1})                                              (6 rows, linear)
 
 (:func:`hexapod.models.dynamics.pose_residual`, the same equations as the plant's forward
-dynamics): keeping a_k as a variable avoids inverting M_q inside the prediction, so the
-linearisation needs the Jacobian of the residual (13.6k instructions) rather than that of the
-forward dynamics (~100k). Stage constraints at k = 1..N, each softened by its group's slack
+dynamics; the acceleration is constant over an interval, so the position update is exact for
+it). The implicit form avoids inverting M_q inside the prediction: the linearisation needs the
+Jacobian of the residual (13.6k instructions) rather than that of the forward dynamics (~100k). Stage constraints at k = 1..N, each softened by its group's slack
 (``MPCSettings.*_slack_scale`` sets the slack's unit)::
 
-    stroke   theta_min + b <= IK(q)_i -/+ s_stroke * scale <= theta_max - b
+    stroke   theta_min + b <= IK(q)_i + (s_lo - s_hi) * scale <= theta_max - b
     eps      sigma det(E(q)) + s_eps * scale >= eps* + b_eps
     alpha    |V_Ai|^2 cos^2(alpha_KP - b_alpha) - 1 - s_alpha * scale <= 0   (DESIGN.md section 2;
              V_Ai = column i of E^-1, so the row is a quotient by det^2)
-    speed    |J_theta(q) dq|_i - s_speed * scale <= v_max
+    speed    -v_max <= (J_theta(q) dq)_i + (s_lo - s_hi) * scale <= v_max
     reach    l^2 - g_i^2 + s_reach * scale >= (l e_z_min)^2
 
 and the hard bounds |Q_k,i| <= Q_max, s >= 0. The cost is quadratic with a constant Hessian:
 tracking of (q, dq) at k = 1..N (the last stage weighted by ``terminal_factor``), force
-deviation from gravity compensation, a small acceleration term, and the exact penalty
+deviation from gravity compensation, a small acceleration term (a band of the Hessian), and the exact penalty
 rho * s + s^2 on the slacks.
 
 :class:`OCP` holds the layout as index arrays: the constant part of the constraint matrix, the
@@ -50,13 +51,17 @@ from hexapod.models.codegen import FastFunction
 
 from .settings import MPCSettings
 
-__all__ = ["OCP", "CONSTRAINT_GROUPS", "StageLayout"]
+__all__ = ["OCP", "CONSTRAINT_GROUPS", "SLACK_SLOTS", "StageLayout"]
 
 CONSTRAINT_GROUPS = ("stroke", "eps", "alpha", "speed", "reach")
-"""The five soft constraint groups, in the order of the slacks s_k."""
+"""The five soft constraint groups."""
+SLACK_SLOTS = ("stroke_lo", "stroke_hi", "eps", "alpha", "speed_lo", "speed_hi", "reach")
+"""The slacks s_k of one stage: a two-sided group has one per side, so each of its rows is a
+single two-sided row (half the rows of a lower and an upper row with one slack; the KKT
+factorisation is the largest part of an RTI step)."""
 
-NX, NQ, NA, NS = 12, 6, 6, len(CONSTRAINT_GROUPS)
-NZ = 24  # stage point z = (q, dq, a, Q): the residual's arguments
+NX, NQ, NS = 12, 6, len(SLACK_SLOTS)
+NZ = 24  # stage point z = (q_k, dq_k, dq_{k+1}, Q_k): the residual's arguments
 NC = 25  # c = (theta 6, sigma det 1, alpha excess 6, J_theta dq 6, reach margin 6)
 
 #: -O1: the stage function compiles in ~10 s; -O2/-O3 run at the same speed (measured)
@@ -70,18 +75,18 @@ class StageLayout:
     x: np.ndarray
     s: np.ndarray | None
     Q: np.ndarray | None
-    a: np.ndarray | None
 
 
-def _stage_expressions(model: Model, alpha_limit: float):
-    """SX: z = (q, dq, a, Q) -> residual r (6) and constraint values c (25).
+def _stage_expressions(model: Model, alpha_limit: float, dt: float):
+    """SX: z = (q, dq, dq_next, Q) -> residual r (6) at a = (dq_next - dq) / dt and constraint
+    values c (25) at (q, dq).
 
     The pressure-angle rows are |V_Ai|^2 cos^2(alpha_limit) - 1, from the model's excess at
     alpha_KP: |V|^2 = (excess + 1) / cos^2(alpha_KP).
     """
     sym = model.sym
-    q, dq, a, Q = (ca.SX.sym(n, 6) for n in ("q", "dq", "a", "Q"))
-    r = dynamics.pose_residual(q, dq, a, Q, sym.geometry, sym.mass)
+    q, dq, dq_next, Q = (ca.SX.sym(n, 6) for n in ("q", "dq", "dq_next", "Q"))
+    r = dynamics.pose_residual(q, dq, (dq_next - dq) / dt, Q, sym.geometry, sym.mass)
     theta, margin = sym.ik(q)
     _, det, _ = sym.wrench(q)
     _, excess = sym.pressure(q)
@@ -89,7 +94,7 @@ def _stage_expressions(model: Model, alpha_limit: float):
     excess = (excess + 1.0) * ratio - 1.0
     speed = ca.mtimes(ca.jacobian(theta, q), dq)
     c = ca.vertcat(theta, model.sigma * det, excess, speed, margin)
-    return ca.vertcat(q, dq, a, Q), r, c
+    return ca.vertcat(q, dq, dq_next, Q), r, c
 
 
 class OCP:
@@ -112,21 +117,19 @@ class OCP:
             sl = None
             if k >= 1:
                 sl = np.arange(n, n + NS); n += NS
-            Qi = ai = None
+            Qi = None
             if k < N:
                 Qi = np.arange(n, n + NQ); n += NQ
-                ai = np.arange(n, n + NA); n += NA
-            stages.append(StageLayout(x, sl, Qi, ai))
+            stages.append(StageLayout(x, sl, Qi))
         self.stages = stages
         self.nw = n
         self.iq = np.array([st.x[:6] for st in stages])       # (N+1, 6)
         self.idq = np.array([st.x[6:] for st in stages])      # (N+1, 6)
         self.iQ = np.array([st.Q for st in stages[:N]])       # (N, 6)
-        self.ia = np.array([st.a for st in stages[:N]])       # (N, 6)
-        self.islack = np.array([st.s for st in stages[1:]])   # (N, 5)
+        self.islack = np.array([st.s for st in stages[1:]])   # (N, 7)
 
         # -- the stage function: values and Jacobians of every stage in one call ----------
-        z, r, c = _stage_expressions(model, lim.alpha_kp - s.alpha_backoff)
+        z, r, c = _stage_expressions(model, lim.alpha_kp - s.alpha_backoff, dt)
         qv = z[0:12]
         Jr = ca.jacobian(r, z)
         Jc = ca.jacobian(c, qv)
@@ -144,12 +147,12 @@ class OCP:
         mapped = stage.map(N + 1, "serial")
         self._eval = FastFunction(ca.Function("nmpc_stages", [Z], mapped(Z), ["Z"], stage.name_out()), STAGE_FLAGS, backend)
         self._Z = self._eval.inputs[0].reshape(N + 1, NZ).T  # (24, N+1) view, column k = stage k
-        # z indices of each stage in w (a, Q of stage N are not variables: zeros in the call)
+        # z indices of each stage in w (stage N has no residual: zeros in the call)
         self.z_index = np.full((N + 1, NZ), -1)
         for k, st in enumerate(stages):
             self.z_index[k, 0:12] = st.x
             if k < N:
-                self.z_index[k, 12:18] = st.a
+                self.z_index[k, 12:18] = stages[k + 1].x[6:]
                 self.z_index[k, 18:24] = st.Q
 
         # -- constraint rows ----------------------------------------------------------------
@@ -183,35 +186,32 @@ class OCP:
         inf = math.inf
         l_legs = np.broadcast_to(np.asarray(self.machine.geometry.l, dtype=float), (6,))
         margin_min = [float((li * lim.e_z_min) ** 2) for li in l_legs]
-        # (c index, group, slack sign, lower, upper)
+        # (c index, [(slack slot, sign)], lower, upper)
+        slot = SLACK_SLOTS.index
         con_spec = []
         for i in range(6):
-            con_spec.append((i, "stroke", +1.0, lim.stroke_min + s.stroke_backoff, inf))
-            con_spec.append((i, "stroke", -1.0, -inf, lim.stroke_max - s.stroke_backoff))
-        con_spec.append((6, "eps", +1.0, lim.eps_star + s.eps_backoff, inf))
+            con_spec.append((i, [(slot("stroke_lo"), +1.0), (slot("stroke_hi"), -1.0)],
+                             lim.stroke_min + s.stroke_backoff, lim.stroke_max - s.stroke_backoff))
+        con_spec.append((6, [(slot("eps"), +1.0)], lim.eps_star + s.eps_backoff, inf))
         for i in range(6):
-            con_spec.append((7 + i, "alpha", -1.0, -inf, 0.0))
+            con_spec.append((7 + i, [(slot("alpha"), -1.0)], -inf, 0.0))
         for i in range(6):
-            con_spec.append((13 + i, "speed", +1.0, -lim.velocity, inf))
-            con_spec.append((13 + i, "speed", -1.0, -inf, lim.velocity))
+            con_spec.append((13 + i, [(slot("speed_lo"), +1.0), (slot("speed_hi"), -1.0)], -lim.velocity, lim.velocity))
         for i in range(6):
-            con_spec.append((19 + i, "reach", +1.0, margin_min[i], inf))
+            con_spec.append((19 + i, [(slot("reach"), +1.0)], margin_min[i], inf))
         self.con_spec = con_spec
         self.rows_con = []       # per stage k=1..N: the rows of con_spec
         self.rows_res = []
         for k in range(N):
             st, nxt = self.stages[k], self.stages[k + 1]
-            # kinematic integration (constant rows)
+            # kinematic integration (constant rows): q_{k+1} = q_k + dt/2 (dq_k + dq_{k+1})
             for i in range(6):
                 add_const(row + i, nxt.x[i], 1.0)
                 add_const(row + i, st.x[i], -1.0)
-                add_const(row + i, st.x[6 + i], -dt)
-                add_const(row + i, st.a[i], -0.5 * dt * dt)
-                add_const(row + 6 + i, nxt.x[6 + i], 1.0)
-                add_const(row + 6 + i, st.x[6 + i], -1.0)
-                add_const(row + 6 + i, st.a[i], -dt)
-            lo += [0.0] * 12; hi += [0.0] * 12
-            row += 12
+                add_const(row + i, st.x[6 + i], -0.5 * dt)
+                add_const(row + i, nxt.x[6 + i], -0.5 * dt)
+            lo += [0.0] * 6; hi += [0.0] * 6
+            row += 6
             # dynamics residual: Jr z = lin_r
             zi = self.z_index[k]
             for j, (rr, cc) in enumerate(zip(self._Jr_rows, self._Jr_cols)):
@@ -228,10 +228,11 @@ class OCP:
             by_c: dict[int, list[tuple[int, int]]] = {}
             for j, (rr, cc) in enumerate(zip(self._Jc_rows, self._Jc_cols)):
                 by_c.setdefault(int(rr), []).append((int(cc), j))
-            for ci, group, sign, l_, u_ in con_spec:
+            for ci, terms, l_, u_ in con_spec:
                 for cc, j in by_c.get(ci, []):
                     var_r.append(row); var_c.append(st.x[cc]); var_src.append(off_c + k * nnz_c + j)
-                add_const(row, st.s[CONSTRAINT_GROUPS.index(group)], sign * group_scale[group])
+                for sl, sign in terms:
+                    add_const(row, st.s[sl], sign * group_scale[SLACK_SLOTS[sl].split("_")[0]])
                 lo.append(l_); hi.append(u_)
                 lin_rows.append(row); lin_src.append(("c", k * NC + ci))
                 row += 1
@@ -271,7 +272,7 @@ class OCP:
         self._build_cost()
 
     def _build_cost(self) -> None:
-        s, N = self.settings, self.N
+        s, N, dt = self.settings, self.N, self.dt
         P = np.zeros(self.nw)
         axis = np.asarray(s.axis_weights, dtype=float)
         wq = axis * np.r_[[1 / s.position_scale**2] * 3, [1 / s.angle_scale**2] * 3]
@@ -281,9 +282,19 @@ class OCP:
             P[self.iq[k]] = f * wq
             P[self.idq[k]] = f * wv
         P[self.iQ.ravel()] = 1 / s.force_scale**2
-        P[self.ia.ravel()] = 1 / s.acceleration_scale**2
         P[self.islack.ravel()] = 2 * s.slack_quadratic
-        self.P_diag = P
+        self.P_track = P
+        """Diagonal of the tracking, force and slack weights (the part with references)."""
+        # acceleration regularisation |(dq_{k+1} - dq_k) / dt|^2 / scale^2: a band of P
+        c = 1.0 / (dt * s.acceleration_scale) ** 2
+        rows, cols, vals = list(range(self.nw)), list(range(self.nw)), list(P)
+        for k in range(N):
+            for i in range(6):
+                u, v = int(self.idq[k][i]), int(self.idq[k + 1][i])
+                rows += [u, v, u, v]; cols += [u, v, v, u]; vals += [c, c, -c, -c]
+        self.P = sp.csc_matrix((vals, (rows, cols)), shape=(self.nw, self.nw))
+        """The cost's constant Hessian (sparse, symmetric)."""
+        self.P.sum_duplicates()
         self.q_slack = np.zeros(self.nw)
         self.q_slack[self.islack.ravel()] = s.slack_penalty
         # the shift of the previous solution by one interval (the last stage repeated)
@@ -294,7 +305,6 @@ class OCP:
             if k >= 1:
                 shift[self.stages[k].s] = self.stages[min(k + 1, N)].s
             shift[self.stages[k].Q] = self.stages[min(k + 1, N - 1)].Q
-            shift[self.stages[k].a] = self.stages[min(k + 1, N - 1)].a
         self.shift_index = shift
 
     # ------------------------------------------------------------------------------------------
@@ -304,11 +314,11 @@ class OCP:
         w_ref[self.iq] = q_ref
         w_ref[self.idq] = dq_ref
         w_ref[self.iQ] = Q_ref
-        return -self.P_diag * w_ref + self.q_slack
+        return -self.P_track * w_ref + self.q_slack
 
     def objective(self, w: np.ndarray, qvec: np.ndarray) -> float:
         """1/2 w^T P w + q^T w (the cost without its constant)."""
-        return float(0.5 * np.dot(self.P_diag * w, w) + np.dot(qvec, w))
+        return float(0.5 * np.dot(self.P @ w, w) + np.dot(qvec, w))
 
     def linearise(self, w_bar: np.ndarray, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Constraint matrix values (CSC order) and bounds of the QP linearised at w_bar."""
@@ -348,18 +358,25 @@ class OCP:
         """Largest violation of the nonlinear OCP's equality and hard constraints at w."""
         r, c = self.stage_residuals(w)
         dyn = float(np.max(np.abs(r[: self.N])))
-        q, dq, a = w[self.iq], w[self.idq], w[self.ia]
-        kin = max(float(np.max(np.abs(q[1:] - q[:-1] - self.dt * dq[:-1] - 0.5 * self.dt**2 * a))),
-                  float(np.max(np.abs(dq[1:] - dq[:-1] - self.dt * a))))
+        q, dq = w[self.iq], w[self.idq]
+        kin = float(np.max(np.abs(q[1:] - q[:-1] - 0.5 * self.dt * (dq[:-1] + dq[1:]))))
         init = float(np.max(np.abs(w[self.stages[0].x] - x_hat)))
         return {"dynamics": dyn, "kinematics": kin, "initial": init}
 
+    def accelerations(self, w: np.ndarray) -> np.ndarray:
+        """Pose accelerations a_k = (dq_{k+1} - dq_k) / dt of the plan, (N, 6)."""
+        dq = w[self.idq]
+        return (dq[1:] - dq[:-1]) / self.dt
+
     def slacks(self, w: np.ndarray) -> np.ndarray:
-        """Slacks (N, 5) in SI units of their constraint (m, m^3, 1, m/s, m^2)."""
+        """Slack of each group (N, 5) in SI units of its constraint (m, m^3, 1, m/s, m^2)."""
         s = self.settings
+        raw = np.maximum(w[self.islack], 0.0)
+        per_group = np.stack([np.maximum(raw[:, 0], raw[:, 1]), raw[:, 2], raw[:, 3],
+                              np.maximum(raw[:, 4], raw[:, 5]), raw[:, 6]], axis=1)
         scale = np.array([s.stroke_slack_scale, s.eps_slack_scale, s.alpha_slack_scale,
                           s.speed_slack_scale, s.reach_slack_scale])
-        return np.maximum(w[self.islack], 0.0) * scale
+        return per_group * scale
 
     # ------------------------------------------------------------------------------------------
     def nlp(self) -> dict:
@@ -385,17 +402,16 @@ class OCP:
         g, lbg, ubg = [], [], []
         for k in range(N):
             st, nxt = self.stages[k], self.stages[k + 1]
-            q, dq, a = w[st.x[:6]], w[st.x[6:]], w[st.a]
-            g.append(w[nxt.x[:6]] - q - dt * dq - 0.5 * dt * dt * a)
-            g.append(w[nxt.x[6:]] - dq - dt * a)
+            q, dq = w[st.x[:6]], w[st.x[6:]]
+            g.append(w[nxt.x[:6]] - q - 0.5 * dt * (dq + w[nxt.x[6:]]))
             g.append(R[:, k])
-            lbg += [0.0] * 18; ubg += [0.0] * 18
+            lbg += [0.0] * 12; ubg += [0.0] * 12
         for k in range(1, N + 1):
             st = self.stages[k]
-            for ci, group, sign, l_, u_ in self.con_spec:
-                g.append(C[ci, k] + sign * scale[group] * w[int(st.s[CONSTRAINT_GROUPS.index(group)])])
+            for ci, terms, l_, u_ in self.con_spec:
+                g.append(C[ci, k] + sum(sign * scale[SLACK_SLOTS[sl].split("_")[0]] * w[int(st.s[sl])] for sl, sign in terms))
                 lbg.append(l_); ubg.append(u_)
-        f = 0.5 * ca.dot(ca.DM(self.P_diag) * w, w) + ca.dot(p, w)
+        f = 0.5 * ca.dot(ca.mtimes(ca.DM(self.P), w), w) + ca.dot(p, w)
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)
         lbx[self.iQ.ravel()] = -self.force_limit

@@ -17,7 +17,7 @@ from tests.conftest import REF
 from hexapod.cli.main import main
 from hexapod.controller.loop import LOG_COLUMNS
 from hexapod.controller.mpc import NMPC, IpoptSolver, RTISolver, SolveOutcome
-from hexapod.controller.ocp import OCP
+from hexapod.controller.ocp import OCP, SLACK_SLOTS
 from hexapod.controller.scenario import ScenarioFileError, load_scenario, scenario_from_dict
 from hexapod.controller.settings import MPCSettings
 from hexapod.controller.simulate import simulate
@@ -42,8 +42,7 @@ def _random_w(ocp, rng):
     w[ocp.iq] = q
     w[ocp.idq] = rng.normal(0, 0.1, (ocp.N + 1, 6))
     w[ocp.iQ] = rng.normal(16, 5, (ocp.N, 6))
-    w[ocp.ia] = rng.normal(0, 1, (ocp.N, 6))
-    w[ocp.islack] = rng.random((ocp.N, 5))
+    w[ocp.islack] = rng.random((ocp.N, len(SLACK_SLOTS)))
     return w
 
 
@@ -68,10 +67,12 @@ def test_linearisation_matches_finite_differences(ocp):
         rows = ocp.rows_con[k - 1]
         slack = dw[ocp.stages[k].s]
         expected = []
-        for (ci, group, sign, _, _), row in zip(ocp.con_spec, rows):
-            scale = getattr(ocp.settings, f"{group}_slack_scale")
-            g = ("stroke", "eps", "alpha", "speed", "reach").index(group)
-            expected.append(dc[k, ci] + sign * scale * slack[g])
+        for (ci, terms, _, _), row in zip(ocp.con_spec, rows):
+            value = dc[k, ci]
+            for slot, sign in terms:
+                group = SLACK_SLOTS[slot].split("_")[0]
+                value += sign * getattr(ocp.settings, f"{group}_slack_scale") * slack[slot]
+            expected.append(value)
         np.testing.assert_allclose(lin[rows], expected, rtol=1e-5, atol=1e-10)
 
 
