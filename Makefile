@@ -16,6 +16,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/hexapod analyze --pose 0 0 0.40 0 0 0
 	$(VENV)/bin/hexapod workspace --out $(OUT)
+	$(VENV)/bin/hexapod hil figure8 --out $(OUT)/hil
 
 test: $(STAMP)
 	$(PY) -m pytest -q

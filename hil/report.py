@@ -13,7 +13,7 @@ source, detail), ``timing`` (period mean/min/max, jitter p99, deadline misses), 
 ``stop``, ``setpoints`` (largest velocity, acceleration and jerk of the commanded stream by
 finite differences, against the limits) and the tracking and constraint figures of
 ``hexapod simulate`` (for a :class:`~hexapod.controller.ControlLoop`, the very same
-``summarise``).
+``summarise``) over the requested duration (the controlled stop after it is not tracking).
 """
 
 from __future__ import annotations
@@ -178,6 +178,8 @@ def summary_of(result: HilResult, machine: Machine, model: Model, loop: LoopLike
     """The summary.json of a run."""
     s = result.settings
     log = log_array(result)
+    if len(log):
+        log = log[log[:, 0] < result.duration - 1e-12]  # tracking over the requested run, not the stop after it
     summary: dict[str, Any] = {
         "mode": result.mode, "interface": s.interface, "drives": s.drives, "node_ids": list(s.node_ids),
         "drive_cycle": machine.drive_cycle, "cycles": result.cycles, "duration": result.cycles * machine.drive_cycle,

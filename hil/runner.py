@@ -117,6 +117,8 @@ class HilResult:
     """The simulated drives' history (``DriveSimulator.history``), None with external drives."""
     cycles: int = 0
     wall_time: float = 0.0
+    duration: float = 0.0
+    """The requested run, s (the cycles after it are the stop at the end)."""
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -204,6 +206,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         result.frames["drives"] = {nid: {"sent": sim.frames_sent[nid], "received": sim.frames_received[nid]} for nid in settings.node_ids}
     if injector is not None:
         result.frames["injected"] = injector.summary()
+    result.duration = float(duration)
     result.events = sorted(events.items, key=lambda e: (e.time, e.source != "injector"))
     result.faults = faults
     return result
