@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 from typing import Any
@@ -11,7 +10,6 @@ from typing import Any
 from hexapod.controller.mpc import METHODS
 from hexapod.controller.scenario import SHIPPED, load_scenario
 from hexapod.controller.simulate import simulate, write_outputs
-from hexapod.models import load_machine
 from hexapod.models.exceptions import InputError
 
 
@@ -26,10 +24,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
-    if args.machine:
-        machine = load_machine(args.machine)
-        scenario = dataclasses.replace(scenario, machine=dataclasses.replace(machine, limits=machine.limits))
+    scenario = load_scenario(args.scenario, machine=args.machine)
     if args.duration is not None and not (args.duration > 0 and args.duration <= 3600):
         raise InputError(f"--duration = {args.duration!r} s: expected 0 < duration <= 3600 s")
     out = Path(args.out)

@@ -237,10 +237,13 @@ def examples_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "examples"
 
 
-def load_scenario(source: str | Path) -> Scenario:
-    """A scenario from a TOML file, or a shipped one by name (``"figure8"``)."""
+def load_scenario(source: str | Path, machine: str | Path | None = None) -> Scenario:
+    """A scenario from a TOML file, or a shipped one by name (``"figure8"``); ``machine`` (a
+    machine file) replaces the scenario's machine, the scenario's [limits] still apply."""
     path = Path(source)
     if not path.exists() and str(source) in SHIPPED:
         path = examples_dir() / f"{source}.toml"
     data = read_toml(path, "scenario file", ScenarioFileError)
+    if machine is not None:
+        data["machine"] = str(Path(machine).resolve())
     return scenario_from_dict(data, name=path.stem, base=path.parent)
