@@ -194,7 +194,8 @@ def summary_of(result: HilResult, machine: Machine, model: Model, loop: LoopLike
     if isinstance(loop, ControlLoop):
         from hexapod.controller.simulate import summarise
 
-        saturation = int(np.sum(np.any(np.abs(result.plant["force"]) >= machine.limits.force, axis=1))) if result.plant else 0
+        force = result.plant["force"] if result.plant else np.zeros((0, 6))
+        saturation = int(np.sum(np.any(np.abs(force.reshape(-1, 6)) >= machine.limits.force, axis=1)))
         tracking = summarise(log, machine, model, loop, saturation, result.wall_time)
         for key in ("cycles", "duration", "wall_time"):
             tracking.pop(key, None)

@@ -175,7 +175,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         master = Cia402Master(settings, machine.limits, cycle, bus, frame_log=frame_log, clock=clock.now)
         with master.receiving():
             theta0 = master.setup()
-        if sim is not None and not realtime:
+        if sim is not None:
             sim.stop_thread()
         loop = make_loop(theta0)
         if abs(loop.cycle - cycle) > 1e-12:
@@ -186,6 +186,8 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         if realtime:
             sys.setswitchinterval(1e-4)
             gc.disable()
+            if sim is not None:
+                sim.start_thread(ticking=True)  # the drives run on their own thread, one cycle per SYNC
         result = _Cycles(machine, settings, master, sim, loop, clock, events, frame_log, duration, realtime, on_cycle).run()
         result.columns = list(getattr(loop, "log_columns", LOG_COLUMNS))
     finally:
