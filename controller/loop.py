@@ -47,6 +47,8 @@ target velocity that the current setpoint state cannot reach within one interval
 back up to gain speed, which near a stroke end fed a downward oscillation (seen in the
 ``stroke`` scenario); two intervals leave ruckig room and track as well on ``figure8``."""
 
+_REF_CHUNK = 1000  # drive cycles of reference evaluated at once for the log
+
 ESTIMATOR_RESET_AFTER = 20
 """Consecutive rejected readings (20 ms) after which the estimator restarts from the reading."""
 
@@ -102,6 +104,7 @@ class ControlLoop:
         self.lookahead = min(LOOKAHEAD, self.nmpc.N)
         """NMPC stage whose state becomes ruckig's target (re-targeted every NMPC step)."""
         self._k = 0
+        self._ref_chunks: dict[int, np.ndarray] = {}
         self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
         self.stopping = False
         self.stop_reason: str | None = None
@@ -123,6 +126,17 @@ class ControlLoop:
             self.stop_reason = reason
             self.stop_time = float(t)
             self.setpoints.stop()
+
+    def reference_at(self, t: float) -> np.ndarray:
+        """q_ref at time t (on the drive-cycle grid: evaluated a second at a time and kept)."""
+        k = int(round(t / self.cycle))
+        chunk, i = divmod(k, _REF_CHUNK)
+        if chunk not in self._ref_chunks:
+            if len(self._ref_chunks) > 4:
+                self._ref_chunks.clear()
+            ts = (chunk * _REF_CHUNK + np.arange(_REF_CHUNK)) * self.cycle
+            self._ref_chunks[chunk] = self.reference(ts)[0]
+        return self._ref_chunks[chunk][i]
 
     def references(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """q_ref, dq_ref (N+1, 6) on the NMPC grid from t."""
@@ -177,7 +191,7 @@ class ControlLoop:
                 cmd: Command) -> list[float | str]:
         """One row of :data:`LOG_COLUMNS`; det_E and alpha_max at the plant's pose when known,
         else at the estimate."""
-        q_ref, _ = self.reference(t)
+        q_ref = self.reference_at(t)
         q_true = self.estimator.q if plant_q is None else plant_q
         det, amax = self.monitor(q_true)
         if cmd.mpc is not None:

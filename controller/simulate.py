@@ -47,15 +47,29 @@ def _col(name: str) -> int:
     return LOG_COLUMNS.index(name)
 
 
+def _rotations(angles: np.ndarray) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for rows of (roll, pitch, yaw): (n, 3, 3)."""
+    cr, sr = np.cos(angles[:, 0]), np.sin(angles[:, 0])
+    cp, sp_ = np.cos(angles[:, 1]), np.sin(angles[:, 1])
+    cy, sy = np.cos(angles[:, 2]), np.sin(angles[:, 2])
+    R = np.empty((len(angles), 3, 3))
+    R[:, 0, 0] = cy * cp
+    R[:, 0, 1] = cy * sp_ * sr - sy * cr
+    R[:, 0, 2] = cy * sp_ * cr + sy * sr
+    R[:, 1, 0] = sy * cp
+    R[:, 1, 1] = sy * sp_ * sr + cy * cr
+    R[:, 1, 2] = sy * sp_ * cr - cy * sr
+    R[:, 2, 0] = -sp_
+    R[:, 2, 1] = cp * sr
+    R[:, 2, 2] = cp * cr
+    return R
+
+
 def _angle_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle between the orientations (roll, pitch, yaw) a and b, rad, row-wise."""
-    from hexapod.models.kinematics import rotation_matrix_np
-
-    out = np.empty(len(a))
-    for i, (x, y) in enumerate(zip(a, b)):
-        R = rotation_matrix_np(x).T @ rotation_matrix_np(y)
-        out[i] = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))
-    return out
+    Ra, Rb = _rotations(a), _rotations(b)
+    trace = np.einsum("nji,nji->n", Ra, Rb)  # trace(Ra^T Rb)
+    return np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0))
 
 
 def summarise(log: np.ndarray, machine: Machine, model: Model, loop: ControlLoop, plant_saturations: int,

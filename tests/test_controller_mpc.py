@@ -280,3 +280,15 @@ def test_simulate_cli_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
     assert "mpc.horizon = 0" in capsys.readouterr().err
     assert not out.exists()
 
+
+
+def test_angle_error_against_rotation_matrices():
+    from hexapod.controller.simulate import _angle_error
+
+    rng = np.random.default_rng(9)
+    a, b = rng.normal(0, 0.5, (20, 3)), rng.normal(0, 0.5, (20, 3))
+    expected = []
+    for x, y in zip(a, b):
+        R = rn.rotation(x).T @ rn.rotation(y)
+        expected.append(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    np.testing.assert_allclose(_angle_error(a, b), expected, atol=1e-12)
