@@ -39,7 +39,7 @@ class Frame(can.Message):
     __slots__ = ()
 
     def __deepcopy__(self, memo: Any) -> "Frame":
-        new = Frame.__new__(Frame)
+        new = _new(Frame)
         new.timestamp = self.timestamp
         new.arbitration_id = self.arbitration_id
         new.is_extended_id = self.is_extended_id
@@ -56,5 +56,24 @@ class Frame(can.Message):
 
 
 def frame(cob_id: int, data: bytes) -> Frame:
-    """A classical CAN data frame with an 11-bit identifier."""
-    return Frame(arbitration_id=cob_id, data=data, is_extended_id=False, check=False)
+    """A classical CAN data frame with an 11-bit identifier (the fields as ``can.Message(
+    arbitration_id=cob_id, data=data, is_extended_id=False)`` sets them, without its keyword
+    handling: about half the time, 20 frames per drive cycle)."""
+    new = _new(Frame)
+    new.timestamp = 0.0
+    new.arbitration_id = cob_id
+    new.is_extended_id = False
+    new.is_remote_frame = False
+    new.is_error_frame = False
+    new.channel = None
+    payload = bytearray(data)
+    new.data = payload
+    new.dlc = len(payload)
+    new.is_fd = False
+    new.is_rx = True
+    new.bitrate_switch = False
+    new.error_state_indicator = False
+    return new
+
+
+_new = can.Message.__new__

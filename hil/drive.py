@@ -72,6 +72,10 @@ def eds_path() -> Path:
     return Path(str(resources.files("hexapod.hil").joinpath("hexapod_drive.eds")))
 
 
+_ENABLED = DriveState.OPERATION_ENABLED
+_QUICK_STOP = DriveState.QUICK_STOP_ACTIVE
+_FAULT_REACTION = DriveState.FAULT_REACTION_ACTIVE
+
 _FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h", (32, False): "I", (32, True): "i"}
 
 
@@ -125,6 +129,8 @@ class _Pdo:
             fmt += _FORMATS[(bits, signed)]
             self.entries.append((index, subindex))
         self.struct = struct.Struct(fmt)
+        self.indices = tuple(index for index, _ in self.entries)
+        """The mapped objects' indices, in order (the cyclic path packs from these)."""
 
 
 class _QuickStopRamp:
@@ -214,6 +220,8 @@ class SimulatedDrive:
         self.rpdo_missing = 0
         """Cycles in OPERATION ENABLED without a fresh RPDO."""
         self._missing = 0
+        self._cw_noop: tuple[int, DriveState] | None = None
+        """(controlword, state) whose repetition is known to change nothing."""
 
     # -- dictionary hooks ----------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
@@ -250,7 +258,13 @@ class SimulatedDrive:
             sync_overflow=self._u(0x1019, 0, "<B"), setpoint_timeout=self._u(0x2103, 0, "<H"))
         self.rpdo = _Pdo(self.node, 0x1400, 0x1600)
         self.tpdos = [_Pdo(self.node, 0x1800, 0x1A00), _Pdo(self.node, 0x1801, 0x1A01)]
+        self._enabled_tpdos = [pdo for pdo in self.tpdos if pdo.enabled]
+        idx = self.rpdo.indices
+        self._rpdo_pos = tuple(idx.index(i) if i in idx else -1 for i in (0x6040, 0x607A, 0x60B2))
         self.ramp = _QuickStopRamp(self.sim.cycle, self.config.qs_decel, self.config.qs_jerk)
+        hb = self.config.heartbeat_ms
+        self.heartbeat_every = max(1, int(round(hb * 1e-3 / self.sim.cycle))) if hb > 0 else 0
+        """Drive cycles between heartbeats (0: none)."""
 
     # -- state machine -------------------------------------------------------------------------
     def statusword(self) -> int:
@@ -258,8 +272,10 @@ class SimulatedDrive:
         return self.sm.statusword(extra)
 
     def controlword(self, cw: int, t: float) -> None:
+        self._cw_noop = None
         before, after = self.sm.controlword(cw)
         if before == after:
+            self._cw_noop = (cw, after)
             return
         if after == DriveState.OPERATION_ENABLED and before != DriveState.QUICK_STOP_ACTIVE:
             if self.live[0x6061] != MODE_CSP:  # only CSP is implemented: refuse to enable
@@ -268,6 +284,10 @@ class SimulatedDrive:
             # entering OPERATION ENABLED: the target starts at the actual position, at rest
             self.target = self.prev_target = self.encoder
             self.prev_target_v = 0.0
+        # the same controlword again in the state it led to changes nothing (every command's
+        # target state is a fixed point of that command; a fault reset acts on a rising edge
+        # only): the cyclic path skips it
+        self._cw_noop = (cw, after)
         if before == DriveState.FAULT and after == DriveState.SWITCH_ON_DISABLED:
             self.live[0x603F] = 0
             self.live[0x1001] = 0
@@ -297,23 +317,27 @@ class SimulatedDrive:
     def cycle(self, k: int, t: float, sync: bool, counter: int, encoder: float, load: float | None) -> list[tuple[int, bytes]]:
         """One drive cycle at time t (the SYNC's): latch, react, sample, servo. Returns the frames
         to transmit (TPDOs if the SYNC was heard, EMCYs are sent by the simulator directly)."""
-        cfg, dt = self.config, self.sim.cycle
+        cfg, sim, sm = self.config, self.sim, self.sm
+        dt = sim.cycle
         operational = self.node.nmt.state == "OPERATIONAL"
-        self.prev_encoder, self.encoder = self.encoder, encoder
+        prev_encoder = self.encoder
+        self.prev_encoder = prev_encoder
+        self.encoder = encoder
         if operational and self.pending is not None:
             # the RPDO received since the last cycle is applied in this cycle (at its SYNC; a drive
             # that missed the SYNC applies it on its own clock, which keeps the cycle)
             cw, target, ff = self._decode_rpdo(self.pending)
             self.pending = None
             self._missing = 0
-            self.controlword(cw, t)
-            if self.sm.state == DriveState.OPERATION_ENABLED:
+            if self._cw_noop != (cw, sm.state):
+                self.controlword(cw, t)
+            if sm.state == _ENABLED:
                 clamped = min(max(target, cfg.limit_min), cfg.limit_max)
                 self.internal_limit = clamped != target
                 self.prev_target_v = (self.target - self.prev_target) / dt
                 self.prev_target, self.target = self.target, clamped
                 self.ff = ff
-        elif operational and self.sm.state == DriveState.OPERATION_ENABLED:
+        elif operational and sm.state == _ENABLED:
             # no setpoint this cycle: extrapolate the target at its last velocity and acceleration
             # (second differences held: no jerk); after 0x2103 cycles, fault (setpoint timeout)
             self.rpdo_missing += 1
@@ -328,17 +352,19 @@ class SimulatedDrive:
                 self.fault(EmcyCode.RPDO_TIMEOUT, t, f"no setpoint (RPDO) for {cfg.setpoint_timeout + 1} cycles")
         else:
             self._hold_target()
-        inj = self.sim.injector
-        code = inj.drive_fault(self.node_id, k) if inj is not None else None
-        if code is not None:
-            self.fault(code, t, "injected drive fault")
+        inj = sim.injector
+        if inj is not None:
+            code = inj.drive_fault(self.node_id, k)
+            if code is not None:
+                self.fault(code, t, "injected drive fault")
         if (self.master_heartbeat is not None and cfg.consumer_ms > 0
                 and t - self.master_heartbeat > cfg.consumer_ms * 1e-3 + 1e-9):
             self.master_heartbeat = None  # report once; re-armed by the next heartbeat
             self.fault(EmcyCode.HEARTBEAT, t, f"master heartbeat (node {cfg.consumer_node}) not heard for {cfg.consumer_ms} ms")
         # quick stop / fault reaction ramp
         ramp_v = None
-        if self.sm.state in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE) and not self.ramp_done:
+        state = sm.state
+        if (state == _QUICK_STOP or state == _FAULT_REACTION) and not self.ramp_done:
             p, v, done = self.ramp.step()
             p = min(max(p, cfg.limit_min), cfg.limit_max)
             self.prev_target_v = (self.target - self.prev_target) / dt
@@ -346,10 +372,10 @@ class SimulatedDrive:
             ramp_v = v
             if done:
                 self.ramp_done = True
-                self.sim.record(t, "quick_stop_at_rest", self.node_id, f"at {p:.6f} m in {self.sm.state.name}")
-                self.sm.fault_reaction_done()
+                sim.record(t, "quick_stop_at_rest", self.node_id, f"at {p:.6f} m in {sm.state.name}")
+                sm.fault_reaction_done()
         # following error
-        if self.sm.state == DriveState.OPERATION_ENABLED:
+        if sm.state == _ENABLED:
             above = abs(self.target - encoder) > cfg.fe_window
             self._fe_cycles = self._fe_cycles + 1 if above else 0
             self.following_error = above
@@ -358,48 +384,47 @@ class SimulatedDrive:
                            f"following error {abs(self.target - encoder) * 1e3:.3f} mm > window {cfg.fe_window * 1e3:.3f} mm")
         # sample and report
         scale = cfg.scale
-        counts = int(round(encoder / scale))
-        velocity = 0 if math.isnan(self.prev_encoder) else int(round((encoder - self.prev_encoder) / dt / scale))
-        self.live[0x6064] = counts
-        self.live[0x606C] = velocity
-        self.live[0x6077] = _force_units(self.force, cfg.rated_force)
-        self.live[0x2001] = counter
+        first = prev_encoder != prev_encoder  # NaN before the first sample
+        live = self.live
+        live[0x6064] = int(round(encoder / scale))
+        live[0x606C] = 0 if first else int(round((encoder - prev_encoder) / dt / scale))
+        live[0x6077] = _force_units(self.force, cfg.rated_force)
+        live[0x2001] = counter
         frames: list[tuple[int, bytes]] = []
         if sync and operational:
             stale = inj is not None and inj.stale(self.node_id, k) and self.last_reports
             spike = inj.spike(self.node_id, k) if inj is not None else 0
-            for pdo in self.tpdos:
-                if not pdo.enabled:
-                    continue
+            live[0x6041] = self.statusword()
+            for pdo in self._enabled_tpdos:
                 if stale:
                     data = self.last_reports.get(pdo.cob_id)
                     if data is None:
                         continue
                 else:
-                    values = []
-                    for index, _ in pdo.entries:
-                        v = self.statusword() if index == 0x6041 else self.live.get(index, 0)
-                        if index == 0x6064 and spike:
-                            v = max(-2**31, min(2**31 - 1, v + spike))
-                        values.append(v)
+                    values = [live.get(index, 0) for index in pdo.indices]
+                    if spike:
+                        for i, index in enumerate(pdo.indices):
+                            if index == 0x6064:
+                                values[i] = max(-2**31, min(2**31 - 1, values[i] + spike))
                     data = pdo.struct.pack(*values)
                     self.last_reports[pdo.cob_id] = data
                 frames.append((pdo.cob_id, data))
         # servo or brake: the force over [t, t + dt)
-        v_enc = 0.0 if math.isnan(self.prev_encoder) else (encoder - self.prev_encoder) / dt
-        limit = self.sim.force_limit
-        if self.sm.torque_on:
+        v_enc = 0.0 if first else (encoder - prev_encoder) / dt
+        limit = sim.force_limit
+        state = sm.state
+        if state == _ENABLED or state == _QUICK_STOP or state == _FAULT_REACTION:  # sm.torque_on
             self.brake_at = None
-            g = self.sim.gains
+            g = sim.gains
             v_sp = ramp_v if ramp_v is not None else (self.target - self.prev_target) / dt
-            if self.sm.state == DriveState.QUICK_STOP_ACTIVE and self.ramp_done:
+            if state == _QUICK_STOP and self.ramp_done:
                 v_sp = 0.0
             F = self.ff + g.kp * (self.target - encoder) + g.kd * (v_sp - v_enc)
         else:
             if self.brake_at is None:
                 self.brake_at = encoder
                 self.brake_force = load if load is not None else 0.0
-            F = self.brake_force + self.sim.brake_kp * (self.brake_at - encoder) - self.sim.brake_kd * v_enc
+            F = self.brake_force + sim.brake_kp * (self.brake_at - encoder) - sim.brake_kd * v_enc
         self.force = min(max(F, -limit), limit)
         return frames
 
@@ -409,16 +434,13 @@ class SimulatedDrive:
 
     def _decode_rpdo(self, data: bytes) -> tuple[int, float, float]:
         pdo = self.rpdo
-        cw, target, ff = 0, self.target, self.ff
         if len(data) < pdo.struct.size:
-            return self.live.get(0x6040, 0), target, ff
-        for (index, _), v in zip(pdo.entries, pdo.struct.unpack_from(data)):
-            if index == 0x6040:
-                cw = v
-            elif index == 0x607A:
-                target = v * self.config.scale
-            elif index == 0x60B2:
-                ff = v * self.config.rated_force / 1000.0
+            return self.live.get(0x6040, 0), self.target, self.ff
+        values = pdo.struct.unpack_from(data)
+        i_cw, i_target, i_ff = self._rpdo_pos
+        cw = values[i_cw] if i_cw >= 0 else 0
+        target = values[i_target] * self.config.scale if i_target >= 0 else self.target
+        ff = values[i_ff] * self.config.rated_force / 1000.0 if i_ff >= 0 else self.ff
         self.live[0x6040] = cw
         return cw, target, ff
 
@@ -540,38 +562,49 @@ class DriveSimulator:
             k = self.k
             self.t = t = k * self.cycle
             plant = self.plant
-            encoder = plant.measure()
+            encoder = plant.measure().tolist()
             theta, q = plant.theta, plant.q
+            drives = self.drives
             load = None
-            if any(not d.sm.torque_on and d.brake_at is None for d in self.drives):
-                load = plant.model.num.gravity_compensation(q)["Q"]
-            forces = np.empty(6)
-            targets = np.empty(6)
-            states = np.empty(6, dtype=np.int8)
-            for d in self.drives:
-                counter = self._sync_heard.pop(d.node_id, None)
-                heard = counter is not None
+            for d in drives:
+                if d.brake_at is None and not d.sm.torque_on:
+                    load = plant.model.num.gravity_compensation(q)["Q"].tolist()
+                    break
+            inj = self.injector
+            send = self.bus.send
+            sent = self.frames_sent
+            heard = self._sync_heard
+            forces, targets, states = [], [], []
+            for d in drives:
+                nid, leg = d.node_id, d.leg
+                counter = heard.pop(nid, None)
                 if d.config is None:
                     d.load_configuration()
-                frames = d.cycle(k, t, heard, counter or 0, float(encoder[d.leg]), None if load is None else float(load[d.leg]))
-                for cob, data in frames:
-                    self._transmit(d.node_id, cob, data, tpdo=True)
-                hb = d.config.heartbeat_ms
-                if hb > 0 and k % max(1, int(round(hb * 1e-3 / self.cycle))) == 0:
-                    if self.injector is None or not self.injector.heartbeat_silent(d.node_id, k):
-                        self._transmit(d.node_id, HEARTBEAT_BASE + d.node_id, bytes([_NMT_CODE[d.node.nmt.state]]))
-                forces[d.leg] = d.force
-                targets[d.leg] = d.target
-                states[d.leg] = int(d.sm.state)
+                frames = d.cycle(k, t, counter is not None, counter or 0, encoder[leg], None if load is None else load[leg])
+                if inj is None:
+                    for cob, data in frames:
+                        send(frame(cob, data))
+                        sent[nid] += 1
+                else:
+                    for cob, data in frames:
+                        self._transmit(nid, cob, data, tpdo=True)
+                every = d.heartbeat_every
+                if every and k % every == 0:
+                    if inj is None or not inj.heartbeat_silent(nid, k):
+                        self._transmit(nid, HEARTBEAT_BASE + nid, bytes([_NMT_CODE[d.node.nmt.state]]))
+                forces.append(d.force)
+                targets.append(d.target)
+                states.append(d.sm.state)
             self._release_delayed(k)
             h = self.history
+            forces_a = np.array(forces)
             h["t"].append(t)
             h["theta"].append(theta)
             h["q"].append(q)
-            h["target"].append(targets)
-            h["force"].append(forces)
-            h["state"].append(states)
-            plant.step(forces)
+            h["target"].append(np.array(targets))
+            h["force"].append(forces_a)
+            h["state"].append(np.array(states, dtype=np.int8))
+            plant.step(forces_a)
 
     def _transmit(self, node: int, cob: int, data: bytes, tpdo: bool = False) -> None:
         inj, k = self.injector, self.k

@@ -89,7 +89,11 @@ class FrameLog:
 
     def log(self, msg: can.Message, rx: bool) -> None:
         self.frames += 1
-        self.count(msg)
+        if self._setup is None:
+            nominal, worst = _BITS[min(len(msg.data), 8)]
+            bits = self.bits
+            bits[0] += nominal
+            bits[1] += worst
         if self.writer is None:
             return
         out = msg  # the frame is the master's (sent, or received from its own bus handle): stamp it in place
@@ -110,6 +114,8 @@ class FrameLog:
 
 
 _BITS = [frame_bits(n) for n in range(9)]
+_T1, _T2 = TPDO1.size, TPDO2.size
+_unpack1, _unpack2, _pack_rpdo = TPDO1.unpack, TPDO2.unpack, RPDO1.pack
 
 
 class Cia402Master:
@@ -138,6 +144,7 @@ class Cia402Master:
         self._tpdo1 = {TPDO1_BASE + nid: leg for leg, nid in enumerate(settings.node_ids)}
         self._tpdo2 = {TPDO2_BASE + nid: leg for leg, nid in enumerate(settings.node_ids)}
         self._leg_of = {nid: leg for leg, nid in enumerate(settings.node_ids)}
+        self._ids = tuple(settings.node_ids)
         n = 6
         # last TPDO1 / TPDO2 of each drive and the SYNC counter it carried (lists: cheaper than
         # numpy for single-element updates at 12 frames per cycle)
@@ -179,10 +186,10 @@ class Cia402Master:
         cob, data = msg.arbitration_id, msg.data
         leg = self._tpdo1.get(cob)
         if leg is not None:
-            self._count_rx(leg)
-            if len(data) >= TPDO1.size:
-                raw = bytes(data[:TPDO1.size])
-                sw, pos, ctr = TPDO1.unpack(raw)
+            self.received[self._ids[leg]] += 1
+            if len(data) >= _T1:
+                raw = bytes(data) if len(data) == _T1 else bytes(data[:_T1])
+                sw, pos, ctr = _unpack1(raw)
                 if raw == self._prev1[leg]:
                     self.repeated[leg] = True
                 self._prev1[leg] = raw
@@ -192,10 +199,10 @@ class Cia402Master:
             return
         leg = self._tpdo2.get(cob)
         if leg is not None:
-            self._count_rx(leg)
-            if len(data) >= TPDO2.size:
-                raw = bytes(data[:TPDO2.size])
-                vel, tq, ctr = TPDO2.unpack(raw)
+            self.received[self._ids[leg]] += 1
+            if len(data) >= _T2:
+                raw = bytes(data) if len(data) == _T2 else bytes(data[:_T2])
+                vel, tq, ctr = _unpack2(raw)
                 if raw == self._prev2[leg]:
                     self.repeated[leg] = True
                 self._prev2[leg] = raw
@@ -376,63 +383,99 @@ class Cia402Master:
         self._expected = counter
         self.late = [False] * 6
         self.repeated = [False] * 6
-        self._send(frame(COB_SYNC, bytes([counter])), None)
+        self._send(frame(COB_SYNC, bytes((counter,))), None)
         if k % self._heartbeat_every == 0:
-            self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes([NmtState.OPERATIONAL])), None)
+            self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes((NmtState.OPERATIONAL,))), None)
 
     def collect(self, deadline: float | None = None) -> None:
         """Read what arrived: everything waiting (deadline None, lockstep), or until every TPDO of
         this SYNC is in or ``time.perf_counter()`` passes the deadline (real time)."""
-        bus = self.bus
+        recv, dispatch = self.bus.recv, self._dispatch
         if deadline is None:
-            msg = bus.recv(0.0)
+            msg = recv(0.0)
             while msg is not None:
-                self._dispatch(msg)
-                msg = bus.recv(0.0)
+                dispatch(msg)
+                msg = recv(0.0)
             return
+        clock = time.perf_counter
         while True:
             if self.complete():
-                msg = bus.recv(0.0)
+                msg = recv(0.0)
                 if msg is None:
                     return
             else:
-                left = deadline - time.perf_counter()
+                left = deadline - clock()
                 if left <= 0:
                     return
-                msg = bus.recv(left)
+                msg = recv(left)
                 if msg is None:
                     return
-            self._dispatch(msg)
+            dispatch(msg)
 
     def complete(self) -> bool:
         """Both TPDOs of every drive carry this cycle's SYNC counter."""
         e = self._expected
-        return all(c == e for c in self.counter1) and all(c == e for c in self.counter2)
+        for c in self.counter1:
+            if c != e:
+                return False
+        for c in self.counter2:
+            if c != e:
+                return False
+        return True
 
-    def fresh(self) -> tuple[np.ndarray, np.ndarray]:
+    def fresh(self) -> tuple[list[bool], list[bool]]:
         """(TPDO1 fresh, TPDO2 fresh) per leg: received with this cycle's counter and not a repeat."""
         e, rep = self._expected, self.repeated
-        f1 = np.array([c == e and not r for c, r in zip(self.counter1, rep)])
-        f2 = np.array([c == e and not r for c, r in zip(self.counter2, rep)])
+        f1 = [c == e and not r for c, r in zip(self.counter1, rep)]
+        f2 = [c == e and not r for c, r in zip(self.counter2, rep)]
         return f1, f2
 
-    def account(self, expected: np.ndarray) -> None:
-        """Count this cycle's lost feedback: each expected (leg) TPDO not received fresh."""
-        f1, f2 = self.fresh()
-        for leg in np.flatnonzero(expected):
-            nid = self.settings.node_ids[leg]
-            self.lost[nid] += int(not f1[leg]) + int(not f2[leg])
-            self.late_frames[nid] += int(self.late[leg])
+    def account(self, expected: Any = None, fresh: tuple[list[bool], list[bool]] | None = None) -> None:
+        """Count this cycle's lost feedback: each expected (leg) TPDO not received fresh.
+        ``expected``: a mask of the legs (default all six); ``fresh``: :meth:`fresh` if known."""
+        f1, f2 = self.fresh() if fresh is None else fresh
+        ids, lost, late_frames, late = self._ids, self.lost, self.late_frames, self.late
+        for leg in range(6):
+            if expected is not None and not expected[leg]:
+                continue
+            if f1[leg] and f2[leg] and not late[leg]:
+                continue
+            nid = ids[leg]
+            lost[nid] += (not f1[leg]) + (not f2[leg])
+            late_frames[nid] += late[leg]
 
     def send_setpoint(self, leg: int, controlword: int, theta: float, force: float) -> bool:
         """RPDO1 of one drive: controlword, target position (m -> counts), torque offset (N)."""
-        nid = self.settings.node_ids[leg]
-        data = RPDO1.pack(int(controlword), self.scaling.counts(theta), self.scaling.force_units(force))
+        nid = self._ids[leg]
+        data = _pack_rpdo(int(controlword), self.scaling.counts(theta), self.scaling.force_units(force))
         return self._send(frame(RPDO1_BASE + nid, data), nid)
 
-    def heartbeat_age(self, t: float) -> np.ndarray:
+    def send_setpoints(self, controlword: int, theta: list[float], force: list[float]) -> None:
+        """RPDO1 of every drive, leg by leg (what :meth:`send_setpoint` does for each)."""
+        cw = int(controlword)
+        scale, rated = self.scaling.count_scale, self.scaling.rated_force
+        if self.bus_failure is not None:
+            return
+        send, log, sent = self.bus.send, self.log.log, self.sent
+        for leg, nid in enumerate(self._ids):
+            u = int(round(force[leg] * 1000.0 / rated))
+            u = -32768 if u < -32768 else 32767 if u > 32767 else u
+            msg = frame(RPDO1_BASE + nid, _pack_rpdo(cw, int(round(theta[leg] / scale)), u))
+            try:
+                send(msg)
+            except can.CanError as err:
+                self.bus_failure = str(err) or type(err).__name__
+                return
+            log(msg, rx=False)
+            sent[nid] += 1
+
+    def heartbeat_age(self, t: float) -> list[float]:
         """Seconds since each drive's heartbeat was last heard (at HIL time t)."""
-        return np.array([t - (node.nmt.timestamp if node.nmt.timestamp is not None else 0.0) for node in self.nodes])
+        out = []
+        for node in self.nodes:
+            ts = node.nmt.timestamp
+            out.append(t - (ts if ts is not None else 0.0))
+        return out
 
     def nmt_states(self) -> list[str]:
         return [node.nmt.state for node in self.nodes]

@@ -322,7 +322,7 @@ class _Cycles:
             else:
                 master.collect()
             f1, f2 = master.fresh()
-            master.account(np.ones(6, dtype=bool))
+            master.account(fresh=(f1, f2))
             # -- the bus ------------------------------------------------------------------------------
             if master.bus_failure is not None and not bus_off_seen:
                 bus_off_seen = True
@@ -390,16 +390,17 @@ class _Cycles:
                 ev.add(t, "emcy", ids[leg], reaction, f"code 0x{code:04X}, error register 0x{reg:02X}")
             # -- the reading ------------------------------------------------------------------------------
             if all(f1):
-                theta = np.array(master.position, dtype=float) * scale
+                pos = [p * scale for p in master.position]
+                theta = np.array(pos)
                 for leg in range(6):
                     prev = last_fresh_pos[leg]
                     if prev is not None:
-                        jump = abs(theta[leg] - prev[1])
+                        jump = abs(pos[leg] - prev[1])
                         if jump > vmax * (t - prev[0]) + 1e-3:  # faster than the velocity limit allows
                             ev.add(t, "implausible_position", ids[leg], "passed to the estimator",
                                    f"jump {jump * 1e3:.3f} mm in {round((t - prev[0]) / dt)} cycle(s) from the last plausible reading")
                             continue
-                    last_fresh_pos[leg] = (t, theta[leg])
+                    last_fresh_pos[leg] = (t, pos[leg])
                 reading_gap = 0
             else:
                 theta = None
@@ -425,14 +426,16 @@ class _Cycles:
                 cw = Controlword.DISABLE_OPERATION
             else:
                 cw = Controlword.QUICK_STOP
-            target = np.clip(cmd.theta, self.stroke[0], self.stroke[1])
-            if np.any(target != cmd.theta):
+            wanted = cmd.theta.tolist()
+            lo, hi = self.stroke
+            sent = [min(max(v, lo), hi) for v in wanted]  # np.clip, for six values
+            target = np.array(sent)
+            if sent != wanted:
                 clipped += 1
                 ev.add(t, "setpoint_outside_stroke", None, "clipped into the stroke",
                        f"max excess {float(np.max(np.abs(target - cmd.theta))) * 1e3:.4f} mm")
             if self.phase != "off":
-                for leg in range(6):
-                    master.send_setpoint(leg, cw, float(target[leg]), float(cmd.Q_ff[leg]))
+                master.send_setpoints(cw, sent, cmd.Q_ff.tolist())
             if theta is not None:
                 last_theta = theta
             plant_q = self._plant_q()
