@@ -292,3 +292,17 @@ def test_angle_error_against_rotation_matrices():
         R = rn.rotation(x).T @ rn.rotation(y)
         expected.append(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
     np.testing.assert_allclose(_angle_error(a, b), expected, atol=1e-12)
+
+
+def test_simulate_machine_override_keeps_scenario_limits(tmp_path):
+    """--machine replaces the machine; the scenario's [limits] (alpha_kp = 80) still apply."""
+    from hexapod.models.machine import reference_machine_path
+
+    text = reference_machine_path().read_text().replace("eps_star = 0.004", "eps_star = 0.003")
+    machine = tmp_path / "machine.toml"
+    machine.write_text(text)
+    out = tmp_path / "sim"
+    assert main(["simulate", "singularity", "--machine", str(machine), "--duration", "0.05", "--out", str(out)]) == 0
+    limits = json.loads((out / "summary.json").read_text())["limits"]
+    assert limits["eps_star"] == pytest.approx(0.003)
+    assert limits["alpha_kp"] == pytest.approx(math.radians(80.0))
