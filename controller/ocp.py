@@ -113,13 +113,16 @@ class OCP:
         stages: list[StageLayout] = []
         n = 0
         for k in range(N + 1):
-            x = np.arange(n, n + NX); n += NX
+            x = np.arange(n, n + NX)
+            n += NX
             sl = None
             if k >= 1:
-                sl = np.arange(n, n + NS); n += NS
+                sl = np.arange(n, n + NS)
+                n += NS
             Qi = None
             if k < N:
-                Qi = np.arange(n, n + NQ); n += NQ
+                Qi = np.arange(n, n + NQ)
+                n += NQ
             stages.append(StageLayout(x, sl, Qi))
         self.stages = stages
         self.nw = n
@@ -156,11 +159,10 @@ class OCP:
                 self.z_index[k, 18:24] = st.Q
 
         # -- constraint rows ----------------------------------------------------------------
-        rows: list = []          # COO entries (row, col, source, value)
-        self._build_rows(rows, lim)
+        self._build_rows(lim)
 
     # ------------------------------------------------------------------------------------------
-    def _build_rows(self, rows, lim) -> None:
+    def _build_rows(self, lim) -> None:
         s, N, dt = self.settings, self.N, self.dt
         const_r, const_c, const_v = [], [], []      # constant entries
         var_r, var_c, var_src = [], [], []          # entries filled from the stage call
@@ -169,13 +171,16 @@ class OCP:
         row = 0
 
         def add_const(r, c, v):
-            const_r.append(r); const_c.append(c); const_v.append(v)
+            const_r.append(r)
+            const_c.append(c)
+            const_v.append(v)
 
         # x_0 = x_hat
         for i in range(NX):
             add_const(row + i, self.stages[0].x[i], 1.0)
         self.rows_init = np.arange(row, row + NX)
-        lo += [0.0] * NX; hi += [0.0] * NX
+        lo += [0.0] * NX
+        hi += [0.0] * NX
         row += NX
         nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
         off_c = nnz_r * (N + 1)  # value sources: [Jr of all stages, Jc of all stages]
@@ -210,16 +215,21 @@ class OCP:
                 add_const(row + i, st.x[i], -1.0)
                 add_const(row + i, st.x[6 + i], -0.5 * dt)
                 add_const(row + i, nxt.x[6 + i], -0.5 * dt)
-            lo += [0.0] * 6; hi += [0.0] * 6
+            lo += [0.0] * 6
+            hi += [0.0] * 6
             row += 6
             # dynamics residual: Jr z = lin_r
             zi = self.z_index[k]
             for j, (rr, cc) in enumerate(zip(self._Jr_rows, self._Jr_cols)):
-                var_r.append(row + rr); var_c.append(zi[cc]); var_src.append(k * nnz_r + j)
+                var_r.append(row + rr)
+                var_c.append(zi[cc])
+                var_src.append(k * nnz_r + j)
             self.rows_res.append(np.arange(row, row + 6))
             for i in range(6):
-                lin_rows.append(row + i); lin_src.append(("r", k * 6 + i))
-            lo += [0.0] * 6; hi += [0.0] * 6
+                lin_rows.append(row + i)
+                lin_src.append(("r", k * 6 + i))
+            lo += [0.0] * 6
+            hi += [0.0] * 6
             row += 6
         for k in range(1, N + 1):
             st = self.stages[k]
@@ -230,21 +240,31 @@ class OCP:
                 by_c.setdefault(int(rr), []).append((int(cc), j))
             for ci, terms, l_, u_ in con_spec:
                 for cc, j in by_c.get(ci, []):
-                    var_r.append(row); var_c.append(st.x[cc]); var_src.append(off_c + k * nnz_c + j)
+                    var_r.append(row)
+                    var_c.append(st.x[cc])
+                    var_src.append(off_c + k * nnz_c + j)
                 for sl, sign in terms:
                     add_const(row, st.s[sl], sign * group_scale[SLACK_SLOTS[sl].split("_")[0]])
-                lo.append(l_); hi.append(u_)
-                lin_rows.append(row); lin_src.append(("c", k * NC + ci))
+                lo.append(l_)
+                hi.append(u_)
+                lin_rows.append(row)
+                lin_src.append(("c", k * NC + ci))
                 row += 1
             self.rows_con.append(np.arange(start, row))
         # hard bounds: forces and slacks
         F = self.force_limit
         for k in range(N):
             for i in range(6):
-                add_const(row, self.stages[k].Q[i], 1.0); lo.append(-F); hi.append(F); row += 1
+                add_const(row, self.stages[k].Q[i], 1.0)
+                lo.append(-F)
+                hi.append(F)
+                row += 1
         for k in range(1, N + 1):
             for i in range(NS):
-                add_const(row, self.stages[k].s[i], 1.0); lo.append(0.0); hi.append(inf); row += 1
+                add_const(row, self.stages[k].s[i], 1.0)
+                lo.append(0.0)
+                hi.append(inf)
+                row += 1
         self.m = row
         self.lo0, self.hi0 = np.array(lo), np.array(hi)
         # the sparse matrix and where each of its CSC entries comes from
@@ -291,7 +311,9 @@ class OCP:
         for k in range(N):
             for i in range(6):
                 u, v = int(self.idq[k][i]), int(self.idq[k + 1][i])
-                rows += [u, v, u, v]; cols += [u, v, v, u]; vals += [c, c, -c, -c]
+                rows += [u, v, u, v]
+                cols += [u, v, v, u]
+                vals += [c, c, -c, -c]
         self.P = sp.csc_matrix((vals, (rows, cols)), shape=(self.nw, self.nw))
         """The cost's constant Hessian (sparse, symmetric)."""
         self.P.sum_duplicates()
@@ -405,12 +427,14 @@ class OCP:
             q, dq = w[st.x[:6]], w[st.x[6:]]
             g.append(w[nxt.x[:6]] - q - 0.5 * dt * (dq + w[nxt.x[6:]]))
             g.append(R[:, k])
-            lbg += [0.0] * 12; ubg += [0.0] * 12
+            lbg += [0.0] * 12
+            ubg += [0.0] * 12
         for k in range(1, N + 1):
             st = self.stages[k]
             for ci, terms, l_, u_ in self.con_spec:
                 g.append(C[ci, k] + sum(sign * scale[SLACK_SLOTS[sl].split("_")[0]] * w[int(st.s[sl])] for sl, sign in terms))
-                lbg.append(l_); ubg.append(u_)
+                lbg.append(l_)
+                ubg.append(u_)
         f = 0.5 * ca.dot(ca.mtimes(ca.DM(self.P), w), w) + ca.dot(p, w)
         lbx = np.full(self.nw, -np.inf)
         ubx = np.full(self.nw, np.inf)

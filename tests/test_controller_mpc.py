@@ -5,7 +5,6 @@ re-derivation (tests/reference_numpy.py)."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 
