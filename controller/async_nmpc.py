@@ -1,0 +1,422 @@
+"""The NMPC in a process of its own: the 1 kHz loop never waits for a solve.
+
+>>> nmpc = AsyncNMPC(scenario, "rti", mode="realtime")        # starts the worker process
+>>> loop = ControlLoop(model, scenario, "rti", theta0=theta0, nmpc=nmpc)
+>>> ...                                                         # loop.step(...) at 1 kHz
+>>> nmpc.close()                                                # or ``with AsyncNMPC(...) as nmpc:``
+
+The worker (``multiprocessing``, ``spawn``) builds its own :class:`~hexapod.controller.mpc.NMPC`
+from the scenario (its machine and ``[mpc]`` settings) and answers requests over a pipe: a
+request is the state estimate and the references of one NMPC step, the answer the step's plan
+(predicted states, forces, slacks), status and solve time. Nothing binds a socket.
+
+:meth:`AsyncNMPC.step` has the contract of :meth:`NMPC.step` (``ControlLoop`` takes it through
+its ``nmpc=`` argument: ``dt``, ``N``, ``method``, ``failures``, ``fallbacks``, ``force_limit``,
+``step``, ``gravity_compensation``), with one NMPC interval of latency, compensated:
+
+- call j returns the plan the worker solved during the previous interval *for now*: from the
+  state predicted for t_j at call j-1 (:meth:`AsyncNMPC.forward_request`: the plan returned
+  then, one stage on, plus the position deviation of the estimate from it) and the references
+  one stage on. Then it sends the request for call j+1, predicted from this call's plan and
+  estimate;
+- a plan that arrives late is used shifted by the intervals it is late (stage k now is its stage
+  k + age, the last stage repeated, as ``NMPC`` shifts a solution for its fallback);
+- the first call has no plan for now: it solves from the estimate and waits for that solve
+  (the machine is at rest at start-up).
+
+Modes:
+
+- ``"lockstep"`` -- every call first waits for the answer to the previous call's request: the
+  results are deterministic (the very ``NMPC.step`` of the predicted state and references, one
+  call later) and the solve overlaps whatever the caller does between two calls (the nine drive
+  cycles of the HIL in between, on the other core).
+- ``"realtime"`` -- a call never waits (except the first): it takes what has arrived. A request
+  is sent only when the worker is idle (``skipped`` counts the calls whose request was not sent
+  because the previous one was still being solved).
+
+Stale or missing plans never reach the command as NaN or out of bounds (``NMPC``'s rules, on
+this side of the pipe): a plan is accepted only if every value is finite (forces clipped to
+``force_limit``); a call without a fresh plan (the worker late, failed or dead) is a *fallback*
+on the newest plan shifted by its full age, counted in ``fallbacks``, ``late`` and ``failures``;
+after ``failure_limit`` consecutive fallbacks, or when the plan is ``N`` intervals old, or when
+no plan exists, the status is ``"stop"`` (the caller makes a controlled stop; the command is
+gravity compensation at the estimate). The worker's own outcomes (``fallback``/``stop`` of its
+NMPC, its solver failures) are passed on and added to the counts.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+import traceback
+import weakref
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hexapod.models import Model
+from hexapod.models.codegen import FastFunction
+from hexapod.models.exceptions import InputError
+
+from .mpc import FALLBACK, INACCURATE, METHODS, SOLVED, STOP, MPCStep
+from .scenario import Scenario
+
+__all__ = ["AsyncNMPC", "MODES"]
+
+MODES = ("lockstep", "realtime")
+
+_READY_TIMEOUT = 120.0
+"""s to wait for the worker to build its NMPC (it compiles nothing when the cache is warm)."""
+
+
+@dataclass
+class _Plan:
+    """One answer of the worker, checked."""
+
+    call: int
+    """Index of the call whose estimate it was computed from."""
+    status: str
+    plan: np.ndarray
+    Q_plan: np.ndarray
+    slacks: np.ndarray
+    solve_time: float
+    iterations: int
+    solver_status: str
+
+
+_STATUS = (SOLVED, INACCURATE, FALLBACK, STOP)
+_HEADER = 6
+"""Reply header (float64): call, status index, solve time, iterations, worker failures, worker fallbacks."""
+
+
+def _decode_request(buf: bytes, N: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    v = np.frombuffer(buf, dtype=float)
+    n = (N + 1) * 6
+    return int(v[0]), v[1:13].copy(), v[13:13 + n].reshape(N + 1, 6).copy(), v[13 + n:13 + 2 * n].reshape(N + 1, 6).copy()
+
+
+def _worker(conn: Any, scenario: Scenario, method: str, backend: str, cpu: int | None) -> None:
+    """The worker process: build the NMPC, then answer requests until told to stop.
+
+    Requests and answers are raw float64 buffers (pickling numpy arrays costs ~20 us a message,
+    the buffers a few): a request is [call, x_hat (12), q_ref, dq_ref]; an answer is the header
+    (:data:`_HEADER`), the plan (N+1, 12), the forces (N, 6), the slacks (N, 5), then the solver's
+    status text (utf-8). An empty message ends the worker.
+    """
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+        from .mpc import NMPC
+
+        model = Model(scenario.machine)
+        nmpc = NMPC(model, scenario.mpc, method, backend)
+        conn.send(("ready", nmpc.N, nmpc.dt, nmpc.force_limit, os.getpid()))
+    except BaseException as err:  # reported to the caller
+        conn.send(("error", f"building the NMPC failed: {err!r}\n{traceback.format_exc()}"))
+        return
+    ocp, N = nmpc.ocp, nmpc.N
+    while True:
+        try:
+            buf = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        if not buf:
+            return
+        call, x_hat, q_ref, dq_ref = _decode_request(buf, N)
+        try:
+            st = nmpc.step(x_hat, q_ref, dq_ref)
+            w = nmpc.solution
+            slacks = np.zeros((N, 5))
+            if w is not None and st.status != STOP:
+                slacks[:] = ocp.slacks(w)
+            slacks[0] = st.slack
+            head = [call, _STATUS.index(st.status), st.solve_time, st.iterations, nmpc.failures, nmpc.fallbacks]
+            out = np.concatenate((head, st.plan.ravel(), st.Q_plan.ravel(), slacks.ravel())).tobytes()
+            conn.send_bytes(out + str(st.solver_status).encode())
+        except (EOFError, OSError):
+            return
+        except Exception as err:  # a solver exception: answered (status index -1), not fatal
+            head = [call, -1, 0.0, 0, nmpc.failures, nmpc.fallbacks]
+            conn.send_bytes(np.asarray(head, dtype=float).tobytes() + repr(err).encode())
+
+
+class AsyncNMPC:
+    """:class:`~hexapod.controller.mpc.NMPC` solved in a worker process (module docstring)."""
+
+    def __init__(self, scenario: Scenario, method: str = "rti", *, mode: str = "realtime", model: Model | None = None,
+                 backend: str = "auto", cpu: int | None = None, start_method: str = "spawn"):
+        if method not in METHODS:
+            raise InputError(f"solver = {method!r}: expected one of {', '.join(METHODS)}")
+        if mode not in MODES:
+            raise InputError(f"mode = {mode!r}: expected one of {', '.join(MODES)}")
+        self.scenario = scenario
+        self.method = method
+        self.mode = mode
+        self.settings = scenario.mpc
+        self.N = int(scenario.mpc.horizon)
+        self.dt = float(scenario.mpc.step)
+        self.force_limit = float(scenario.machine.limits.force)
+        self.failure_limit = int(scenario.mpc.failure_limit)
+        self.failures = 0
+        """Solver failures in the worker + calls without a fresh plan + worker errors."""
+        self.fallbacks = 0
+        """Calls that returned a shifted older plan (the worker's own fallbacks included)."""
+        self.late = 0
+        """Calls at which the plan of the previous call had not arrived (realtime)."""
+        self.skipped = 0
+        """Calls whose request was not sent: the worker was still solving the previous one."""
+        self.rejected = 0
+        """Answers refused on this side (not finite, wrong size) or failures the worker reported."""
+        self.last_rejection: str | None = None
+        self.worker_error: str | None = None
+        """Why the worker stopped answering (None while it works)."""
+        self.consecutive_failures = 0
+        self._worker_failures = 0
+        self._worker_fallbacks = 0
+        self._main_failures = 0
+        self._main_fallbacks = 0
+        self._calls = 0
+        self._outstanding: int | None = None
+        N = self.N
+        self._shift_plan = [np.minimum(np.arange(N + 1) + a, N) for a in range(N + 1)]
+        self._shift_Q = [np.minimum(np.arange(N) + a, N - 1) for a in range(N + 1)]
+        self._latest: _Plan | None = None
+        model = Model(scenario.machine) if model is None else model
+        self._gc = FastFunction(model.sym.gravity_compensation, backend=backend)
+        ctx = mp.get_context(start_method)
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=_worker, args=(child, scenario, method, backend, cpu), name="hexapod-nmpc", daemon=True)
+        self._proc.start()
+        child.close()
+        self._ready = False
+        self.worker_pid: int | None = None
+        self._finalizer = weakref.finalize(self, _shutdown, self._conn, self._proc)
+
+    # -- the worker ---------------------------------------------------------------------------------
+    def wait_ready(self, timeout: float = _READY_TIMEOUT) -> None:
+        """Wait until the worker has built its NMPC (the first :meth:`step` does it anyway)."""
+        if self._ready:
+            return
+        if not self._conn.poll(timeout):
+            raise RuntimeError(f"the NMPC worker did not start within {timeout:g} s")
+        msg = self._conn.recv()
+        if msg[0] != "ready":
+            self.worker_error = msg[1]
+            raise RuntimeError(f"the NMPC worker failed: {msg[1]}")
+        _, N, dt, force_limit, pid = msg
+        if (N, dt, force_limit) != (self.N, self.dt, self.force_limit):
+            raise RuntimeError(f"the NMPC worker's horizon, step, force limit {N, dt, force_limit} differ from the settings' "
+                               f"{self.N, self.dt, self.force_limit}")
+        self.worker_pid = int(pid)
+        self._ready = True
+
+    def close(self) -> None:
+        """Stop the worker (idempotent)."""
+        self._finalizer()
+
+    def __enter__(self) -> "AsyncNMPC":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive() and self.worker_error is None
+
+    def _send(self, request: np.ndarray) -> None:
+        try:
+            self._conn.send_bytes(request)
+            self._outstanding = int(request[0])
+        except (OSError, ValueError) as err:
+            self._dead(f"request not sent: {err!r}")
+
+    def _dead(self, why: str) -> None:
+        if self.worker_error is None:
+            self.worker_error = why
+        self._outstanding = None
+
+    def _receive(self, timeout: float | None) -> None:
+        """Read the answer to the outstanding request if it is there (timeout None), or wait up to
+        timeout s for it. One request is outstanding at a time: there is at most one answer."""
+        if self._outstanding is None:
+            return
+        try:
+            if not self._conn.poll(timeout or 0.0):
+                if timeout and not self._proc.is_alive():
+                    self._dead(f"the worker process ended (exit code {self._proc.exitcode})")
+                return
+            self._accept(self._conn.recv_bytes())
+        except (EOFError, OSError) as err:
+            self._dead(f"the worker's pipe closed: {err!r}")
+
+    def _accept(self, buf: bytes) -> None:
+        N = self.N
+        n_plan, n_Q, n_slack = (N + 1) * 12, N * 6, N * 5
+        size = 8 * (_HEADER + n_plan + n_Q + n_slack)
+        head = np.frombuffer(buf, dtype=float, count=_HEADER) if len(buf) >= 8 * _HEADER else None
+        if head is None or not np.all(np.isfinite(head)):
+            self._dead(f"unreadable answer ({len(buf)} bytes)")
+            return
+        call, code = int(head[0]), int(head[1])
+        self._worker_failures, self._worker_fallbacks = int(head[4]), int(head[5])
+        if call == self._outstanding:
+            self._outstanding = None
+        if code < 0 or code >= len(_STATUS) or len(buf) < size:
+            # the worker's NMPC raised (a failure), or an answer of the wrong size
+            self.rejected += 1
+            self._main_failures += 1
+            self.last_rejection = buf[8 * _HEADER:].decode(errors="replace") if code < 0 else f"{len(buf)} bytes"
+            return
+        v = np.frombuffer(buf, dtype=float, count=_HEADER + n_plan + n_Q + n_slack)[_HEADER:].copy()
+        plan = v[:n_plan].reshape(N + 1, 12)
+        Q_plan = v[n_plan:n_plan + n_Q].reshape(N, 6)
+        slacks = v[n_plan + n_Q:].reshape(N, 5)
+        if not np.isfinite(v).all():
+            self.rejected += 1
+            self._main_failures += 1
+            self.last_rejection = "not finite"
+            return
+        if self._latest is not None and call <= self._latest.call:
+            return  # older than the plan held (cannot happen with one request at a time)
+        np.clip(Q_plan, -self.force_limit, self.force_limit, out=Q_plan)
+        self._latest = _Plan(call, _STATUS[code], plan, Q_plan, slacks,
+                             float(head[2]), int(head[3]), buf[size:].decode(errors="replace"))
+
+    # -- the NMPC's interface -----------------------------------------------------------------------
+    def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
+        """Forces holding the platform at pose q (computed here, not in the worker)."""
+        self._gc.inputs[0][:] = q
+        return np.clip(self._gc()[0], -self.force_limit, self.force_limit).copy()
+
+    def _checked(self, x_hat: Any, q_ref: Any, dq_ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The inputs as float arrays, checked (InputError naming the bad value)."""
+        x_hat, q_ref, dq_ref = np.asarray(x_hat, dtype=float), np.asarray(q_ref, dtype=float), np.asarray(dq_ref, dtype=float)
+        shape = (self.N + 1, 6)
+        if (x_hat.shape == (12,) and q_ref.shape == shape and dq_ref.shape == shape and np.isfinite(x_hat).all()
+                and np.isfinite(q_ref).all() and np.isfinite(dq_ref).all()):
+            return x_hat, q_ref, dq_ref
+        if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
+            raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
+        for name, r in (("q_ref", q_ref), ("dq_ref", dq_ref)):
+            if r.shape != shape:
+                raise InputError(f"{name}: expected shape ({self.N + 1}, 6) (horizon + 1 stages), got {r.shape}")
+            k, i = np.argwhere(~np.isfinite(r))[0]
+            raise InputError(f"{name}[{k}, {i}] = {r[k, i]}: not finite")
+        raise AssertionError("unreachable")
+
+    def forward_request(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray,
+                        plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What is solved for the next call: (x_pred, q_ref, dq_ref) one NMPC interval ahead.
+
+        ``plan`` is the plan returned now (stage 0 = now). The state one interval ahead is its
+        stage 1 with the current position deviation x_hat[:6] - plan[0, :6] carried over; the
+        velocity deviation is not carried (the drives' servo takes it out within the interval;
+        carrying it too made the closed loop diverge on figure8, and plan[1] alone -- no feedback
+        of the estimate at all -- is not a controller). The references are this call's, one stage
+        on, the stage after the horizon extrapolated (q_N + dt dq_N, 2 dq_N - dq_(N-1)).
+        """
+        dt, N = self.dt, self.N
+        x_pred = plan[1].copy()
+        x_pred[:6] += x_hat[:6] - plan[0, :6]
+        q = np.empty_like(q_ref)
+        dq = np.empty_like(dq_ref)
+        q[:N], dq[:N] = q_ref[1:], dq_ref[1:]
+        q[N] = q_ref[N] + dt * dq_ref[N]
+        dq[N] = 2.0 * dq_ref[N] - dq_ref[N - 1]
+        return x_pred, q, dq
+
+    def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> MPCStep:
+        """Return the plan for now (solved one call ago); send the request for the next call."""
+        t0 = time.perf_counter()
+        call = self._calls
+        x_hat, q_ref, dq_ref = self._checked(x_hat, q_ref, dq_ref)
+        self._calls += 1
+        if not self._ready and self.worker_error is None:
+            try:
+                self.wait_ready()
+            except RuntimeError as err:
+                self._dead(str(err))
+        if self.worker_error is None and self._outstanding is not None:
+            self._receive(timeout=_READY_TIMEOUT if self.mode == "lockstep" else None)
+        if self.worker_error is None and self._latest is None and self._outstanding is None:
+            # the first call: no plan for now exists; solve from the estimate and wait for it
+            self._send(_pack(call, x_hat, q_ref, dq_ref))
+            self._receive(timeout=_READY_TIMEOUT)
+        st = self._command(call, x_hat)
+        if st.status != STOP and self.worker_error is None:
+            if self._outstanding is None:
+                self._send(_pack(call + 1, *self.forward_request(x_hat, q_ref, dq_ref, st.plan)))
+            else:
+                self.skipped += 1
+        call_time = time.perf_counter() - t0
+        st.extra["call_time"] = call_time
+        if st.extra.get("age") != 0:
+            st.solve_time = call_time
+        return st
+
+    def _command(self, call: int, x_hat: np.ndarray) -> MPCStep:
+        """The step for call ``call`` from the plan held (NMPC's outcome rules, module docstring)."""
+        p = self._latest
+        N = self.N
+        age = N if p is None else call - p.call
+        fresh = p is not None and age == 0
+        if fresh:
+            status = p.status
+            self.consecutive_failures = 0 if (status == SOLVED or status == INACCURATE) else self.consecutive_failures + 1
+        else:
+            self._main_failures += 1
+            self.consecutive_failures += 1
+            if p is not None:
+                self.late += 1
+            status = FALLBACK
+        if p is None or p.status == STOP or age >= N or (not fresh and self.consecutive_failures >= self.failure_limit):
+            status = STOP
+        if status == STOP:
+            Q_g = self.gravity_compensation(x_hat[:6])
+            plan = np.tile(x_hat, (N + 1, 1))
+            Q_plan = np.tile(Q_g, (N, 1))
+            slack = np.zeros(5)
+            Q = Q_g
+        else:
+            if not fresh:
+                self._main_fallbacks += 1
+            if age == 0:
+                plan, Q_plan, slack = p.plan, p.Q_plan, p.slacks[0]
+            else:
+                # a late plan, shifted by its age: stage k now is its stage k + age (the last
+                # stage repeated), as NMPC shifts a solution for its fallback
+                plan = p.plan[self._shift_plan[age]]
+                Q_plan = p.Q_plan[self._shift_Q[age]]
+                slack = p.slacks[min(age, N - 1)]
+            Q = Q_plan[0].copy()
+        self.failures = self._worker_failures + self._main_failures
+        self.fallbacks = self._worker_fallbacks + self._main_fallbacks
+        if p is None:
+            return MPCStep(status=status, Q=Q, x_next=plan[1].copy(), plan=plan, Q_plan=Q_plan, slack=slack,
+                           solve_time=0.0, iterations=0, solver_status="no plan", extra={"age": None})
+        return MPCStep(status=status, Q=Q, x_next=plan[1].copy(), plan=plan.copy(), Q_plan=Q_plan.copy(), slack=slack.copy(),
+                       solve_time=p.solve_time, iterations=p.iterations, solver_status=p.solver_status,
+                       extra={"age": age, "worker_solve_time": p.solve_time})
+
+
+def _pack(call: int, x: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> np.ndarray:
+    """A request: [call it is for, the state to start from, q_ref, dq_ref] as one float64 buffer."""
+    return np.concatenate(((float(call),), x, q_ref.ravel(), dq_ref.ravel()))
+
+
+def _shutdown(conn: Any, proc: Any) -> None:
+    try:
+        conn.send_bytes(b"")
+    except (OSError, ValueError):
+        pass
+    proc.join(timeout=5.0)
+    if proc.is_alive():
+        proc.kill()
+        proc.join(timeout=5.0)
+    try:
+        conn.close()
+    except OSError:
+        pass
