@@ -46,8 +46,11 @@ NMPC, its solver failures) are passed on and added to the counts.
 
 from __future__ import annotations
 
+import ctypes
+import math
 import multiprocessing as mp
 import os
+import threading
 import time
 import traceback
 import weakref
@@ -87,8 +90,16 @@ class _Plan:
 
 
 _STATUS = (SOLVED, INACCURATE, FALLBACK, STOP)
-_HEADER = 6
-"""Reply header (float64): call, status index, solve time, iterations, worker failures, worker fallbacks."""
+_HEADER = 8
+"""Answer header (float64): seq begin, call, status index (-1: the NMPC raised), solve time,
+iterations, worker failures, worker fallbacks, length of the status text; seq end is the last
+value of the block."""
+_TEXT = 96
+"""Bytes for the solver's status text (or the exception) after the numbers."""
+
+
+def _answer_size(N: int) -> int:
+    return _HEADER + (N + 1) * 12 + N * 6 + N * 5 + _TEXT // 8 + 1
 
 
 def _decode_request(buf: bytes, N: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -97,14 +108,35 @@ def _decode_request(buf: bytes, N: int) -> tuple[int, np.ndarray, np.ndarray, np
     return int(v[0]), v[1:13].copy(), v[13:13 + n].reshape(N + 1, 6).copy(), v[13 + n:13 + 2 * n].reshape(N + 1, 6).copy()
 
 
-def _worker(conn: Any, scenario: Scenario, method: str, backend: str, cpu: int | None) -> None:
+def _write_answer(block: np.ndarray, N: int, call: int, code: int, solve_time: float, iterations: int, failures: int,
+                  fallbacks: int, text: str, plan: np.ndarray | None = None, Q_plan: np.ndarray | None = None,
+                  slacks: np.ndarray | None = None) -> None:
+    """Into the shared answer block, seqlock order: the sequence number first, the data, the
+    sequence number again last (the reader takes the data only when both match its request)."""
+    n_plan, n_Q, n_slack = (N + 1) * 12, N * 6, N * 5
+    raw = text.encode(errors="replace")[:_TEXT]
+    block[0] = call
+    block[1:_HEADER] = (call, code, solve_time, iterations, failures, fallbacks, len(raw))
+    if plan is not None:
+        o = _HEADER
+        block[o:o + n_plan] = plan.ravel()
+        block[o + n_plan:o + n_plan + n_Q] = Q_plan.ravel()
+        block[o + n_plan + n_Q:o + n_plan + n_Q + n_slack] = slacks.ravel()
+    o = _HEADER + n_plan + n_Q + n_slack
+    text_area = block[o:o + _TEXT // 8].view(np.uint8)
+    text_area[:len(raw)] = np.frombuffer(raw, dtype=np.uint8)
+    block[-1] = call
+
+
+def _worker(conn: Any, shared: Any, scenario: Scenario, method: str, backend: str, cpu: int | None, notify: bool) -> None:
     """The worker process: build the NMPC, then answer requests until told to stop.
 
-    Requests and answers are raw float64 buffers (pickling numpy arrays costs ~20 us a message,
-    the buffers a few): a request is [call, x_hat (12), q_ref, dq_ref]; an answer is the header
-    (:data:`_HEADER`), the plan (N+1, 12), the forces (N, 6), the slacks (N, 5), then the solver's
-    status text (utf-8). An empty message ends the worker.
+    A request is one float64 buffer on the pipe, [call, x (12), q_ref, dq_ref]; an empty one ends
+    the worker. The answer goes into the shared block (:func:`_write_answer`), so that the
+    1 kHz side sees it without a system call; with ``notify`` (lockstep) one byte on the pipe
+    tells that it is there.
     """
+    block = np.frombuffer(shared, dtype=float)
     try:
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})
@@ -132,21 +164,22 @@ def _worker(conn: Any, scenario: Scenario, method: str, backend: str, cpu: int |
             if w is not None and st.status != STOP:
                 slacks[:] = ocp.slacks(w)
             slacks[0] = st.slack
-            head = [call, _STATUS.index(st.status), st.solve_time, st.iterations, nmpc.failures, nmpc.fallbacks]
-            out = np.concatenate((head, st.plan.ravel(), st.Q_plan.ravel(), slacks.ravel())).tobytes()
-            conn.send_bytes(out + str(st.solver_status).encode())
-        except (EOFError, OSError):
-            return
-        except Exception as err:  # a solver exception: answered (status index -1), not fatal
-            head = [call, -1, 0.0, 0, nmpc.failures, nmpc.fallbacks]
-            conn.send_bytes(np.asarray(head, dtype=float).tobytes() + repr(err).encode())
+            _write_answer(block, N, call, _STATUS.index(st.status), st.solve_time, st.iterations, nmpc.failures,
+                          nmpc.fallbacks, str(st.solver_status), st.plan, st.Q_plan, slacks)
+        except Exception as err:  # the NMPC raised: answered with status index -1, not fatal
+            _write_answer(block, N, call, -1, 0.0, 0, nmpc.failures, nmpc.fallbacks, repr(err))
+        if notify:
+            try:
+                conn.send_bytes(b"\x01")
+            except (EOFError, OSError):
+                return
 
 
 class AsyncNMPC:
     """:class:`~hexapod.controller.mpc.NMPC` solved in a worker process (module docstring)."""
 
     def __init__(self, scenario: Scenario, method: str = "rti", *, mode: str = "realtime", model: Model | None = None,
-                 backend: str = "auto", cpu: int | None = None, start_method: str = "spawn"):
+                 backend: str = "auto", cpu: int | None = None, start_method: str = "auto"):
         if method not in METHODS:
             raise InputError(f"solver = {method!r}: expected one of {', '.join(METHODS)}")
         if mode not in MODES:
@@ -185,9 +218,20 @@ class AsyncNMPC:
         self._latest: _Plan | None = None
         model = Model(scenario.machine) if model is None else model
         self._gc = FastFunction(model.sym.gravity_compensation, backend=backend)
+        if start_method == "auto":
+            # fork starts in milliseconds with everything imported (spawn re-imports casadi & co.,
+            # ~1 s); it is safe only while this process has no other thread
+            start_method = "fork" if "fork" in mp.get_all_start_methods() and threading.active_count() == 1 else "spawn"
+        self.start_method = start_method
         ctx = mp.get_context(start_method)
         self._conn, child = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(target=_worker, args=(child, scenario, method, backend, cpu), name="hexapod-nmpc", daemon=True)
+        size = _answer_size(N)
+        self._shared = ctx.RawArray(ctypes.c_double, size)
+        self._block = np.frombuffer(self._shared, dtype=float)
+        self._block[0] = self._block[-1] = -1.0
+        self._request_buf = np.empty(1 + 12 + 2 * (N + 1) * 6)
+        self._proc = ctx.Process(target=_worker, args=(child, self._shared, scenario, method, backend, cpu, mode == "lockstep"),
+                                 name="hexapod-nmpc", daemon=True)
         self._proc.start()
         child.close()
         self._ready = False
@@ -239,51 +283,64 @@ class AsyncNMPC:
         self._outstanding = None
 
     def _receive(self, timeout: float | None) -> None:
-        """Read the answer to the outstanding request if it is there (timeout None), or wait up to
-        timeout s for it. One request is outstanding at a time: there is at most one answer."""
-        if self._outstanding is None:
+        """Take the answer to the outstanding request if it is in the shared block (timeout None:
+        no system call), or wait up to timeout s for it (lockstep: the worker's notice on the
+        pipe). One request is outstanding at a time: there is at most one answer."""
+        call = self._outstanding
+        if call is None:
             return
-        try:
-            if not self._conn.poll(timeout or 0.0):
-                if timeout and not self._proc.is_alive():
-                    self._dead(f"the worker process ended (exit code {self._proc.exitcode})")
+        block = self._block
+        if timeout and self.mode == "lockstep":
+            try:
+                if not self._conn.poll(timeout):
+                    if not self._proc.is_alive():
+                        self._dead(f"the worker process ended (exit code {self._proc.exitcode})")
+                    return
+                self._conn.recv_bytes()
+            except (EOFError, OSError) as err:
+                self._dead(f"the worker's pipe closed: {err!r}")
                 return
-            self._accept(self._conn.recv_bytes())
-        except (EOFError, OSError) as err:
-            self._dead(f"the worker's pipe closed: {err!r}")
+        elif timeout:
+            end = time.perf_counter() + timeout
+            while block[-1] != call:
+                if not self._proc.is_alive():
+                    self._dead(f"the worker process ended (exit code {self._proc.exitcode})")
+                    return
+                if time.perf_counter() > end:
+                    return
+                time.sleep(5e-5)
+        if block[-1] != call:
+            return
+        v = block.copy()
+        if v[0] != call or v[-1] != call:
+            return  # being written (cannot happen with one request at a time)
+        self._outstanding = None
+        self._accept(v)
 
-    def _accept(self, buf: bytes) -> None:
+    def _accept(self, v: np.ndarray) -> None:
         N = self.N
         n_plan, n_Q, n_slack = (N + 1) * 12, N * 6, N * 5
-        size = 8 * (_HEADER + n_plan + n_Q + n_slack)
-        head = np.frombuffer(buf, dtype=float, count=_HEADER) if len(buf) >= 8 * _HEADER else None
-        if head is None or not np.all(np.isfinite(head)):
-            self._dead(f"unreadable answer ({len(buf)} bytes)")
-            return
-        call, code = int(head[0]), int(head[1])
-        self._worker_failures, self._worker_fallbacks = int(head[4]), int(head[5])
-        if call == self._outstanding:
-            self._outstanding = None
-        if code < 0 or code >= len(_STATUS) or len(buf) < size:
-            # the worker's NMPC raised (a failure), or an answer of the wrong size
+        call, code = int(v[1]), int(v[2])
+        self._worker_failures, self._worker_fallbacks = int(v[5]), int(v[6])
+        o = _HEADER + n_plan + n_Q + n_slack
+        text = v[o:o + _TEXT // 8].view(np.uint8)[:int(v[7])].tobytes().decode(errors="replace")
+        if not 0 <= code < len(_STATUS):
             self.rejected += 1
             self._main_failures += 1
-            self.last_rejection = buf[8 * _HEADER:].decode(errors="replace") if code < 0 else f"{len(buf)} bytes"
+            self.last_rejection = text
             return
-        v = np.frombuffer(buf, dtype=float, count=_HEADER + n_plan + n_Q + n_slack)[_HEADER:].copy()
-        plan = v[:n_plan].reshape(N + 1, 12)
-        Q_plan = v[n_plan:n_plan + n_Q].reshape(N, 6)
-        slacks = v[n_plan + n_Q:].reshape(N, 5)
-        if not np.isfinite(v).all():
+        data = v[_HEADER:o]
+        if not np.isfinite(data).all():
             self.rejected += 1
             self._main_failures += 1
             self.last_rejection = "not finite"
             return
         if self._latest is not None and call <= self._latest.call:
             return  # older than the plan held (cannot happen with one request at a time)
+        plan = data[:n_plan].reshape(N + 1, 12)
+        Q_plan = data[n_plan:n_plan + n_Q].reshape(N, 6)
         np.clip(Q_plan, -self.force_limit, self.force_limit, out=Q_plan)
-        self._latest = _Plan(call, _STATUS[code], plan, Q_plan, slacks,
-                             float(head[2]), int(head[3]), buf[size:].decode(errors="replace"))
+        self._latest = _Plan(call, _STATUS[code], plan, Q_plan, data[n_plan + n_Q:].reshape(N, 5), float(v[3]), int(v[4]), text)
 
     # -- the NMPC's interface -----------------------------------------------------------------------
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
@@ -292,20 +349,23 @@ class AsyncNMPC:
         return np.clip(self._gc()[0], -self.force_limit, self.force_limit).copy()
 
     def _checked(self, x_hat: Any, q_ref: Any, dq_ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The inputs as float arrays, checked (InputError naming the bad value)."""
+        """The inputs as float arrays, checked (InputError naming the bad value, as NMPC.step)."""
         x_hat, q_ref, dq_ref = np.asarray(x_hat, dtype=float), np.asarray(q_ref, dtype=float), np.asarray(dq_ref, dtype=float)
         shape = (self.N + 1, 6)
-        if (x_hat.shape == (12,) and q_ref.shape == shape and dq_ref.shape == shape and np.isfinite(x_hat).all()
-                and np.isfinite(q_ref).all() and np.isfinite(dq_ref).all()):
+        # one sum per array: a NaN or an infinity anywhere makes it non-finite (then, or on an
+        # overflow of the sum, every element is looked at)
+        if (x_hat.shape == (12,) and q_ref.shape == shape and dq_ref.shape == shape
+                and math.isfinite(float(x_hat.sum()) + float(q_ref.sum()) + float(dq_ref.sum()))):
             return x_hat, q_ref, dq_ref
         if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
             raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
         for name, r in (("q_ref", q_ref), ("dq_ref", dq_ref)):
             if r.shape != shape:
                 raise InputError(f"{name}: expected shape ({self.N + 1}, 6) (horizon + 1 stages), got {r.shape}")
-            k, i = np.argwhere(~np.isfinite(r))[0]
-            raise InputError(f"{name}[{k}, {i}] = {r[k, i]}: not finite")
-        raise AssertionError("unreachable")
+            if not np.all(np.isfinite(r)):
+                k, i = np.argwhere(~np.isfinite(r))[0]
+                raise InputError(f"{name}[{k}, {i}] = {r[k, i]}: not finite")
+        return x_hat, q_ref, dq_ref
 
     def forward_request(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray,
                         plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -318,15 +378,28 @@ class AsyncNMPC:
         of the estimate at all -- is not a controller). The references are this call's, one stage
         on, the stage after the horizon extrapolated (q_N + dt dq_N, 2 dq_N - dq_(N-1)).
         """
+        buf = np.empty_like(self._request_buf)
+        self._fill_forward(buf, -1, x_hat, q_ref, dq_ref, plan)
+        n = (self.N + 1) * 6
+        return buf[1:13], buf[13:13 + n].reshape(self.N + 1, 6), buf[13 + n:].reshape(self.N + 1, 6)
+
+    def _fill_forward(self, buf: np.ndarray, call: int, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray,
+                      plan: np.ndarray) -> None:
         dt, N = self.dt, self.N
-        x_pred = plan[1].copy()
-        x_pred[:6] += x_hat[:6] - plan[0, :6]
-        q = np.empty_like(q_ref)
-        dq = np.empty_like(dq_ref)
-        q[:N], dq[:N] = q_ref[1:], dq_ref[1:]
-        q[N] = q_ref[N] + dt * dq_ref[N]
-        dq[N] = 2.0 * dq_ref[N] - dq_ref[N - 1]
-        return x_pred, q, dq
+        n = (N + 1) * 6
+        buf[0] = call
+        x = buf[1:13]
+        x[:] = plan[1]
+        x[:6] += x_hat[:6]
+        x[:6] -= plan[0, :6]
+        q = buf[13:13 + n].reshape(N + 1, 6)
+        dq = buf[13 + n:].reshape(N + 1, 6)
+        q[:N] = q_ref[1:]
+        dq[:N] = dq_ref[1:]
+        np.multiply(dq_ref[N], dt, out=q[N])
+        q[N] += q_ref[N]
+        np.multiply(dq_ref[N], 2.0, out=dq[N])
+        dq[N] -= dq_ref[N - 1]
 
     def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> MPCStep:
         """Return the plan for now (solved one call ago); send the request for the next call."""
@@ -343,12 +416,19 @@ class AsyncNMPC:
             self._receive(timeout=_READY_TIMEOUT if self.mode == "lockstep" else None)
         if self.worker_error is None and self._latest is None and self._outstanding is None:
             # the first call: no plan for now exists; solve from the estimate and wait for it
-            self._send(_pack(call, x_hat, q_ref, dq_ref))
+            buf = self._request_buf
+            n = (self.N + 1) * 6
+            buf[0] = call
+            buf[1:13] = x_hat
+            buf[13:13 + n] = q_ref.ravel()
+            buf[13 + n:] = dq_ref.ravel()
+            self._send(buf)
             self._receive(timeout=_READY_TIMEOUT)
         st = self._command(call, x_hat)
         if st.status != STOP and self.worker_error is None:
             if self._outstanding is None:
-                self._send(_pack(call + 1, *self.forward_request(x_hat, q_ref, dq_ref, st.plan)))
+                self._fill_forward(self._request_buf, call + 1, x_hat, q_ref, dq_ref, st.plan)
+                self._send(self._request_buf)
             else:
                 self.skipped += 1
         call_time = time.perf_counter() - t0
@@ -400,11 +480,6 @@ class AsyncNMPC:
         return MPCStep(status=status, Q=Q, x_next=plan[1].copy(), plan=plan.copy(), Q_plan=Q_plan.copy(), slack=slack.copy(),
                        solve_time=p.solve_time, iterations=p.iterations, solver_status=p.solver_status,
                        extra={"age": age, "worker_solve_time": p.solve_time})
-
-
-def _pack(call: int, x: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> np.ndarray:
-    """A request: [call it is for, the state to start from, q_ref, dq_ref] as one float64 buffer."""
-    return np.concatenate(((float(call),), x, q_ref.ravel(), dq_ref.ravel()))
 
 
 def _shutdown(conn: Any, proc: Any) -> None:

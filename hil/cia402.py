@@ -118,9 +118,17 @@ class StateMachine:
     def statusword(self, extra: int = 0) -> int:
         """Statusword 0x6041: the state's bits, voltage enabled, remote, CSP 'follows command',
         and ``extra`` (following error, internal limit, warning)."""
-        sw = STATE_STATUSWORD[self.state] | SW_REMOTE | extra
-        if self.state in _POWERED:
-            sw |= SW_VOLTAGE_ENABLED
-        if self.state == DriveState.OPERATION_ENABLED:
-            sw |= SW_FOLLOWS_COMMAND
-        return sw
+        return _BASE_STATUSWORD[self.state] | extra
+
+
+def _base_statusword(state: DriveState) -> int:
+    sw = STATE_STATUSWORD[state] | SW_REMOTE
+    if state in _POWERED:
+        sw |= SW_VOLTAGE_ENABLED
+    if state == DriveState.OPERATION_ENABLED:
+        sw |= SW_FOLLOWS_COMMAND
+    return sw
+
+
+_BASE_STATUSWORD = {state: _base_statusword(state) for state in STATE_STATUSWORD}
+"""The statusword of each state without the extra bits."""

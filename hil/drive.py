@@ -41,6 +41,7 @@ in either case (the drives' own clocks keep running).
 from __future__ import annotations
 
 import math
+import operator
 import struct
 import threading
 from dataclasses import dataclass
@@ -60,7 +61,7 @@ from hexapod.models import Machine
 from .bus import frame
 from .cia402 import StateMachine
 from .faults import FaultInjector
-from .protocol import (COB_NMT, COB_SYNC, EMCY, EMCY_BASE, ERROR_REGISTER, HEARTBEAT_BASE, MODE_CSP, RPDO1_BASE,
+from .protocol import (COB_NMT, COB_SYNC, EMCY, EMCY_BASE, ERROR_REGISTER, HEARTBEAT_BASE, MODE_CSP, RPDO1, RPDO1_BASE,
                        SDO_RX_BASE, SW_FOLLOWING_ERROR, SW_INTERNAL_LIMIT, DriveState, EmcyCode)
 from .settings import HilSettings
 
@@ -131,6 +132,8 @@ class _Pdo:
         self.struct = struct.Struct(fmt)
         self.indices = tuple(index for index, _ in self.entries)
         """The mapped objects' indices, in order (the cyclic path packs from these)."""
+        self.getter: Any = None
+        """``operator.itemgetter`` of the indices from the drive's live values (set by the drive)."""
 
 
 class _QuickStopRamp:
@@ -221,6 +224,8 @@ class SimulatedDrive:
         """Cycles in OPERATION ENABLED without a fresh RPDO."""
         self._missing = 0
         self._cw_noop: tuple[int, DriveState] | None = None
+        self._rpdo_fast: tuple[int, Any] | None = None
+        self._rpdo_pos = (-1, -1, -1)
         """(controlword, state) whose repetition is known to change nothing."""
 
     # -- dictionary hooks ----------------------------------------------------------------------
@@ -261,6 +266,12 @@ class SimulatedDrive:
         self._enabled_tpdos = [pdo for pdo in self.tpdos if pdo.enabled]
         idx = self.rpdo.indices
         self._rpdo_pos = tuple(idx.index(i) if i in idx else -1 for i in (0x6040, 0x607A, 0x60B2))
+        self._rpdo_fast = ((self.rpdo.struct.size, self.rpdo.struct.unpack) if idx == (0x6040, 0x607A, 0x60B2)
+                           and self.rpdo.struct.format == RPDO1.format else None)
+        for pdo in self.tpdos:
+            # every mapped object is a live value: read them in one call (else one get each)
+            pdo.getter = (operator.itemgetter(*pdo.indices) if len(pdo.indices) > 1
+                          and all(i in self.live for i in pdo.indices) else None)
         self.ramp = _QuickStopRamp(self.sim.cycle, self.config.qs_decel, self.config.qs_jerk)
         hb = self.config.heartbeat_ms
         self.heartbeat_every = max(1, int(round(hb * 1e-3 / self.sim.cycle))) if hb > 0 else 0
@@ -326,8 +337,17 @@ class SimulatedDrive:
         if operational and self.pending is not None:
             # the RPDO received since the last cycle is applied in this cycle (at its SYNC; a drive
             # that missed the SYNC applies it on its own clock, which keeps the cycle)
-            cw, target, ff = self._decode_rpdo(self.pending)
+            data = self.pending
             self.pending = None
+            fast = self._rpdo_fast
+            if fast is not None and len(data) == fast[0]:
+                # the layout of hil.protocol (controlword, target, torque offset): unpacked directly
+                cw, counts, units = fast[1](data)
+                target = counts * cfg.scale
+                ff = units * cfg.rated_force / 1000.0
+                self.live[0x6040] = cw
+            else:
+                cw, target, ff = self._decode_rpdo(data)
             self._missing = 0
             if self._cw_noop != (cw, sm.state):
                 self.controlword(cw, t)
@@ -401,7 +421,8 @@ class SimulatedDrive:
                     if data is None:
                         continue
                 else:
-                    values = [live.get(index, 0) for index in pdo.indices]
+                    get = pdo.getter
+                    values = list(get(live)) if get is not None else [live.get(index, 0) for index in pdo.indices]
                     if spike:
                         for i, index in enumerate(pdo.indices):
                             if index == 0x6064:

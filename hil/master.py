@@ -28,6 +28,7 @@ log. Heartbeat and EMCY frames are read on the same path and handed to canopen w
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import threading
 import time
@@ -65,6 +66,9 @@ class FrameLog:
     def __init__(self, writer: can.Listener | None, channel: str = "can0"):
         self.writer = writer
         self.channel = channel
+        self.deferred: collections.deque[can.Message] | None = None
+        """With :meth:`defer`: the stamped frames not written yet (real time writes them in the
+        cycle's idle time, :meth:`flush`)."""
         self._setup: list[tuple[float, can.Message]] | None = []
         self.time = 0.0
         self._step = 0
@@ -104,7 +108,29 @@ class FrameLog:
             return
         out.timestamp = self.time + 1e-6 * self._step
         self._step += 1
+        if self.deferred is not None:
+            self.deferred.append(out)
+            return
         self.writer.on_message_received(out)
+
+    def defer(self) -> None:
+        """From now on frames are stamped when logged but written by :meth:`flush` (in order)."""
+        if self.writer is not None and self.deferred is None:
+            self.deferred = collections.deque()
+
+    def flush(self, until: float | None = None) -> None:
+        """Write the deferred frames: all of them, or until ``time.perf_counter()`` passes
+        ``until`` (eight at a time: one frame takes a few microseconds to format)."""
+        frames = self.deferred
+        if not frames:
+            return
+        write, pop = self.writer.on_message_received, frames.popleft
+        clock = time.perf_counter
+        while frames:
+            for _ in range(min(8, len(frames))):
+                write(pop())
+            if until is not None and clock() >= until:
+                return
 
     def count(self, msg: can.Message) -> None:
         if self._setup is None:

@@ -128,6 +128,20 @@ SW_FOLLOWING_ERROR = 1 << 13
 
 def state_from_statusword(statusword: int) -> DriveState | None:
     """The CiA 402 state the statusword reports (None for a pattern that is no state)."""
+    try:
+        return _STATE_OF[statusword]
+    except KeyError:
+        pass
+    state = _state_from_statusword(statusword)
+    if len(_STATE_OF) < 4096:
+        _STATE_OF[statusword] = state
+    return state
+
+
+_STATE_OF: dict[int, DriveState | None] = {}
+
+
+def _state_from_statusword(statusword: int) -> DriveState | None:
     for state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCHED_ON,
                   DriveState.READY_TO_SWITCH_ON, DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT,
                   DriveState.SWITCH_ON_DISABLED, DriveState.NOT_READY_TO_SWITCH_ON):

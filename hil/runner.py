@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -135,12 +136,17 @@ class _Events:
 def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], settings: HilSettings, *,
             duration: float, plant: Plant | None = None, faults: Sequence[Fault] = (), realtime: bool = False,
             can_writer: can.Listener | None = None, log_channel: str = "can0",
-            on_cycle: Callable[[int, int], None] | None = None) -> HilResult:
+            on_cycle: Callable[[int, int], None] | None = None, cpu: int | None = None,
+            rt_priority: int | None = None, switch_interval: float = 1e-4) -> HilResult:
     """Run the HIL loop for ``duration`` s of HIL time (plus the controlled stop at the end).
 
     ``make_loop(theta0)`` builds the controller from the drives' positions read at set-up.
     ``plant``: the simulated machine for ``settings.drives == "simulated"`` (required then).
     ``can_writer``: a python-can writer for every frame (``can.Logger(path)``), or None.
+    Real time (``realtime=True``): ``cpu`` pins the cyclic phase (the master's thread and the
+    drives' thread, started in it) to that core; ``rt_priority`` (1..99) runs them SCHED_FIFO at
+    that priority (root, Linux); ``switch_interval`` is the interpreter's thread switch interval
+    during the run (s). All three are restored afterwards.
     Raises HilInputError for bad arguments, BusError / ConfigurationError when set-up fails.
     """
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
@@ -153,6 +159,13 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     faults = list(faults)
     if faults and not simulated:
         raise HilInputError(f"--fault {faults[0].describe()!r}: faults are injected into simulated drives only (drives = 'external')")
+    if cpu is not None and (not hasattr(os, "sched_setaffinity") or cpu not in os.sched_getaffinity(0)):
+        raise HilInputError(f"cpu = {cpu!r}: expected one of the cores this process may run on"
+                            f" ({sorted(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else 'none'})")
+    if rt_priority is not None and (not realtime or not hasattr(os, "SCHED_FIFO") or not 1 <= int(rt_priority) <= 99):
+        raise HilInputError(f"rt_priority = {rt_priority!r}: expected 1..99, real time only, on Linux")
+    if not (isinstance(switch_interval, (int, float)) and 1e-6 <= switch_interval <= 1.0):
+        raise HilInputError(f"switch_interval = {switch_interval!r} s: expected 1e-6 .. 1 s")
     injector = FaultInjector(faults, cycle, settings.seed) if faults else None
     kwargs = settings.bus_kwargs()
     clock = _Clock()
@@ -167,6 +180,8 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     events = _Events()
     old_switch = sys.getswitchinterval()
     gc_was_enabled = gc.isenabled()
+    old_affinity = os.sched_getaffinity(0) if cpu is not None else None
+    old_sched = None
     try:
         if simulated:
             drive_bus = open_bus(kwargs)
@@ -183,8 +198,17 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         for f in faults:
             events.add(f.at, f"injected:{f.kind}", f.node, "injected into the simulated drives" if f.kind != "bus-off"
                        else "injected at the master's bus handle", f.describe(), source="injector")
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})  # this thread; the drives' ticking thread inherits it
+        if rt_priority is not None:
+            old_sched = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(rt_priority)))
+            except OSError as err:
+                old_sched = None
+                raise HilInputError(f"rt_priority = {rt_priority}: SCHED_FIFO refused ({err})") from err
         if realtime:
-            sys.setswitchinterval(1e-4)
+            sys.setswitchinterval(switch_interval)
             gc.disable()
             if sim is not None:
                 sim.start_thread(ticking=True)  # the drives run on their own thread, one cycle per SYNC
@@ -194,6 +218,10 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         sys.setswitchinterval(old_switch)
         if gc_was_enabled:
             gc.enable()
+        if old_sched is not None:
+            os.sched_setscheduler(0, old_sched[0], os.sched_param(old_sched[1]))
+        if old_affinity is not None:
+            os.sched_setaffinity(0, old_affinity)
         try:
             if sim is not None:
                 sim.stop_thread()
@@ -269,8 +297,12 @@ class _Cycles:
         vmax = self.machine.limits.velocity
         rows: list[list[Any]] = []
         sp_t, sp_theta, sp_dtheta, sp_ff, sp_sent, sp_cw = [], [], [], [], [], []
-        periods, starts, works, jitter = [], [], [], []
+        periods, starts, works, busy, jitter = [], [], [], [], []
+        idle = self.log.flush if self.realtime else None
+        if self.realtime:
+            self.log.defer()  # the CAN log is written in each cycle's idle time
         gap = [0] * 6
+        last_sws: list[int] | None = None
         gap_start = [0.0] * 6
         late_on = [False] * 6
         stale_on = [False] * 6
@@ -298,7 +330,7 @@ class _Cycles:
             t = k * dt
             if self.realtime:
                 due = self.clock.origin + t
-                _wait_until(due)
+                _wait_until(due, idle)
                 start = time.perf_counter()
                 jitter.append(start - due)
                 self.log.set_time(start - self.clock.origin)
@@ -332,7 +364,15 @@ class _Cycles:
                 self.phase = "off"
                 self.end_time = t + s.stop_tail
             # -- supervision ------------------------------------------------------------------------------
-            for leg in range(6):
+            sws = master.statusword
+            quiet = (sws == last_sws and all(f1) and all(f2) and not any(gap) and not any(master.late) and not any(late_on)
+                     and not any(master.repeated) and not any(stale_on))
+            if quiet:
+                # every drive fresh and reporting the very statuswords already judged: no state
+                # change, no following-error edge, no gap, nothing late or stale -- only the forces
+                Q_applied[:] = [tq * rated / 1000.0 for tq in master.torque]
+            last_sws = list(sws) if all(f1) else None
+            for leg in range(0 if quiet else 6):
                 nid = ids[leg]
                 if f1[leg]:
                     if gap[leg]:
@@ -436,6 +476,7 @@ class _Cycles:
                        f"max excess {float(np.max(np.abs(target - cmd.theta))) * 1e3:.4f} mm")
             if self.phase != "off":
                 master.send_setpoints(cw, sent, cmd.Q_ff.tolist())
+            works.append(time.perf_counter() - start)
             if theta is not None:
                 last_theta = theta
             plant_q = self._plant_q()
@@ -446,7 +487,7 @@ class _Cycles:
             sp_ff.append(np.array(cmd.Q_ff, dtype=float))
             sp_sent.append(target)
             sp_cw.append(int(cw))
-            works.append(time.perf_counter() - start)
+            busy.append(time.perf_counter() - start)
             if self.on_cycle is not None:
                 self.on_cycle(k, n_end)
             k += 1
@@ -456,8 +497,9 @@ class _Cycles:
                 raise HilError(f"the controlled stop did not come to rest within 30 s after the end of the run (phase {self.phase})")
         wall = time.perf_counter() - wall0
         master.shutdown()
+        self.log.flush()
         cycles = k
-        timing = _timing(self.realtime, dt, periods, works, jitter, starts)
+        timing = _timing(self.realtime, dt, periods, works, busy, jitter)
         frames = _frames(master, s)
         bus_load = _bus_load(frame_log=self.log, cycles=cycles, dt=dt, bitrate=s.bitrate)
         stop = {"reason": self.stop_reason, "time": self.stop_time, "at_rest": self.rest_time, "normal_end": self.normal_end,
@@ -474,26 +516,40 @@ class _Cycles:
         return sim.history["q"][-1]
 
 
-def _wait_until(due: float) -> None:
-    left = due - time.perf_counter()
-    if left > 0.0015:
-        time.sleep(left - 0.001)
-    while time.perf_counter() < due:
+SLEEP_MARGIN = 200e-6
+"""Real time: the pacing sleeps until this long before the due time (the sleep overshoots by
+~60 us on the development machine), then spins on ``perf_counter``."""
+
+
+def _wait_until(due: float, idle: Callable[[float], None] | None = None) -> None:
+    """Until ``due`` (perf_counter s): first ``idle(until)`` (the CAN log's writing), then sleep,
+    then spin."""
+    clock = time.perf_counter
+    if idle is not None and due - clock() > 2 * SLEEP_MARGIN:
+        idle(due - 1.5 * SLEEP_MARGIN)
+    left = due - clock()
+    if left > 1.25 * SLEEP_MARGIN:
+        time.sleep(left - SLEEP_MARGIN)
+    while clock() < due:
         pass
 
 
-def _timing(realtime: bool, dt: float, periods: list[float], works: list[float], jitter: list[float], starts: list[float]) -> dict[str, Any]:
+def _timing(realtime: bool, dt: float, periods: list[float], works: list[float], busy: list[float], jitter: list[float]) -> dict[str, Any]:
     if realtime:
         p = np.array(periods) if periods else np.array([dt])
         j = np.abs(np.array(jitter)) if jitter else np.zeros(1)
-        w = np.array(works)
+        w = np.array(works) if works else np.zeros(1)
+        b = np.array(busy) if busy else np.zeros(1)
         misses = int(np.sum(w > dt))
         return {"mode": "realtime", "period_mean": float(p.mean()), "period_min": float(p.min()), "period_max": float(p.max()),
                 "jitter_p99": float(np.percentile(j, 99)), "jitter_max": float(j.max()), "deadline_misses": misses,
                 "deadline_miss_ratio": misses / max(1, len(w)), "work_mean": float(w.mean()), "work_p99": float(np.percentile(w, 99)),
+                "work_max": float(w.max()), "busy_mean": float(b.mean()), "busy_p99": float(np.percentile(b, 99)),
+                "busy_over_cycle": int(np.sum(b > dt)),
                 "note": "period: between SYNCs; jitter: SYNC send time - due time; deadline miss: a cycle's work "
-                        "(SYNC to the last RPDO) longer than the drive cycle"}
-    w = np.array(works) if works else np.zeros(1)
+                        "(SYNC to the last RPDO sent) longer than the drive cycle; busy: SYNC to the end of the cycle's "
+                        "bookkeeping (log row, records), before the idle time in which the CAN log is written"}
+    w = np.array(busy) if busy else np.zeros(1)
     return {"mode": "lockstep", "period_mean": float(w.mean()), "period_min": float(w.min()), "period_max": float(w.max()),
             "jitter_p99": float(np.percentile(np.abs(w - w.mean()), 99)), "deadline_misses": int(np.sum(w > dt)),
             "deadline_miss_ratio": float(np.mean(w > dt)),
