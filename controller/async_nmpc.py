@@ -128,15 +128,25 @@ def _write_answer(block: np.ndarray, N: int, call: int, code: int, solve_time: f
     block[-1] = call
 
 
-def _worker(conn: Any, shared: Any, scenario: Scenario, method: str, backend: str, cpu: int | None, notify: bool) -> None:
+_POLL = 100e-6
+"""Real time: the worker looks for a new request this often (s); the NMPC interval leaves it
+far more time than the wake-up costs, and the 1 kHz side sends without a system call."""
+_STOP = -2.0
+
+
+def _worker(conn: Any, shared: Any, requests: Any, scenario: Scenario, method: str, backend: str, cpu: int | None,
+            lockstep: bool) -> None:
     """The worker process: build the NMPC, then answer requests until told to stop.
 
-    A request is one float64 buffer on the pipe, [call, x (12), q_ref, dq_ref]; an empty one ends
-    the worker. The answer goes into the shared block (:func:`_write_answer`), so that the
-    1 kHz side sees it without a system call; with ``notify`` (lockstep) one byte on the pipe
-    tells that it is there.
+    A request is one float64 buffer [call, x (12), q_ref, dq_ref]: lockstep, on the pipe (an
+    empty one ends the worker); real time, in the shared request block [sequence, request],
+    looked at every :data:`_POLL` s (the sequence :data:`_STOP` ends the worker). The answer goes
+    into the shared answer block (:func:`_write_answer`), so that the 1 kHz side sees it without
+    a system call; lockstep, one byte on the pipe also tells that it is there.
     """
     block = np.frombuffer(shared, dtype=float)
+    req = np.frombuffer(requests, dtype=float)
+    parent = os.getppid()
     try:
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})
@@ -149,13 +159,26 @@ def _worker(conn: Any, shared: Any, scenario: Scenario, method: str, backend: st
         conn.send(("error", f"building the NMPC failed: {err!r}\n{traceback.format_exc()}"))
         return
     ocp, N = nmpc.ocp, nmpc.N
+    last = float(req[0])
     while True:
-        try:
-            buf = conn.recv_bytes()
-        except (EOFError, OSError):
-            return
-        if not buf:
-            return
+        if lockstep:
+            try:
+                buf = conn.recv_bytes()
+            except (EOFError, OSError):
+                return
+            if not buf:
+                return
+        else:
+            seq = float(req[0])
+            if seq == last:
+                if os.getppid() != parent:
+                    return  # the parent is gone
+                time.sleep(_POLL)
+                continue
+            if seq == _STOP:
+                return
+            last = seq
+            buf = req[1:].tobytes()
         call, x_hat, q_ref, dq_ref = _decode_request(buf, N)
         try:
             st = nmpc.step(x_hat, q_ref, dq_ref)
@@ -168,7 +191,7 @@ def _worker(conn: Any, shared: Any, scenario: Scenario, method: str, backend: st
                           nmpc.fallbacks, str(st.solver_status), st.plan, st.Q_plan, slacks)
         except Exception as err:  # the NMPC raised: answered with status index -1, not fatal
             _write_answer(block, N, call, -1, 0.0, 0, nmpc.failures, nmpc.fallbacks, repr(err))
-        if notify:
+        if lockstep:
             try:
                 conn.send_bytes(b"\x01")
             except (EOFError, OSError):
@@ -230,13 +253,16 @@ class AsyncNMPC:
         self._block = np.frombuffer(self._shared, dtype=float)
         self._block[0] = self._block[-1] = -1.0
         self._request_buf = np.empty(1 + 12 + 2 * (N + 1) * 6)
-        self._proc = ctx.Process(target=_worker, args=(child, self._shared, scenario, method, backend, cpu, mode == "lockstep"),
-                                 name="hexapod-nmpc", daemon=True)
+        self._requests = ctx.RawArray(ctypes.c_double, 1 + self._request_buf.size)
+        self._req_block = np.frombuffer(self._requests, dtype=float)
+        self._req_block[0] = -1.0
+        self._proc = ctx.Process(target=_worker, args=(child, self._shared, self._requests, scenario, method, backend, cpu,
+                                                       mode == "lockstep"), name="hexapod-nmpc", daemon=True)
         self._proc.start()
         child.close()
         self._ready = False
         self.worker_pid: int | None = None
-        self._finalizer = weakref.finalize(self, _shutdown, self._conn, self._proc)
+        self._finalizer = weakref.finalize(self, _shutdown, self._conn, self._proc, self._req_block)
 
     # -- the worker ---------------------------------------------------------------------------------
     def wait_ready(self, timeout: float = _READY_TIMEOUT) -> None:
@@ -271,9 +297,18 @@ class AsyncNMPC:
         return self._proc.is_alive() and self.worker_error is None
 
     def _send(self, request: np.ndarray) -> None:
+        call = int(request[0])
+        if self.mode == "realtime":
+            # the data, then the sequence number (the worker reads when the number changes; it is
+            # idle: nothing is outstanding when a request is written)
+            blk = self._req_block
+            blk[1:] = request
+            blk[0] = call
+            self._outstanding = call
+            return
         try:
             self._conn.send_bytes(request)
-            self._outstanding = int(request[0])
+            self._outstanding = call
         except (OSError, ValueError) as err:
             self._dead(f"request not sent: {err!r}")
 
@@ -347,6 +382,27 @@ class AsyncNMPC:
         """Forces holding the platform at pose q (computed here, not in the worker)."""
         self._gc.inputs[0][:] = q
         return np.clip(self._gc()[0], -self.force_limit, self.force_limit).copy()
+
+    def prime(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> None:
+        """Solve the plan for the first call now, from ``x_hat`` and the references of the first
+        call (e.g. ``loop.estimator.x`` and ``loop.references(0.0)`` right after the loop is
+        built), and wait for it: the first :meth:`step` then returns it at once (as the plan
+        predicted for now by a call before it, with the deviation of that call's estimate carried
+        into the next request) instead of waiting for a solve in the first cycle."""
+        if self._calls or self._latest is not None:
+            raise RuntimeError("prime: only before the first step")
+        x_hat, q_ref, dq_ref = self._checked(x_hat, q_ref, dq_ref)
+        self.wait_ready()
+        buf = self._request_buf
+        n = (self.N + 1) * 6
+        buf[0] = 0
+        buf[1:13] = x_hat
+        buf[13:13 + n] = q_ref.ravel()
+        buf[13 + n:] = dq_ref.ravel()
+        self._send(buf)
+        self._receive(timeout=_READY_TIMEOUT)
+        if self._latest is None:
+            raise RuntimeError(f"prime: no plan from the worker ({self.worker_error or self.last_rejection})")
 
     def _checked(self, x_hat: Any, q_ref: Any, dq_ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The inputs as float arrays, checked (InputError naming the bad value, as NMPC.step)."""
@@ -482,7 +538,8 @@ class AsyncNMPC:
                        extra={"age": age, "worker_solve_time": p.solve_time})
 
 
-def _shutdown(conn: Any, proc: Any) -> None:
+def _shutdown(conn: Any, proc: Any, requests: np.ndarray) -> None:
+    requests[0] = _STOP
     try:
         conn.send_bytes(b"")
     except (OSError, ValueError):

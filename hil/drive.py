@@ -474,6 +474,7 @@ def _force_units(force: float, rated: float) -> int:
 class DriveSimulator:
     """The simulated drives of one machine and the plant they move, on one bus handle."""
 
+
     def __init__(self, machine: Machine, settings: HilSettings, bus: can.BusABC, *, plant: Plant,
                  injector: FaultInjector | None = None, gains: ServoGains | None = None):
         self.machine = machine
@@ -507,6 +508,7 @@ class DriveSimulator:
         self.history: dict[str, list[Any]] = {k: [] for k in ("t", "theta", "q", "target", "force", "state")}
         """Per drive cycle, at the sample: time, true actuator positions, pose, the drives'
         internal targets, the forces applied from then on, the CiA 402 states."""
+        self._pending_forces: np.ndarray | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -576,9 +578,12 @@ class DriveSimulator:
         return 0
 
     # -- one drive cycle -----------------------------------------------------------------------------
-    def tick(self) -> None:
-        """One drive cycle: the drives that heard its SYNC latch and report; the plant advances."""
+    def tick(self, defer_plant: bool = False) -> None:
+        """One drive cycle: the drives that heard its SYNC latch and report; the plant advances.
+        ``defer_plant``: the plant's step over the cycle is left to :meth:`advance_plant`, which
+        must run before the next tick (it does, first thing, if not called before)."""
         with self._lock:
+            self.advance_plant()
             self.k += 1
             k = self.k
             self.t = t = k * self.cycle
@@ -625,7 +630,16 @@ class DriveSimulator:
             h["target"].append(np.array(targets))
             h["force"].append(forces_a)
             h["state"].append(np.array(states, dtype=np.int8))
-            plant.step(forces_a)
+            self._pending_forces = forces_a
+            if not defer_plant:
+                self.advance_plant()
+
+    def advance_plant(self) -> None:
+        """The plant's step over the last drive cycle with its forces, if not taken yet."""
+        forces = self._pending_forces
+        if forces is not None:
+            self._pending_forces = None
+            self.plant.step(forces)
 
     def _transmit(self, node: int, cob: int, data: bytes, tpdo: bool = False) -> None:
         inj, k = self.injector, self.k
@@ -699,11 +713,17 @@ class DriveSimulator:
                     continue
                 now = time.perf_counter()
                 if syncs:
-                    self.tick()
+                    self.tick(defer_plant=True)
                     last_tick = now
                 elif last_tick is not None and now - last_tick >= 1.5 * self.cycle:
-                    self.tick()  # SYNC lost: the drives' clocks go on
+                    self.tick(defer_plant=True)  # SYNC lost: the drives' clocks go on
                     last_tick += self.cycle
+                elif self._pending_forces is not None:
+                    # woken by the master's frames after this cycle's reports: now the plant
+                    # moves through the cycle (the master has what it needs; the next sample
+                    # comes at the next SYNC, and tick takes the step first if it is still due)
+                    with self._lock:
+                        self.advance_plant()
         except BaseException as err:  # reported by stop_thread
             self.error = err
 

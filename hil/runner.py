@@ -298,6 +298,7 @@ class _Cycles:
         rows: list[list[Any]] = []
         sp_t, sp_theta, sp_dtheta, sp_ff, sp_sent, sp_cw = [], [], [], [], [], []
         periods, starts, works, busy, jitter = [], [], [], [], []
+        mpc_cycles: list[bool] = []
         idle = self.log.flush if self.realtime else None
         if self.realtime:
             self.log.defer()  # the CAN log is written in each cycle's idle time
@@ -477,6 +478,7 @@ class _Cycles:
             if self.phase != "off":
                 master.send_setpoints(cw, sent, cmd.Q_ff.tolist())
             works.append(time.perf_counter() - start)
+            mpc_cycles.append(getattr(cmd, "mpc", None) is not None)
             if theta is not None:
                 last_theta = theta
             plant_q = self._plant_q()
@@ -499,15 +501,18 @@ class _Cycles:
         master.shutdown()
         self.log.flush()
         cycles = k
-        timing = _timing(self.realtime, dt, periods, works, busy, jitter)
+        timing = _timing(self.realtime, dt, periods, works, busy, jitter, mpc_cycles)
         frames = _frames(master, s)
         bus_load = _bus_load(frame_log=self.log, cycles=cycles, dt=dt, bitrate=s.bitrate)
         stop = {"reason": self.stop_reason, "time": self.stop_time, "at_rest": self.rest_time, "normal_end": self.normal_end,
                 "bridged_cycles": bridged, "setpoints_clipped": clipped}
         sp = {"t": np.array(sp_t), "theta": np.array(sp_theta), "dtheta": np.array(sp_dtheta), "Q_ff": np.array(sp_ff),
               "sent": np.array(sp_sent), "controlword": np.array(sp_cw)}
-        return HilResult("realtime" if self.realtime else "lockstep", s, [], [], rows, [], frames, timing, sp, stop, bus_load,
-                         None, cycles=cycles, wall_time=wall)
+        result = HilResult("realtime" if self.realtime else "lockstep", s, [], [], rows, [], frames, timing, sp, stop, bus_load,
+                           None, cycles=cycles, wall_time=wall)
+        result.extra["cycle_times"] = {"work": np.array(works), "busy": np.array(busy), "jitter": np.array(jitter),
+                                       "nmpc": np.array(mpc_cycles, dtype=bool)}
+        return result
 
     def _plant_q(self) -> np.ndarray | None:
         sim = self.sim
@@ -534,7 +539,8 @@ def _wait_until(due: float, idle: Callable[[float], None] | None = None) -> None
         pass
 
 
-def _timing(realtime: bool, dt: float, periods: list[float], works: list[float], busy: list[float], jitter: list[float]) -> dict[str, Any]:
+def _timing(realtime: bool, dt: float, periods: list[float], works: list[float], busy: list[float], jitter: list[float],
+            mpc_cycles: list[bool]) -> dict[str, Any]:
     if realtime:
         p = np.array(periods) if periods else np.array([dt])
         j = np.abs(np.array(jitter)) if jitter else np.zeros(1)
@@ -546,6 +552,7 @@ def _timing(realtime: bool, dt: float, periods: list[float], works: list[float],
                 "deadline_miss_ratio": misses / max(1, len(w)), "work_mean": float(w.mean()), "work_p99": float(np.percentile(w, 99)),
                 "work_max": float(w.max()), "busy_mean": float(b.mean()), "busy_p99": float(np.percentile(b, 99)),
                 "busy_over_cycle": int(np.sum(b > dt)),
+                **_split(w, mpc_cycles, dt),
                 "note": "period: between SYNCs; jitter: SYNC send time - due time; deadline miss: a cycle's work "
                         "(SYNC to the last RPDO sent) longer than the drive cycle; busy: SYNC to the end of the cycle's "
                         "bookkeeping (log row, records), before the idle time in which the CAN log is written"}
@@ -555,6 +562,19 @@ def _timing(realtime: bool, dt: float, periods: list[float], works: list[float],
             "deadline_miss_ratio": float(np.mean(w > dt)),
             "note": "lockstep: wall-clock compute time per simulated drive cycle (no pacing); deadline_misses counts "
                     "cycles that took longer than the drive cycle, as information"}
+
+
+def _split(w: np.ndarray, mpc_cycles: list[bool], dt: float) -> dict[str, Any]:
+    """Work of the cycles that took an NMPC step and of the others (the loop's ``cmd.mpc``)."""
+    m = np.array(mpc_cycles[:len(w)], dtype=bool)
+    if len(m) != len(w) or not m.any():
+        return {}
+    out = {}
+    for name, sel in (("nmpc", m), ("other", ~m)):
+        if sel.any():
+            out[f"work_{name}_cycles"] = {"count": int(sel.sum()), "mean": float(w[sel].mean()),
+                                          "p99": float(np.percentile(w[sel], 99)), "misses": int(np.sum(w[sel] > dt))}
+    return out
 
 
 def _frames(master: Cia402Master, s: HilSettings) -> dict[str, Any]:
