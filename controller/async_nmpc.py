@@ -446,8 +446,7 @@ class AsyncNMPC:
         buf[0] = call
         x = buf[1:13]
         x[:] = plan[1]
-        x[:6] += x_hat[:6]
-        x[:6] -= plan[0, :6]
+        x[:6] += x_hat[:6] - plan[0, :6]
         q = buf[13:13 + n].reshape(N + 1, 6)
         dq = buf[13 + n:].reshape(N + 1, 6)
         q[:N] = q_ref[1:]
