@@ -1,20 +1,33 @@
 """HIL benchmark (not a test): every figure is measured in this run, on this machine.
 
     .venv/bin/python -m benchmarks.bench_hil [--lockstep-seconds 10] [--realtime-seconds 60]
+                                             [--rt-priority 50] [--no-pin] [--skip-pdo]
 
 1. The 1 kHz PDO path: canopen's PdoMap (variables set through the object dictionary, then
    ``transmit``; ``on_message`` then reading the variables) against struct + python-can, per
    frame and per drive cycle (6 RPDOs + 12 TPDOs), over the virtual bus.
 2. Lockstep: ``figure8`` with the NMPC (ControlLoop, RTI) for N s of simulated time: wall time
-   and its ratio to simulated time (target <= 1); the same loop without CAN (``simulate``) and
-   the HIL with the NMPC-free PoseLoop give the split between controller and HIL.
-3. Real time: wall-clock pacing at the 1 kHz drive cycle with the NMPC at 100 Hz: period
-   mean/min/max, jitter p99, deadline misses (targets: misses <= 0.1 %, jitter p99 <= 200 us).
+   (the whole ``run_hil`` call: set-up, loop construction, cycles) and its ratio to simulated
+   time (target <= 1); the same loop without CAN (``simulate``); the HIL with the NMPC in this
+   process (``NMPC``, what ``hexapod hil figure8`` runs) and in a worker process
+   (``AsyncNMPC(mode="lockstep")``: deterministic, one NMPC interval of latency, compensated);
+   the HIL with the NMPC-free PoseLoop gives the HIL's own cost.
+3. Real time: wall-clock pacing at the 1 kHz drive cycle with the NMPC at 100 Hz in a worker
+   process (``AsyncNMPC(mode="realtime")``, primed before the run, references tabulated), the
+   drives in a thread of this process; period mean/min/max, jitter p99, deadline misses
+   (targets: misses <= 0.1 %, jitter p99 <= 200 us), the work of the NMPC cycles and of the
+   others; then the PoseLoop for the HIL alone.
+
+Pinning (default; ``--no-pin`` to leave it to the scheduler): this process's cyclic phase on core
+0, the NMPC worker on core 1. ``--rt-priority P``: the real-time cyclic phase SCHED_FIFO at P
+(root). The machine is shared: the load average is printed with each figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import time
 
 import can
@@ -78,8 +91,13 @@ def bench_pdo_path(n: int = 20000) -> None:
         rx.shutdown()
 
 
-def bench_lockstep(seconds: float) -> None:
+def _load() -> str:
+    return "load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def bench_lockstep(seconds: float, pin: bool) -> None:
     from hexapod.controller import Plant
+    from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
     from hexapod.controller.scenario import load_scenario
     from hexapod.controller.simulate import simulate
@@ -91,28 +109,42 @@ def bench_lockstep(seconds: float) -> None:
     m = sc.machine
     model = Model(m)
     q0, _ = sc.reference(0.0)
+    cpu = 0 if pin else None
     # warm-up: build (or load) every compiled function outside the timings
     simulate(sc, "rti", duration=0.05)
-    print(f"2. Lockstep, figure8, {seconds:g} s of simulated time")
+    print(f"2. Lockstep, figure8, {seconds:g} s of simulated time ({_load()}; pinned: {pin})")
     t = time.perf_counter()
     sim = simulate(sc, "rti", duration=seconds)
     wall_sim = time.perf_counter() - t
-    plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
-    t = time.perf_counter()
-    res = run_hil(m, lambda th: ControlLoop(model, sc, "rti", theta0=th), HilSettings(), duration=seconds, plant=plant)
-    wall_hil = time.perf_counter() - t
-    plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
-    t = time.perf_counter()
-    base = run_hil(m, lambda th: PoseLoop(model, th, [(0.0, q0)]), HilSettings(), duration=seconds, plant=plant)
-    wall_base = time.perf_counter() - t
-    per = res.wall_time / res.cycles
-    print(f"   hexapod simulate (no CAN):        {wall_sim:6.2f} s wall  ratio wall/simulated {wall_sim / seconds:5.2f}")
-    print(f"   HIL lockstep, NMPC (ControlLoop): {wall_hil:6.2f} s wall  ratio {wall_hil / seconds:5.2f}  "
-          f"(cyclic phase {res.wall_time:.2f} s, {per * 1e6:.0f} us per cycle; set-up and loop construction {wall_hil - res.wall_time:.2f} s)")
-    print(f"   HIL lockstep, PoseLoop (no NMPC): {wall_base:6.2f} s wall  ratio {wall_base / seconds:5.2f}  "
-          f"({base.wall_time / base.cycles * 1e6:.0f} us per cycle)")
-    print(f"   target: ratio <= 1.00 -> {'met' if wall_hil / seconds <= 1.0 else 'NOT met'}; rms position error HIL "
-          f"{_rms(res, model) * 1e3:.4f} mm vs simulate {sim.summary['rms_position_error'] * 1e3:.4f} mm")
+    print(f"   hexapod simulate (no CAN):         {wall_sim:6.2f} s wall  ratio wall/simulated {wall_sim / seconds:5.2f}")
+
+    def hil(make, label, before=None):
+        plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
+        t = time.perf_counter()
+        extra = before() if before is not None else None  # timed: e.g. starting the NMPC worker
+        res = run_hil(m, make, HilSettings(), duration=seconds, plant=plant, cpu=cpu)
+        wall = time.perf_counter() - t
+        per = res.wall_time / res.cycles
+        print(f"   {label} {wall:6.2f} s wall  ratio {wall / seconds:5.2f}  (cyclic phase {res.wall_time:.2f} s, "
+              f"{per * 1e6:.0f} us per cycle; set-up and loop construction {wall - res.wall_time:.2f} s); "
+              f"rms position error {_rms(res, model) * 1e3:.4f} mm")
+        return wall, extra
+
+    wall_sync, _ = hil(lambda th: ControlLoop(model, sc, "rti", theta0=th), "HIL lockstep, NMPC in process:   ")
+    box = []
+
+    def start_worker():
+        box.append(AsyncNMPC(sc, "rti", mode="lockstep", model=model, cpu=1 if pin else None))
+        return box[0]
+
+    wall_async, nm = hil(lambda th: ControlLoop(model, sc, "rti", theta0=th, nmpc=box[0]), "HIL lockstep, NMPC in a worker:  ",
+                         before=start_worker)
+    print(f"      (the wall time includes starting the worker; NMPC failures {nm.failures}, fallbacks {nm.fallbacks})")
+    nm.close()
+    hil(lambda th: PoseLoop(model, th, [(0.0, q0)]), "HIL lockstep, PoseLoop (no NMPC): ")
+    for label, wall in (("NMPC in process", wall_sync), ("NMPC in a worker", wall_async)):
+        print(f"   target ratio <= 1.00, {label}: {'met' if wall / seconds <= 1.0 else 'NOT met'} ({wall / seconds:.2f})")
+    print(f"   simulate rms position error {sim.summary['rms_position_error'] * 1e3:.4f} mm; {_load()}")
 
 
 def _rms(result, model) -> float:
@@ -123,39 +155,75 @@ def _rms(result, model) -> float:
     return tracking_figures(log, result.columns, model.machine, model)["rms_position_error"]
 
 
-def bench_realtime(seconds: float) -> None:
+def bench_realtime(seconds: float, pin: bool, rt_priority: int | None) -> None:
     from hexapod.controller import Plant
+    from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
     from hexapod.controller.scenario import load_scenario
     from hexapod.hil import HilSettings, run_hil
     from hexapod.hil.baseline import PoseLoop
+    from hexapod.hil.realtime import TabulatedReference
     from hexapod.models import Model
 
     sc = load_scenario("figure8")
     m = sc.machine
     model = Model(m)
     q0, _ = sc.reference(0.0)
-    print(f"3. Real time, 1 kHz drive cycle, drives in a thread of the same process, up to {seconds:g} s")
-    for name, make in (("NMPC (ControlLoop, 100 Hz)", lambda th: ControlLoop(model, sc, "rti", theta0=th)),
-                       ("PoseLoop (no NMPC)", lambda th: PoseLoop(model, th, [(0.0, q0)]))):
-        plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
-        res = run_hil(m, make, HilSettings(), duration=seconds, plant=plant, realtime=True)
-        tm = res.timing
-        print(f"   {name}: {res.cycles} cycles; period mean {tm['period_mean'] * 1e6:.0f} us min {tm['period_min'] * 1e6:.0f} "
-              f"max {tm['period_max'] * 1e6:.0f}; jitter p99 {tm['jitter_p99'] * 1e6:.0f} us; deadline misses {tm['deadline_misses']} "
-              f"({tm['deadline_miss_ratio'] * 100:.1f} %); work per cycle mean {tm['work_mean'] * 1e6:.0f} us p99 {tm['work_p99'] * 1e6:.0f} us")
-        if not res.stop["normal_end"]:
-            print(f"      the supervision stopped the run at t = {res.stop['time']:.3f} s: {res.stop['reason']}")
+    ref = TabulatedReference(sc.reference, m.drive_cycle)
+    ref.prefill(seconds + 1.0)
+    sc_rt = dataclasses.replace(sc, reference=ref)
+    print(f"3. Real time, 1 kHz drive cycle, drives in a thread of this process, up to {seconds:g} s "
+          f"(pinned: {pin}; SCHED_FIFO: {rt_priority}; {_load()})")
+    nm = AsyncNMPC(sc_rt, "rti", mode="realtime", model=model, cpu=1 if pin else None)
+
+    def with_nmpc(th):
+        loop = ControlLoop(model, sc_rt, "rti", theta0=th, nmpc=nm)
+        nm.prime(loop.estimator.x, *loop.references(0.0))
+        return loop
+
+    try:
+        for name, make in (("NMPC in a worker (AsyncNMPC, 100 Hz)", with_nmpc),
+                           ("PoseLoop (no NMPC)", lambda th: PoseLoop(model, th, [(0.0, q0)]))):
+            plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
+            res = run_hil(m, make, HilSettings(), duration=seconds, plant=plant, realtime=True,
+                          cpu=0 if pin else None, rt_priority=rt_priority)
+            tm = res.timing
+            print(f"   {name}: {res.cycles} cycles; period mean {tm['period_mean'] * 1e6:.0f} us min {tm['period_min'] * 1e6:.0f} "
+                  f"max {tm['period_max'] * 1e6:.0f}; jitter p99 {tm['jitter_p99'] * 1e6:.0f} us (max {tm['jitter_max'] * 1e6:.0f}); "
+                  f"deadline misses {tm['deadline_misses']} ({tm['deadline_miss_ratio'] * 100:.2f} %); work (SYNC to last RPDO) "
+                  f"mean {tm['work_mean'] * 1e6:.0f} us p99 {tm['work_p99'] * 1e6:.0f} us; busy mean {tm['busy_mean'] * 1e6:.0f} us")
+            for key in ("work_nmpc_cycles", "work_other_cycles"):
+                if key in tm:
+                    v = tm[key]
+                    print(f"      {key}: {v['count']} cycles, mean {v['mean'] * 1e6:.0f} us, p99 {v['p99'] * 1e6:.0f} us, "
+                          f"misses {v['misses']}")
+            if make is with_nmpc:
+                print(f"      NMPC: failures {nm.failures}, fallbacks {nm.fallbacks}, late {nm.late}, skipped {nm.skipped}, "
+                      f"worker error {nm.worker_error}")
+            if not res.stop["normal_end"]:
+                print(f"      the supervision stopped the run at t = {res.stop['time']:.3f} s: {res.stop['reason']}")
+            print(f"      {_load()}")
+    finally:
+        nm.close()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lockstep-seconds", type=float, default=10.0)
     ap.add_argument("--realtime-seconds", type=float, default=60.0)
+    ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the real-time run (root)")
+    ap.add_argument("--no-pin", action="store_true", help="do not pin the run to core 0 and the NMPC worker to core 1")
+    ap.add_argument("--skip-pdo", action="store_true")
+    ap.add_argument("--skip-lockstep", action="store_true")
+    ap.add_argument("--skip-realtime", action="store_true")
     args = ap.parse_args()
-    bench_pdo_path()
-    bench_lockstep(args.lockstep_seconds)
-    bench_realtime(args.realtime_seconds)
+    pin = not args.no_pin and hasattr(os, "sched_setaffinity") and {0, 1} <= os.sched_getaffinity(0)
+    if not args.skip_pdo:
+        bench_pdo_path()
+    if not args.skip_lockstep:
+        bench_lockstep(args.lockstep_seconds, pin)
+    if not args.skip_realtime:
+        bench_realtime(args.realtime_seconds, pin, args.rt_priority)
 
 
 if __name__ == "__main__":

@@ -270,6 +270,8 @@ class _Cycles:
         self.machine, self.settings, self.master, self.sim, self.loop = machine, settings, master, sim, loop
         self.clock, self.events, self.log, self.duration, self.realtime = clock, events, frame_log, duration, realtime
         self.on_cycle = on_cycle
+        fifo = hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == getattr(os, "SCHED_FIFO", -1)
+        self.sleep_margin = SLEEP_MARGIN_FIFO if fifo else SLEEP_MARGIN
         self.cycle = float(machine.drive_cycle)
         lim = machine.limits
         self.stroke = (lim.stroke_min, lim.stroke_max)
@@ -331,7 +333,7 @@ class _Cycles:
             t = k * dt
             if self.realtime:
                 due = self.clock.origin + t
-                _wait_until(due, idle)
+                _wait_until(due, idle, self.sleep_margin)
                 start = time.perf_counter()
                 jitter.append(start - due)
                 self.log.set_time(start - self.clock.origin)
@@ -526,15 +528,19 @@ SLEEP_MARGIN = 200e-6
 ~60 us on the development machine), then spins on ``perf_counter``."""
 
 
-def _wait_until(due: float, idle: Callable[[float], None] | None = None) -> None:
+SLEEP_MARGIN_FIFO = 60e-6
+"""The same under SCHED_FIFO (no timer slack: the sleep overshoots by ~12 us, 28 us at p99.9)."""
+
+
+def _wait_until(due: float, idle: Callable[[float], None] | None = None, margin: float = SLEEP_MARGIN) -> None:
     """Until ``due`` (perf_counter s): first ``idle(until)`` (the CAN log's writing), then sleep,
     then spin."""
     clock = time.perf_counter
-    if idle is not None and due - clock() > 2 * SLEEP_MARGIN:
-        idle(due - 1.5 * SLEEP_MARGIN)
+    if idle is not None and due - clock() > 2 * margin:
+        idle(due - 1.5 * margin)
     left = due - clock()
-    if left > 1.25 * SLEEP_MARGIN:
-        time.sleep(left - SLEEP_MARGIN)
+    if left > 1.25 * margin:
+        time.sleep(left - margin)
     while clock() < due:
         pass
 
