@@ -11,6 +11,7 @@
 - :mod:`.runner`     :func:`run_hil`: the loop, lockstep or real time, supervision and reactions
 - :mod:`.report`     can.log, loop.csv, summary.json, plots
 - :mod:`.baseline`   :class:`PoseLoop`, a controller without NMPC for tests and overhead figures
+- :mod:`.realtime`   :class:`TabulatedReference`, the scenario's reference from a table (real time)
 - ``hexapod_drive.eds``  the drive's object dictionary
 
 The protocol is documented in docs/hil.md.
