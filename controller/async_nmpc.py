@@ -159,7 +159,7 @@ def _worker(conn: Any, shared: Any, requests: Any, scenario: Scenario, method: s
         conn.send(("error", f"building the NMPC failed: {err!r}\n{traceback.format_exc()}"))
         return
     ocp, N = nmpc.ocp, nmpc.N
-    last = float(req[0])
+    last = -1.0  # the value the caller wrote before the start (not read here: a request may already be in)
     while True:
         if lockstep:
             try:

@@ -91,12 +91,14 @@ def test_lockstep_plans_are_nmpc_steps_of_the_predicted_inputs(scenario, model):
     assert not nm._proc.is_alive()
 
 
-def test_prime_gives_the_first_plan(scenario, model, reference_nmpc):
+@pytest.mark.parametrize("start_method", ["fork", "spawn"])
+def test_prime_gives_the_first_plan(scenario, model, start_method):
     rng = np.random.default_rng(4)
     x0, q_ref, dq_ref = _inputs(scenario, 0, 20, 0.01, rng)
     ref = NMPC(model, scenario.mpc, "rti")
-    with AsyncNMPC(scenario, "rti", mode="realtime", model=model) as nm:
-        nm.prime(x0, q_ref, dq_ref)
+    with AsyncNMPC(scenario, "rti", mode="realtime", model=model, start_method=start_method) as nm:
+        assert nm.start_method == start_method
+        nm.prime(x0, q_ref, dq_ref)  # the request follows the worker's "ready" at once
         x1 = x0 + rng.normal(0.0, 1e-5, 12)
         st = nm.step(x1, q_ref, dq_ref)
         expected = ref.step(x0, q_ref, dq_ref)
@@ -160,6 +162,7 @@ def test_realtime_calls_faster_than_the_worker(scenario, model):
             st = nm.step(*_inputs(scenario, j, nm.N, nm.dt, rng))
             _check_command(st, nm.force_limit)
             age = st.extra["age"]
+            assert age is not None  # the first call waited for its plan: there is always one
             if st.status == STOP:
                 stops += 1
                 # the stop comes only for a plan N intervals old or failure_limit stale calls in a row
