@@ -35,6 +35,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--config", metavar="FILE", default=None,
                    help="TOML with a [hil] table (HilSettings keys) and optionally faults = [\"SPEC\", ...]")
     p.add_argument("--solver", choices=METHODS, default="rti", help="NMPC solver (default rti)")
+    p.add_argument("--nmpc-worker", action="store_true",
+                   help="run the NMPC in a worker process (AsyncNMPC: one NMPC interval of latency, compensated); "
+                        "needed for --realtime, faster in lockstep")
     p.add_argument("--can-log", default="can.log", metavar="NAME", help=f"CAN log file name in DIR ({', '.join(CAN_LOG_SUFFIXES)})")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(run=run_hil_command)
@@ -79,13 +82,36 @@ def run_hil_command(args: argparse.Namespace) -> int:
         q0, _ = scenario.reference(0.0)
         plant = Plant(machine, scenario.plant, rng=np.random.default_rng(scenario.seed), q0=q0)
 
-    def make_loop(theta0: np.ndarray) -> ControlLoop:
-        return ControlLoop(model, scenario, args.solver, theta0=theta0)
+    worker = None
+    if args.nmpc_worker:
+        from hexapod.controller.async_nmpc import AsyncNMPC
 
-    result, s, paths = run_to_directory(
-        machine, make_loop, settings, out, duration=duration, model=model, plant=plant, faults=faults,
-        realtime=args.realtime, can_log=args.can_log,
-        extra={"scenario": scenario.name, "solver": args.solver})
+        if args.realtime:
+            import dataclasses
+
+            from hexapod.hil.realtime import TabulatedReference
+
+            ref = TabulatedReference(scenario.reference, machine.drive_cycle)
+            ref.prefill(duration + 1.0)
+            scenario = dataclasses.replace(scenario, reference=ref)
+        worker = AsyncNMPC(scenario, args.solver, mode="realtime" if args.realtime else "lockstep", model=model)
+
+    def make_loop(theta0: np.ndarray) -> ControlLoop:
+        if worker is None:
+            return ControlLoop(model, scenario, args.solver, theta0=theta0)
+        loop = ControlLoop(model, scenario, args.solver, theta0=theta0, nmpc=worker)
+        if args.realtime:
+            worker.prime(loop.estimator.x, *loop.references(0.0))
+        return loop
+
+    try:
+        result, s, paths = run_to_directory(
+            machine, make_loop, settings, out, duration=duration, model=model, plant=plant, faults=faults,
+            realtime=args.realtime, can_log=args.can_log,
+            extra={"scenario": scenario.name, "solver": args.solver, "nmpc_worker": bool(args.nmpc_worker)})
+    finally:
+        if worker is not None:
+            worker.close()
     t = s["timing"]
     print(f"hil {result.mode} {scenario.name} on {settings.interface}: {s['cycles']} cycles, frames sent {s['frames']['sent']} "
           f"received {s['frames']['received']} lost {s['frames']['lost']}, {len(s['events'])} events, "

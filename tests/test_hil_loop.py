@@ -317,6 +317,18 @@ def test_nmpc_loop_tracks_as_in_simulation(tmp_path):
     assert (tmp_path / "hil" / "hil.png").stat().st_size > 0
 
 
+def test_cli_nmpc_worker_lockstep(tmp_path):
+    """--nmpc-worker: the NMPC in a worker process; the run completes inside every limit and
+    tracks figure8 as the in-process loop does within a factor of two (one interval of latency)."""
+    out = tmp_path / "hilw"
+    assert main(["hil", "figure8", "--duration", "0.6", "--nmpc-worker", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["nmpc_worker"] is True and s["stop"]["normal_end"]
+    assert all(s["max_violation"][k] < 0 for k in ("stroke", "eps", "alpha"))
+    assert s["rms_position_error"] < 0.2e-3
+    assert s["failures"] == 0
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--fault", "loss:rate=2"], "rate = 2.0: expected 0 < rate <= 1"),
     (["--interface", "nosuchbus"], "hil.interface = 'nosuchbus': unknown python-can interface"),
