@@ -197,18 +197,18 @@ def _json_default(v):
     raise TypeError(f"not JSON: {v!r}")
 
 
-def plot_tracking(result: SimulationResult, path: Path) -> None:
+def plot_tracking_log(log: np.ndarray, title: str, path: Path) -> None:
+    """Reference, plant and estimate per axis from a log with :data:`LOG_COLUMNS` (also HIL's)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    log = result.log
     t = log[:, 0]
     fig, axes = plt.subplots(6, 1, figsize=(9, 11), sharex=True)
     labels = [("x", "mm", 1e3), ("y", "mm", 1e3), ("z", "mm", 1e3),
               ("roll", "deg", 180 / math.pi), ("pitch", "deg", 180 / math.pi), ("yaw", "deg", 180 / math.pi)]
-    for i, (ax, (name, unit, f)) in enumerate(zip(axes, labels)):
+    for ax, (name, unit, f) in zip(axes, labels):
         ax.plot(t, log[:, _col(f"ref_{name}")] * f, "k--", lw=1, label="reference")
         ax.plot(t, log[:, _col(name)] * f, "C0", lw=1, label="plant")
         ax.plot(t, log[:, _col(f"est_{name}")] * f, "C1:", lw=1, label="estimate")
@@ -216,12 +216,16 @@ def plot_tracking(result: SimulationResult, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t (s)")
-    s = result.summary
-    fig.suptitle(f"{s['scenario']} ({s['solver']}): rms position error {s['rms_position_error'] * 1e3:.3f} mm, "
-                 f"orientation {math.degrees(s['rms_orientation_error']):.3f} deg")
+    fig.suptitle(title)
     fig.tight_layout()
     atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=90))
     plt.close(fig)
+
+
+def plot_tracking(result: SimulationResult, path: Path) -> None:
+    s = result.summary
+    plot_tracking_log(result.log, f"{s['scenario']} ({s['solver']}): rms position error "
+                      f"{s['rms_position_error'] * 1e3:.3f} mm, orientation {math.degrees(s['rms_orientation_error']):.3f} deg", path)
 
 
 def plot_constraints(result: SimulationResult, path: Path) -> None:

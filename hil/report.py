@@ -210,27 +210,12 @@ def summary_of(result: HilResult, machine: Machine, model: Model, loop: LoopLike
 
 
 def plot_tracking(result: HilResult, path: Path) -> None:
-    import matplotlib
+    from hexapod.controller.loop import LOG_COLUMNS
+    from hexapod.controller.simulate import plot_tracking_log
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    log, c = log_array(result), result.columns.index
-    t = log[:, 0]
-    fig, axes = plt.subplots(6, 1, figsize=(9, 11), sharex=True)
-    for ax, (name, unit, f) in zip(axes, [("x", "mm", 1e3), ("y", "mm", 1e3), ("z", "mm", 1e3), ("roll", "deg", 180 / math.pi),
-                                          ("pitch", "deg", 180 / math.pi), ("yaw", "deg", 180 / math.pi)]):
-        ax.plot(t, log[:, c(f"ref_{name}")] * f, "k--", lw=1, label="reference")
-        ax.plot(t, log[:, c(name)] * f, "C0", lw=1, label="plant")
-        ax.plot(t, log[:, c(f"est_{name}")] * f, "C1:", lw=1, label="estimate")
-        ax.set_ylabel(f"{name} ({unit})")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle(f"HIL {result.mode} over {result.settings.interface}: reference, plant, estimate")
-    fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=90))
-    plt.close(fig)
+    if list(result.columns) != list(LOG_COLUMNS):
+        raise ValueError("the HIL loop log does not have the simulation's columns")
+    plot_tracking_log(log_array(result), f"HIL {result.mode} over {result.settings.interface}: reference, plant, estimate", path)
 
 
 def plot_hil(result: HilResult, machine: Machine, path: Path) -> None:
