@@ -1,10 +1,16 @@
-"""hexapod.controller: the closed loop's building blocks (the NMPC itself is an open issue).
+"""hexapod.controller: the NMPC and the closed loop around it (DESIGN.md sections 4-5).
 
 - :mod:`.settings`  frozen settings dataclasses for the plant and the estimator, from TOML dicts
 - :mod:`.plant`     the simulated machine: RK4 of the pose-space Lagrangian dynamics at the
                     drive cycle, force saturation, mismatch, disturbance wrench, encoders
 - :mod:`.estimator` EKF on (q, dq) with theta = IK(q), Mahalanobis gating of the encoders
 - :mod:`.drive`     ruckig online setpoints at the drive cycle and the CSP servo of each drive
+- :mod:`.ocp`       the NMPC's optimal control problem (multiple shooting, soft constraints)
+- :mod:`.mpc`       NMPC: real-time iteration with OSQP, IPOPT to convergence, fallbacks
+- :mod:`.async_nmpc` the NMPC in a worker process (for real-time loops)
+- :mod:`.scenario`  scenario files: reference motion, plant, estimator and NMPC settings
+- :mod:`.loop`      ControlLoop: estimator + NMPC + ruckig, one step per drive cycle
+- :mod:`.simulate`  closed-loop simulation without CAN and its outputs
 """
 
 from .drive import DriveServo, ServoGains, Setpoint, SetpointGenerator
@@ -14,3 +20,13 @@ from .settings import EstimatorSettings, PlantSettings
 
 __all__ = ["DriveServo", "ServoGains", "Setpoint", "SetpointGenerator", "PREDICTION_NOT_FINITE", "REJECT_GATED", "REJECT_NOT_FINITE", "Estimator", "EstimatorSettings",
            "EstimatorStatus", "Plant", "PlantError", "PlantSettings", "PlantStatus"]
+
+from .loop import LOG_COLUMNS, Command, ControlLoop  # noqa: E402
+from .mpc import NMPC, MPCStep  # noqa: E402
+from .ocp import OCP  # noqa: E402
+from .scenario import Scenario, load_scenario  # noqa: E402
+from .settings import MPCSettings  # noqa: E402
+from .simulate import simulate, write_outputs  # noqa: E402
+
+__all__ += ["LOG_COLUMNS", "Command", "ControlLoop", "NMPC", "MPCStep", "OCP", "Scenario", "load_scenario",
+            "MPCSettings", "simulate", "write_outputs"]

@@ -72,6 +72,18 @@ class Command:
     """The NMPC step taken this cycle (None between NMPC steps)."""
 
 
+def estimate(estimator: Estimator, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> bool:
+    """One estimator step; without a reading (None) it only predicts. Returns True when bridged."""
+    if theta_measured is None:
+        estimator.step(_NO_READING, Q_applied)
+        return True
+    estimator.step(theta_measured, Q_applied)
+    return False
+
+
+_NO_READING = np.full(6, np.nan)
+
+
 def _target_function(model: Model) -> ca.Function:
     q, dq = ca.SX.sym("q", 6), ca.SX.sym("dq", 6)
     theta, _ = model.sym.ik(q)
@@ -145,12 +157,8 @@ class ControlLoop:
 
     def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> Command:
         """One drive cycle at time t with the reading taken at t and the forces applied before."""
-        if theta_measured is None:
+        if estimate(self.estimator, theta_measured, Q_applied):
             self.bridged += 1
-            reading = np.full(6, np.nan)
-        else:
-            reading = theta_measured
-        self.estimator.step(reading, Q_applied)
         if (self.estimator.consecutive_rejections >= ESTIMATOR_RESET_AFTER and theta_measured is not None
                 and np.all(np.isfinite(theta_measured))):
             # the gate has locked the filter out (a real jump, an unmodelled force): restart it

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from hexapod.controller import Estimator, EstimatorSettings, SetpointGenerator
+from hexapod.controller.loop import estimate
 from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
@@ -82,12 +83,8 @@ class PoseLoop:
             self.setpoints.stop()
 
     def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> PoseCommand:
-        if theta_measured is None:
+        if estimate(self.estimator, theta_measured, Q_applied):
             self.bridged += 1
-            reading = np.full(6, np.nan)
-        else:
-            reading = theta_measured
-        self.estimator.step(reading, Q_applied)
         while not self.stopping and self._next < len(self.moves) and self.moves[self._next][0] <= t + 1e-12:
             q = self.moves[self._next][1]
             theta_t = self.model.num.ik(q)["theta"]
