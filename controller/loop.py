@@ -48,6 +48,7 @@ back up to gain speed, which near a stroke end fed a downward oscillation (seen 
 ``stroke`` scenario); two intervals leave ruckig room and track as well on ``figure8``."""
 
 _REF_CHUNK = 1000  # drive cycles of reference evaluated at once for the log
+_MPC_CHUNK = 100  # NMPC intervals of reference evaluated at once
 
 ESTIMATOR_RESET_AFTER = 20
 """Consecutive rejected readings (20 ms) after which the estimator restarts from the reading."""
@@ -117,6 +118,7 @@ class ControlLoop:
         """NMPC stage whose state becomes ruckig's target (re-targeted every NMPC step)."""
         self._k = 0
         self._ref_chunks: dict[int, np.ndarray] = {}
+        self._mpc_refs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
         self.stopping = False
         self.stop_reason: str | None = None
@@ -151,9 +153,23 @@ class ControlLoop:
         return self._ref_chunks[chunk][i]
 
     def references(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """q_ref, dq_ref (N+1, 6) on the NMPC grid from t."""
-        ts = t + self.nmpc.dt * np.arange(self.nmpc.N + 1)
-        return self.reference(ts)
+        """q_ref, dq_ref (N+1, 6) on the NMPC grid from t.
+
+        On the grid (t a whole number of NMPC intervals) they come from a table evaluated 100
+        intervals at a time (one vectorised call instead of one per step: the real-time loop's
+        NMPC cycle is the one that overruns); elsewhere they are evaluated directly.
+        """
+        dt, N = self.nmpc.dt, self.nmpc.N
+        m = int(round(t / dt))
+        if abs(m * dt - t) > 1e-9 * max(1.0, abs(t)):
+            return self.reference(t + dt * np.arange(N + 1))
+        chunk, i = divmod(m, _MPC_CHUNK)
+        table = self._mpc_refs.get(chunk)
+        if table is None:
+            self._mpc_refs.clear()
+            ts = (chunk * _MPC_CHUNK + np.arange(_MPC_CHUNK + N + 1)) * dt
+            table = self._mpc_refs[chunk] = self.reference(ts)
+        return table[0][i:i + N + 1], table[1][i:i + N + 1]
 
     def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> Command:
         """One drive cycle at time t with the reading taken at t and the forces applied before."""

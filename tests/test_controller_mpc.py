@@ -305,3 +305,17 @@ def test_simulate_machine_override_keeps_scenario_limits(tmp_path):
     limits = json.loads((out / "summary.json").read_text())["limits"]
     assert limits["eps_star"] == pytest.approx(0.003)
     assert limits["alpha_kp"] == pytest.approx(math.radians(80.0))
+
+
+def test_loop_references_table_equals_direct_evaluation(model):
+    """The tabulated NMPC references equal the scenario's reference at t + k dt, on and off the grid."""
+    from hexapod.controller.loop import ControlLoop
+
+    sc = load_scenario("figure8")
+    loop = ControlLoop(model, sc, "rti", theta0=rn.ik(HOME, REF.a, REF.b, REF.l)[0])
+    dt, N = loop.nmpc.dt, loop.nmpc.N
+    for t in (0.0, 0.99, 1.0, 2.37, 0.9955):
+        q, dq = loop.references(t)
+        q_d, dq_d = sc.reference(t + dt * np.arange(N + 1))
+        np.testing.assert_allclose(q, q_d, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(dq, dq_d, rtol=0, atol=1e-12)
