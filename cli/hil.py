@@ -89,9 +89,11 @@ def run_hil_command(args: argparse.Namespace) -> int:
         if args.realtime:
             import dataclasses
 
-            from hexapod.hil.realtime import TabulatedReference
+            from hexapod.controller.scenario import TabulatedReference
 
-            ref = TabulatedReference(scenario.reference, machine.drive_cycle)
+            # filled for the whole run before it starts (the loop would fill it a second at a time)
+            ref = TabulatedReference(scenario.reference, machine.drive_cycle,
+                                     pad=scenario.mpc.horizon * round(1 / (scenario.mpc.rate * machine.drive_cycle)) + 1)
             ref.prefill(duration + 1.0)
             scenario = dataclasses.replace(scenario, reference=ref)
         worker = AsyncNMPC(scenario, args.solver, mode="realtime" if args.realtime else "lockstep", model=model)

@@ -29,7 +29,7 @@ from hexapod.models.codegen import FastFunction
 from .drive import SetpointGenerator
 from .estimator import Estimator
 from .mpc import NMPC, STATUS_CODES, STOP, MPCStep
-from .scenario import Scenario
+from .scenario import Scenario, TabulatedReference
 
 __all__ = ["ControlLoop", "Command", "LOG_COLUMNS", "STOPPED_CODE"]
 
@@ -47,8 +47,6 @@ target velocity that the current setpoint state cannot reach within one interval
 back up to gain speed, which near a stroke end fed a downward oscillation (seen in the
 ``stroke`` scenario); two intervals leave ruckig room and track as well on ``figure8``."""
 
-_REF_CHUNK = 1000  # drive cycles of reference evaluated at once for the log
-_MPC_CHUNK = 100  # NMPC intervals of reference evaluated at once
 
 ESTIMATOR_RESET_AFTER = 20
 """Consecutive rejected readings (20 ms) after which the estimator restarts from the reading."""
@@ -113,12 +111,16 @@ class ControlLoop:
         self.setpoints = SetpointGenerator(self.machine.limits, self.cycle, theta0)
         self._target = FastFunction(_target_function(model), backend=backend)
         self._monitor = FastFunction(_monitor_function(model), backend=backend)
-        self.reference = scenario.reference
+        ref = scenario.reference
+        if not isinstance(ref, TabulatedReference):
+            # evaluated a second of drive cycles at a time, each table also holding the NMPC's
+            # horizon past its end: one vectorised call per second, not one per step
+            ref = TabulatedReference(ref, self.cycle, pad=self.nmpc.N * self.ratio + 1, keep=3)
+        self.reference = ref
+        self._stages = np.arange(self.nmpc.N + 1)
         self.lookahead = min(LOOKAHEAD, self.nmpc.N)
         """NMPC stage whose state becomes ruckig's target (re-targeted every NMPC step)."""
         self._k = 0
-        self._ref_chunks: dict[int, np.ndarray] = {}
-        self._mpc_refs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
         self.stopping = False
         self.stop_reason: str | None = None
@@ -142,34 +144,12 @@ class ControlLoop:
             self.setpoints.stop()
 
     def reference_at(self, t: float) -> np.ndarray:
-        """q_ref at time t (on the drive-cycle grid: evaluated a second at a time and kept)."""
-        k = int(round(t / self.cycle))
-        chunk, i = divmod(k, _REF_CHUNK)
-        if chunk not in self._ref_chunks:
-            if len(self._ref_chunks) > 4:
-                self._ref_chunks.clear()
-            ts = (chunk * _REF_CHUNK + np.arange(_REF_CHUNK)) * self.cycle
-            self._ref_chunks[chunk] = self.reference(ts)[0]
-        return self._ref_chunks[chunk][i]
+        """q_ref at time t (the log's reference)."""
+        return self.reference.q_at(t)
 
     def references(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """q_ref, dq_ref (N+1, 6) on the NMPC grid from t.
-
-        On the grid (t a whole number of NMPC intervals) they come from a table evaluated 100
-        intervals at a time (one vectorised call instead of one per step: the real-time loop's
-        NMPC cycle is the one that overruns); elsewhere they are evaluated directly.
-        """
-        dt, N = self.nmpc.dt, self.nmpc.N
-        m = int(round(t / dt))
-        if abs(m * dt - t) > 1e-9 * max(1.0, abs(t)):
-            return self.reference(t + dt * np.arange(N + 1))
-        chunk, i = divmod(m, _MPC_CHUNK)
-        table = self._mpc_refs.get(chunk)
-        if table is None:
-            self._mpc_refs.clear()
-            ts = (chunk * _MPC_CHUNK + np.arange(_MPC_CHUNK + N + 1)) * dt
-            table = self._mpc_refs[chunk] = self.reference(ts)
-        return table[0][i:i + N + 1], table[1][i:i + N + 1]
+        """q_ref, dq_ref (N+1, 6) on the NMPC grid from t (slices of the tabulated reference)."""
+        return self.reference(t + self.nmpc.dt * self._stages)
 
     def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> Command:
         """One drive cycle at time t with the reading taken at t and the forces applied before."""
