@@ -157,8 +157,13 @@ class OCP:
             if k < N:
                 self.z_index[k, 12:18] = stages[k + 1].x[6:]
                 self.z_index[k, 18:24] = st.Q
+        self._z_cols, self._z_rows = np.nonzero(self.z_index >= 0)  # stage k, entry of z
+        self._z_src = self.z_index[self._z_cols, self._z_rows]
 
         # -- constraint rows ----------------------------------------------------------------
+        group_scale = {g: getattr(s, f"{g}_slack_scale") for g in CONSTRAINT_GROUPS}
+        self.slot_scale = np.array([group_scale[slot.split("_")[0]] for slot in SLACK_SLOTS])
+        """Unit of each slack slot (the ``*_slack_scale`` of its group), SI."""
         self._build_rows(lim)
 
     # ------------------------------------------------------------------------------------------
@@ -184,10 +189,6 @@ class OCP:
         row += NX
         nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
         off_c = nnz_r * (N + 1)  # value sources: [Jr of all stages, Jc of all stages]
-        group_scale = {
-            "stroke": s.stroke_slack_scale, "eps": s.eps_slack_scale, "alpha": s.alpha_slack_scale,
-            "speed": s.speed_slack_scale, "reach": s.reach_slack_scale,
-        }
         inf = math.inf
         l_legs = np.broadcast_to(np.asarray(self.machine.geometry.l, dtype=float), (6,))
         margin_min = [float((li * lim.e_z_min) ** 2) for li in l_legs]
@@ -244,7 +245,7 @@ class OCP:
                     var_c.append(st.x[cc])
                     var_src.append(off_c + k * nnz_c + j)
                 for sl, sign in terms:
-                    add_const(row, st.s[sl], sign * group_scale[SLACK_SLOTS[sl].split("_")[0]])
+                    add_const(row, st.s[sl], sign * self.slot_scale[sl])
                 lo.append(l_)
                 hi.append(u_)
                 lin_rows.append(row)
@@ -344,9 +345,8 @@ class OCP:
 
     def linearise(self, w_bar: np.ndarray, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Constraint matrix values (CSC order) and bounds of the QP linearised at w_bar."""
-        Z = self._Z
-        Z[:, :] = np.where(self.z_index >= 0, w_bar[np.maximum(self.z_index, 0)], 0.0).T
-        Jr, lin_r, Jc, lin_c, _, _ = self._eval()
+        self._load_stages(w_bar)
+        self._eval()
         values = np.concatenate((self._eval.flat_outputs[0], self._eval.flat_outputs[2]))
         Ax = self._A_const.copy()
         Ax[self._A_var_pos] = values[self._A_var_src]
@@ -361,10 +361,13 @@ class OCP:
         hi[self.rows_init] = x_hat
         return Ax, lo, hi
 
+    def _load_stages(self, w: np.ndarray) -> None:
+        """The stage points z_k of w into the compiled call's input (absent entries stay 0)."""
+        self._Z[self._z_rows, self._z_cols] = w[self._z_src]
+
     def stage_residuals(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(r (N+1, 6), c (N+1, 25)) evaluated at w (for diagnostics and tests)."""
-        Z = self._Z
-        Z[:, :] = np.where(self.z_index >= 0, w[np.maximum(self.z_index, 0)], 0.0).T
+        self._load_stages(w)
         out = self._eval()
         return out[4].T.copy(), out[5].T.copy()
 
@@ -392,13 +395,9 @@ class OCP:
 
     def slacks(self, w: np.ndarray) -> np.ndarray:
         """Slack of each group (N, 5) in SI units of its constraint (m, m^3, 1, m/s, m^2)."""
-        s = self.settings
-        raw = np.maximum(w[self.islack], 0.0)
-        per_group = np.stack([np.maximum(raw[:, 0], raw[:, 1]), raw[:, 2], raw[:, 3],
-                              np.maximum(raw[:, 4], raw[:, 5]), raw[:, 6]], axis=1)
-        scale = np.array([s.stroke_slack_scale, s.eps_slack_scale, s.alpha_slack_scale,
-                          s.speed_slack_scale, s.reach_slack_scale])
-        return per_group * scale
+        raw = np.maximum(w[self.islack], 0.0) * self.slot_scale
+        return np.stack([np.maximum(raw[:, 0], raw[:, 1]), raw[:, 2], raw[:, 3],
+                         np.maximum(raw[:, 4], raw[:, 5]), raw[:, 6]], axis=1)
 
     # ------------------------------------------------------------------------------------------
     def nlp(self) -> dict:
@@ -418,9 +417,6 @@ class OCP:
             Zcols.append(ca.vertcat(*parts))
         Z = ca.horzcat(*Zcols)
         R, C = self.stage_values.map(N + 1, "serial")(Z)
-        s = self.settings
-        scale = {"stroke": s.stroke_slack_scale, "eps": s.eps_slack_scale, "alpha": s.alpha_slack_scale,
-                 "speed": s.speed_slack_scale, "reach": s.reach_slack_scale}
         g, lbg, ubg = [], [], []
         for k in range(N):
             st, nxt = self.stages[k], self.stages[k + 1]
@@ -432,7 +428,7 @@ class OCP:
         for k in range(1, N + 1):
             st = self.stages[k]
             for ci, terms, l_, u_ in self.con_spec:
-                g.append(C[ci, k] + sum(sign * scale[SLACK_SLOTS[sl].split("_")[0]] * w[int(st.s[sl])] for sl, sign in terms))
+                g.append(C[ci, k] + sum(sign * self.slot_scale[sl] * w[int(st.s[sl])] for sl, sign in terms))
                 lbg.append(l_)
                 ubg.append(u_)
         f = 0.5 * ca.dot(ca.mtimes(ca.DM(self.P), w), w) + ca.dot(p, w)

@@ -14,7 +14,6 @@ model's analysis function; tests re-check them with an independent numpy impleme
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
 import math
@@ -150,8 +149,7 @@ def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None 
         t = k * machine.drive_cycle
         theta = plant.measure()
         cmd = loop.step(t, theta, Q_applied)
-        sp = dataclasses.replace(_SP, theta=cmd.theta, dtheta=cmd.dtheta)
-        Q = servo.step(sp, theta, cmd.Q_ff)
+        Q = servo.step(Setpoint(cmd.theta, cmd.dtheta, _ZERO6, False), theta, cmd.Q_ff)
         row = loop.log_row(t, plant.q, theta, Q, cmd)
         row[sol_col] = math.nan if row[sol_col] == "" else row[sol_col]
         log[k] = row
@@ -164,7 +162,7 @@ def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None 
     return SimulationResult(scenario, solver, log, summary)
 
 
-_SP = Setpoint(np.zeros(6), np.zeros(6), np.zeros(6), False)
+_ZERO6 = np.zeros(6)  # the servo uses position and velocity setpoints only
 
 
 def _format_log(log: np.ndarray) -> str:
