@@ -63,7 +63,24 @@ def baseline_rates(study, n_designs: int, literal_axes) -> tuple[float, float]:
     return vec, lit
 
 
-def scaling(count: int) -> None:
+def _plain_pool(study, workers: int) -> float:
+    """The hardware's own scaling: the same tasks in a plain process pool (no Dask), wall seconds."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from hexapod.design.sweep import _chunks, chunk_size, evaluate_chunk, task_spec
+
+    spec = task_spec(study)
+    chunks = _chunks(list(range(study.n_designs)), chunk_size(study.n_designs, study.n_poses, workers))
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(evaluate_chunk, spec, [(i, *study.design_values(i)) for i in c]) for c in chunks]
+        for f in futures:
+            f.result()
+    return time.perf_counter() - t0
+
+
+def scaling(count: int, repeats: int) -> None:
     data = {
         "machine": "reference",
         "design": {"l": [0.30, 0.45, count], "psi_p": [10, 40, count], "psi_b": [60, 110, count], "ratio": [0.4, 0.7, count]},
@@ -72,22 +89,38 @@ def scaling(count: int) -> None:
         "criteria": {"eps": [0.0, 0.004]},
     }
     study = study_from_dict(data)
-    times = {}
-    for workers in (1, 2):
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            s = run_sweep(study, Path(tmp), workers=workers, progress=False)
-            times[workers] = time.perf_counter() - t0
-            print(f"  {workers} worker(s): {study.n_designs} designs x {study.n_poses} poses in {times[workers]:.1f} s "
-                  f"({s['poses_per_second'] / 1e6:.1f} M poses/s), peak RSS driver {s['peak_rss_mb']['driver']:.0f} MB, "
-                  f"worker {s['peak_rss_mb']['workers_max']:.0f} MB")
-    print(f"  speed-up 2 workers / 1 worker: {times[1] / times[2]:.2f}x (target >= 1.8x on a >= 20 s grid)")
+    print(f" {study.n_designs} designs x {study.n_poses} poses; each repeat runs Dask and a plain process pool "
+          f"(the hardware's ceiling) with 1 and 2 workers back to back")
+    ratios = []
+    for rep in range(repeats):
+        dask, plain, total = {}, {}, {}
+        for workers in (1, 2):
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                s = run_sweep(study, Path(tmp), workers=workers, progress=False)
+                total[workers] = time.perf_counter() - t0
+                dask[workers] = s["wall_time"]
+            plain[workers] = _plain_pool(study, workers)
+            print(f"  repeat {rep + 1}, {workers} worker(s): Dask {dask[workers]:.1f} s sweeping, "
+                  f"{total[workers]:.1f} s with the final files "
+                  f"({s['poses_per_second'] / 1e6:.1f} M poses/s), plain pool {plain[workers]:.1f} s; "
+                  f"peak RSS driver {s['peak_rss_mb']['driver']:.0f} MB, worker {s['peak_rss_mb']['workers_max']:.0f} MB")
+        d, h = dask[1] / dask[2], plain[1] / plain[2]
+        ratios.append((d, h))
+        print(f"  repeat {rep + 1}: speed-up 2 / 1 workers: Dask {d:.2f}x sweeping (target >= 1.8x), "
+              f"{total[1] / total[2]:.2f}x with the final files; plain pool {h:.2f}x; "
+              f"Dask reaches {d / h:.0%} of the hardware's scaling")
+    if repeats > 1:
+        r = np.array(ratios)
+        print(f"  over {repeats} repeats: Dask {', '.join(f'{v:.2f}' for v in r[:, 0])}x (median {np.median(r[:, 0]):.2f}x), "
+              f"plain pool {', '.join(f'{v:.2f}' for v in r[:, 1])}x (median {np.median(r[:, 1]):.2f}x)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip the scaling run")
     parser.add_argument("--scaling-count", type=int, default=9, help="values per design axis in the scaling study")
+    parser.add_argument("--repeats", type=int, default=2, help="repeats of the large scaling study")
     args = parser.parse_args()
     study = load_study(ROOT / "examples" / "sweep_small.toml")
     affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
@@ -108,8 +141,8 @@ def main() -> None:
         os.sched_setaffinity(0, affinity)
     if not args.quick:
         print("scaling through Dask LocalCluster (all cores):")
-        scaling(4)
-        scaling(args.scaling_count)
+        scaling(4, 1)
+        scaling(args.scaling_count, args.repeats)
 
 
 if __name__ == "__main__":

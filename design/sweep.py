@@ -82,6 +82,17 @@ def evaluate_chunk(spec: TaskSpec, designs: list[tuple[int, float, float, float,
     return out
 
 
+def task_spec(study: Study) -> TaskSpec:
+    lim = study.machine.limits
+    return TaskSpec(
+        R_b=study.machine.design.R_b,
+        stroke=(lim.stroke_min, lim.stroke_max),
+        eps=study.eps,
+        alpha_max=study.alpha_max,
+        axes=tuple(tuple(float(v) for v in study.poses[a].values) for a in POSE_AXES),
+    )
+
+
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -170,6 +181,18 @@ def _client(workers: int, scheduler: str | None):
         raise InputError(f"--scheduler {scheduler!r}: cannot connect ({err})") from err
 
 
+TASK_POSES = 8_000_000
+"""Poses per Dask task (about half a second of kernel time): large enough that the scheduler's
+few milliseconds per task stay below 1 % of the work, small enough to lose little on a crash."""
+
+
+def chunk_size(n_todo: int, poses_per_design: int, n_workers: int) -> int:
+    """Designs per task: about TASK_POSES poses, but at least 8 tasks per worker to balance the end."""
+    by_work = max(1, TASK_POSES // max(1, poses_per_design))
+    by_balance = max(1, n_todo // (8 * n_workers))
+    return min(by_work, by_balance)
+
+
 def _chunks(indices: list[int], size: int) -> list[list[int]]:
     return [indices[k : k + size] for k in range(0, len(indices), size)]
 
@@ -208,14 +231,7 @@ def run_sweep(
     journal.load()
     todo = [i for i in range(study.n_designs) if i not in journal.finished()]
 
-    lim = study.machine.limits
-    spec = TaskSpec(
-        R_b=study.machine.design.R_b,
-        stroke=(lim.stroke_min, lim.stroke_max),
-        eps=study.eps,
-        alpha_max=study.alpha_max,
-        axes=tuple(tuple(float(v) for v in study.poses[a].values) for a in POSE_AXES),
-    )
+    spec = task_spec(study)
     compiled_kernel(study.alpha_max is not None)  # build (or load) once, so workers only load it
 
     t0 = time.perf_counter()
@@ -234,8 +250,7 @@ def _run_tasks(study, spec, todo, journal, workers, scheduler, progress, on_resu
         progress = sys.stderr.isatty() and not os.environ.get("CI")
     client, cluster = _client(workers, scheduler)
     n_workers = max(1, len(client.scheduler_info().get("workers", {})) or workers)
-    size = max(1, min(32, len(todo) // (8 * n_workers) or 1))
-    chunks = _chunks(todo, size)
+    chunks = _chunks(todo, chunk_size(len(todo), study.n_poses, n_workers))
     bar = tqdm(total=len(todo), unit="design", disable=not progress, smoothing=0.1, dynamic_ncols=True)
     try:
         window = 4 * n_workers

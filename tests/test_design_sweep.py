@@ -188,3 +188,18 @@ def test_cli_with_scheduler_local_and_bad_scheduler(tmp_path, capsys):
     assert code == 2 and "--scheduler 'udp:nowhere'" in capsys.readouterr().err
     assert not (tmp_path / "o2").exists()
     assert main(["sweep", str(study_file), "--out", str(tmp_path / "o3"), "--workers", "0"]) == 2
+
+
+def test_chunk_size_balances_work_and_task_count():
+    from hexapod.design.sweep import TASK_POSES, _chunks, chunk_size
+
+    # large grid: tasks of about TASK_POSES poses (the scheduler's cost per task stays small)
+    size = chunk_size(6561, 50625, 2)
+    assert size == TASK_POSES // 50625
+    assert (size - 1) * 50625 < TASK_POSES <= (size + 1) * 50625
+    # small grid: at least 8 tasks per worker, so the end of the sweep stays balanced
+    assert chunk_size(256, 50625, 2) == 256 // 16
+    # degenerate cases never give an empty task
+    assert chunk_size(1, 10**9, 4) == 1
+    chunks = _chunks(list(range(100)), chunk_size(100, 1, 1))
+    assert sum(chunks, []) == list(range(100)) and all(chunks)
