@@ -48,6 +48,7 @@ import scipy.sparse as sp
 from hexapod.models import Model
 from hexapod.models import dynamics
 from hexapod.models.codegen import FastFunction
+from hexapod.models.screws import det_and_adjugate
 
 from .settings import MPCSettings
 
@@ -97,6 +98,52 @@ def _stage_expressions(model: Model, alpha_limit: float, dt: float):
     return ca.vertcat(q, dq, dq_next, Q), r, c
 
 
+ALPHA_ROWS = slice(7, 13)
+"""Rows of c holding the pressure-angle constraints."""
+
+
+def _pressure_jacobian(model: Model, q: ca.SX, alpha_limit: float) -> ca.SX:
+    """d(alpha rows of c)/dq (6 x 6) in closed form, without differentiating the adjugate.
+
+    Row i is |V_i|^2 cos^2(alpha_limit) - 1 with V_i = v_i + w_i x A_i the velocity of A_i on
+    the twist Omega_i = (v_i, w_i) = column i of X = E^-1. Since dX = -X dE X,
+
+        dOmega_i/dq_j = -X (dE/dq_j) Omega_i,
+        dV_i/dq_j     = dv_i + dw_i x A_i + w_i x dA_i/dq_j,
+        d row_i/dq_j  = 2 cos^2(alpha_limit) V_i . dV_i/dq_j.
+
+    X is adj(E) / det(E) (the model's cofactors, shared with the row values by CSE). Automatic
+    differentiation through the cofactors costs 19.3k instructions per stage; this costs a
+    fraction of that (the OCP's stage call is dominated by it). Tested against finite differences.
+    """
+    c2 = math.cos(alpha_limit) ** 2
+    E = model.sym.wrench(q)[0]
+    A = model.sym.platform_points(q)  # (6, 3)
+    rows = [[E[i, j] for j in range(6)] for i in range(6)]
+    det, adj = det_and_adjugate(rows)
+    X = ca.vertcat(*[ca.horzcat(*[adj[r][k] / det for k in range(6)]) for r in range(6)])
+    dE = ca.jacobian(ca.vec(E), q)   # column j: vec(dE/dq_j), column-major
+    dA = ca.jacobian(ca.vec(A), q)   # column j: vec(dA/dq_j) (leg index fastest)
+    out = []
+    V = [X[0:3, i] + ca.cross(X[3:6, i], A[i, :].T) for i in range(6)]
+    dX = [-ca.mtimes(X, ca.mtimes(ca.reshape(dE[:, j], 6, 6), X)) for j in range(6)]
+    for i in range(6):
+        row = []
+        for j in range(6):
+            dA_ij = ca.vertcat(*[dA[i + 6 * k, j] for k in range(3)])
+            dV = dX[j][0:3, i] + ca.cross(dX[j][3:6, i], A[i, :].T) + ca.cross(X[3:6, i], dA_ij)
+            row.append(2.0 * c2 * ca.dot(V[i], dV))
+        out.append(ca.horzcat(*row))
+    return ca.vertcat(*out)
+
+
+def _constraint_jacobian(model: Model, z: ca.SX, c: ca.SX, alpha_limit: float) -> ca.SX:
+    """dc/d(q, dq) (25 x 12): automatic differentiation except the pressure-angle rows."""
+    qv = z[0:12]
+    J_alpha = ca.horzcat(_pressure_jacobian(model, z[0:6], alpha_limit), ca.SX(6, 6))
+    return ca.vertcat(ca.jacobian(c[0:ALPHA_ROWS.start], qv), J_alpha, ca.jacobian(c[ALPHA_ROWS.stop:], qv))
+
+
 class OCP:
     """The NMPC problem for one machine and one set of settings (see the module docstring)."""
 
@@ -132,10 +179,11 @@ class OCP:
         self.islack = np.array([st.s for st in stages[1:]])   # (N, 7)
 
         # -- the stage function: values and Jacobians of every stage in one call ----------
-        z, r, c = _stage_expressions(model, lim.alpha_kp - s.alpha_backoff, dt)
+        alpha_limit = lim.alpha_kp - s.alpha_backoff
+        z, r, c = _stage_expressions(model, alpha_limit, dt)
         qv = z[0:12]
         Jr = ca.jacobian(r, z)
-        Jc = ca.jacobian(c, qv)
+        Jc = _constraint_jacobian(model, z, c, alpha_limit)
         self._Jr_rows, self._Jr_cols = (np.array(v) for v in Jr.sparsity().get_triplet())
         self._Jc_rows, self._Jc_cols = (np.array(v) for v in Jc.sparsity().get_triplet())
         lin_r = ca.mtimes(Jr, z) - r   # the linearised row is Jr z = Jr z_bar - r(z_bar)

@@ -35,6 +35,29 @@ def ocp(model):
     return OCP(model, MPCSettings(horizon=8, eps_abs=1e-8, eps_rel=1e-8, max_iter=20000))
 
 
+def test_closed_form_pressure_jacobian_matches_numpy_finite_differences(model):
+    """The OCP's d(alpha row)/dq (dOmega = -X dE Omega) against central differences of the
+    numpy reference's rows |V_i|^2 cos^2(alpha_lim) - 1 = cos^2(alpha_lim) / cos^2(alpha_i) - 1."""
+    import casadi as ca
+
+    from hexapod.controller.ocp import _pressure_jacobian
+    from tests.conftest import reference_box_poses
+
+    alpha_lim = math.radians(43.0)
+    q = ca.SX.sym("q", 6)
+    J = ca.Function("J", [q], [_pressure_jacobian(model, q, alpha_lim)])
+
+    def rows(p):
+        return math.cos(alpha_lim) ** 2 / np.cos(rn.pressure_angles(p, REF.a, REF.b, REF.l)) ** 2 - 1.0
+
+    rng = np.random.default_rng(7)
+    for p in reference_box_poses(rng, 12):
+        h = 1e-6
+        fd = np.column_stack([(rows(p + h * e) - rows(p - h * e)) / (2 * h) for e in np.eye(6)])
+        got = np.array(J(p))
+        np.testing.assert_allclose(got, fd, rtol=1e-6, atol=1e-6 * max(1.0, np.abs(fd).max()))
+
+
 def _random_w(ocp, rng):
     w = np.zeros(ocp.nw)
     q = HOME + rng.normal(0, [0.01, 0.01, 0.01, 0.05, 0.05, 0.05], (ocp.N + 1, 6))
