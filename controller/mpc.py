@@ -88,7 +88,9 @@ class MPCStep:
     slack: np.ndarray
     """Slack of each constraint group (stroke, eps, alpha, speed, reach) at stage 1, SI units."""
     solve_time: float
-    """Wall time of the whole step (linearisation, QP or NLP, bookkeeping), s."""
+    """Wall time of the step call (linearisation, QP or NLP, bookkeeping), s. After
+    :meth:`NMPC.prepare` it is the feedback phase only; ``extra["preparation_time"]`` then holds
+    the preparation's."""
     iterations: int
     solver_status: str
     extra: dict = field(default_factory=dict)
@@ -134,6 +136,11 @@ class RTISolver:
                       max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel)
         self._y = np.zeros(ocp.m)
         self._row_shift = self._row_shift_index()
+        self._prepared: tuple[np.ndarray, np.ndarray] | None = None
+        self.prepared = False
+        """Whether the last solve was only the feedback phase (after :meth:`prepare`)."""
+        self.prepare_time = 0.0
+        """Wall time of the last preparation phase, s."""
 
     def _row_shift_index(self) -> np.ndarray:
         """Row k's dual -> row k+1's (same structure), for shifting the warm start."""
@@ -144,14 +151,51 @@ class RTISolver:
             shift[ocp.rows_con[k]] = ocp.rows_con[k + 1]
         return shift
 
-    def solve(self, x_hat: np.ndarray, w_guess: np.ndarray, qvec: np.ndarray) -> SolveOutcome:
-        ocp = self.ocp
-        Ax, lo, hi = ocp.linearise(w_guess, x_hat)
+    def _linearised(self, w_guess: np.ndarray, x0: np.ndarray):
+        Ax, lo, hi = self.ocp.linearise(w_guess, x0)
         if not (np.all(np.isfinite(Ax)) and np.all(np.isfinite(lo[np.isfinite(self.ocp.lo0)]))):
-            return SolveOutcome(None, False, False, "linearisation not finite", 0)
-        E, D = self._E, self._D
+            return None
+        return Ax, lo, hi
+
+    def prepare(self, w_guess: np.ndarray) -> bool:
+        """The RTI's preparation phase, before the next state estimate is known: linearise at
+        ``w_guess`` (its stage 0 the predicted state) and give OSQP the new matrix, which
+        refactorises its KKT system. The next :meth:`solve` is then only the feedback phase:
+        x_0 = x_hat and the cost's references into the bounds and q, warm start, ADMM. False (and
+        nothing prepared) when the linearisation is not finite."""
         t0 = time.perf_counter()
-        self.qp.update(q=qvec * D, l=lo * E, u=hi * E, Ax=Ax * self._fac)
+        self._prepared = None
+        lin = self._linearised(w_guess, w_guess[self.ocp.stages[0].x])
+        if lin is None:
+            return False
+        Ax, lo, hi = lin
+        self.qp.update(Ax=Ax * self._fac)
+        self._prepared = (lo * self._E, hi * self._E)
+        self.prepare_time = time.perf_counter() - t0
+        return True
+
+    def discard_preparation(self) -> None:
+        self._prepared = None
+
+    def solve(self, x_hat: np.ndarray, w_guess: np.ndarray, qvec: np.ndarray) -> SolveOutcome:
+        """One SQP step from ``w_guess`` (stage 0 = x_hat). After :meth:`prepare` of the same
+        guess only the feedback phase runs; otherwise linearisation and refactorisation first."""
+        E, D = self._E, self._D
+        prepared, self._prepared = self._prepared, None
+        self.prepared = prepared is not None
+        if prepared is None:
+            lin = self._linearised(w_guess, x_hat)
+            if lin is None:
+                return SolveOutcome(None, False, False, "linearisation not finite", 0)
+            Ax, lo, hi = lin
+            t0 = time.perf_counter()
+            self.qp.update(q=qvec * D, l=lo * E, u=hi * E, Ax=Ax * self._fac)
+        else:
+            lo, hi = prepared
+            init = self.ocp.rows_init
+            lo[init] = hi[init] = x_hat * E[init]
+            t0 = time.perf_counter()
+            self.qp.update(q=qvec * D, l=lo, u=hi)
         self.qp.warm_start(x=w_guess / D, y=self._y[self._row_shift])
         res = self.qp.solve(raise_error=False)
         self.qp_time = time.perf_counter() - t0
@@ -173,6 +217,7 @@ class RTISolver:
 
     def reset(self) -> None:
         self._y[:] = 0.0
+        self._prepared = None
 
 
 class IpoptSolver:
@@ -243,6 +288,7 @@ class NMPC:
         self.fallbacks = 0
         """Steps that used the shifted previous plan."""
         self.consecutive_failures = 0
+        self._prepared_for: np.ndarray | None = None
 
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         self._gc.inputs[0][:] = q
@@ -252,7 +298,27 @@ class NMPC:
         self._w = None
         self._age = 0
         self.consecutive_failures = 0
+        self._prepared_for = None
         self.solver.reset()
+
+    def prepare(self) -> bool:
+        """The preparation phase of the next step, to run between steps (RTI only).
+
+        Linearises the OCP at the current plan shifted by one interval -- the guess the next
+        :meth:`step` starts from, its stage 0 the predicted state -- and has OSQP refactorise, so
+        that the next step is only the feedback phase (the new estimate and references in, one
+        warm-started QP solve). The classic real-time iteration: the estimate-to-command latency
+        is the feedback phase. A step without a preparation of its guess (the first, after a
+        reset, or when nothing was prepared) does both phases itself. Returns whether a
+        preparation is in place (False for IPOPT, before the first step, or when the
+        linearisation is not finite)."""
+        self._prepared_for = None
+        if self.method != "rti" or self._w is None:
+            return False
+        if self.solver.prepare(self._w[self.ocp.shift_index]):
+            self._prepared_for = self._w
+            return True
+        return False
 
     def _check_refs(self, x_hat, q_ref, dq_ref):
         x_hat = np.asarray(x_hat, dtype=float)
@@ -279,6 +345,10 @@ class NMPC:
         else:
             guess = self._w[ocp.shift_index]
         guess[ocp.stages[0].x] = x_hat
+        prepared = self._prepared_for is not None and self._prepared_for is self._w
+        self._prepared_for = None
+        if not prepared and self.method == "rti":
+            self.solver.discard_preparation()
         out = self.solver.solve(x_hat, guess, qvec)
         if out.ok:
             w = out.w
@@ -308,9 +378,12 @@ class NMPC:
         Q = Q_plan[0].copy()
         if not np.all(np.isfinite(Q)):  # cannot happen after the checks above; never pass NaN on
             Q, status = Q_g, STOP
+        extra = {"prepared": prepared}
+        if prepared:
+            extra["preparation_time"] = self.solver.prepare_time
         return MPCStep(status=status, Q=Q, x_next=plan[1].copy(), plan=plan, Q_plan=Q_plan, slack=slack,
                        solve_time=time.perf_counter() - t0, iterations=out.iterations,
-                       solver_status=out.status)
+                       solver_status=out.status, extra=extra)
 
     @property
     def solution(self) -> np.ndarray | None:

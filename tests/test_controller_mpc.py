@@ -342,3 +342,34 @@ def test_loop_references_table_equals_direct_evaluation(model):
         q_d, dq_d = sc.reference(t + dt * np.arange(N + 1))
         np.testing.assert_allclose(q, q_d, rtol=0, atol=1e-12)
         np.testing.assert_allclose(dq, dq_d, rtol=0, atol=1e-12)
+
+
+def test_prepared_step_is_the_same_qp_as_an_unprepared_one(model, ocp):
+    """The feedback phase after NMPC.prepare solves the QP an unprepared step builds when the
+    estimate equals the predicted state (same linearisation point): the same command; a reset
+    or a fallback discards the preparation; IPOPT has none."""
+    s = ocp.settings
+    q_ref = np.tile(HOME + np.r_[0.004, -0.003, 0.005, 0.02, 0.0, -0.01], (s.horizon + 1, 1))
+    dq_ref = np.zeros_like(q_ref)
+    x0 = np.r_[HOME, np.zeros(6)]
+    a, b = NMPC(model, s, "rti", ocp=ocp), NMPC(model, s, "rti", ocp=ocp)
+    sa, sb = a.step(x0, q_ref, dq_ref), b.step(x0, q_ref, dq_ref)
+    np.testing.assert_array_equal(sa.Q, sb.Q)
+    for _ in range(3):
+        x_pred = sb.plan[1].copy()              # the estimate arrives exactly as predicted
+        assert b.prepare()
+        sb = b.step(x_pred, q_ref, dq_ref)
+        sa = a.step(x_pred, q_ref, dq_ref)
+        assert sb.extra["prepared"] and not sa.extra["prepared"] and sb.extra["preparation_time"] > 0
+        np.testing.assert_allclose(sb.Q, sa.Q, rtol=0, atol=1e-9 * ocp.force_limit)
+        np.testing.assert_allclose(sb.plan, sa.plan, rtol=0, atol=1e-12)
+    assert b.prepare()
+    b.reset()
+    assert not b.step(x0, q_ref, dq_ref).extra["prepared"]
+    # a preparation made for one plan is not used after the plan changed (a fallback shifts it)
+    assert b.prepare()
+    b._w = b._w[ocp.shift_index]
+    assert not b.step(x0, q_ref, dq_ref).extra["prepared"]
+    ip = NMPC(model, s, "ipopt", ocp=ocp)
+    ip.step(x0, q_ref, dq_ref)
+    assert not ip.prepare()
