@@ -3,8 +3,9 @@
     python -m benchmarks.mpc [--seconds 3]
 
 Prints, for the ``figure8`` scenario on the reference machine: the per-step time of the
-real-time iteration (median, p99, max; and its parts: stage linearisation, OSQP), the per-step
-time of IPOPT to convergence, their ratio, the closed-loop tracking of both, and the
+real-time iteration (median, p99, max; and its parts: stage linearisation, OSQP), the RTI's
+feedback and preparation phases (``NMPC.prepare`` between steps) against full steps on the same
+inputs, the per-step time of IPOPT to convergence, their ratio, the closed-loop tracking of both, and the
 estimator's step time. Every number comes from this run on this machine.
 """
 
@@ -23,6 +24,28 @@ from hexapod.controller.simulate import simulate
 def _stats(xs) -> str:
     xs = np.asarray(xs) * 1e3
     return f"median {np.median(xs):7.3f} ms  p99 {np.percentile(xs, 99):7.3f} ms  max {np.max(xs):7.3f} ms"
+
+
+def preparation_feedback(sc, inputs) -> dict[str, np.ndarray]:
+    """Full RTI steps against prepared ones (NMPC.prepare between steps) on the same inputs,
+    interleaved step by step so that both see the same machine load."""
+    from hexapod.controller.mpc import NMPC
+    from hexapod.models import Model
+
+    model = Model(sc.machine)
+    full, split = NMPC(model, sc.mpc, "rti"), NMPC(model, sc.mpc, "rti")
+    out: dict[str, list[float]] = {"full step": [], "feedback phase": [], "preparation phase": [], "feedback + preparation": []}
+    for x_hat, q_ref, dq_ref in inputs:
+        out["full step"].append(full.step(x_hat, q_ref, dq_ref).solve_time)
+        st = split.step(x_hat, q_ref, dq_ref)
+        t = time.perf_counter()
+        split.prepare()
+        prep = time.perf_counter() - t
+        if st.extra.get("prepared"):
+            out["feedback phase"].append(st.solve_time)
+        out["preparation phase"].append(prep)
+    out["feedback + preparation"] = [f + p for f, p in zip(out["feedback phase"], out["preparation phase"][:-1])]
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 def main() -> None:
@@ -51,11 +74,20 @@ def main() -> None:
         parts["osqp"].append(self.qp_time)
         return out
 
+    inputs = []
+    step0 = mpc_mod.NMPC.step
+
+    def step(self, x_hat, q_ref, dq_ref):
+        inputs.append((np.array(x_hat), np.array(q_ref), np.array(dq_ref)))
+        return step0(self, x_hat, q_ref, dq_ref)
+
     ocp_mod.OCP.linearise = lin
     mpc_mod.RTISolver.solve = solve
+    mpc_mod.NMPC.step = step
     res["rti"] = simulate(sc, "rti", duration=args.seconds)
     ocp_mod.OCP.linearise = lin0
     mpc_mod.RTISolver.solve = solve0
+    mpc_mod.NMPC.step = step0
     res["ipopt"] = simulate(sc, "ipopt", duration=args.seconds)
     times = {}
     for name, r in res.items():
@@ -68,6 +100,12 @@ def main() -> None:
     print(f"  RTI parts: linearisation {_stats(parts['linearise'])}")
     print(f"             OSQP update+solve {_stats(parts['osqp'])}")
     print(f"IPOPT / RTI per-step time (median): {np.median(times['ipopt']) / np.median(times['rti']):.1f}x")
+    split = preparation_feedback(sc, inputs)
+    print(f"RTI split into its two phases (NMPC.prepare between steps), replaying the {len(inputs)} steps' inputs,"
+          f" interleaved with full steps on the same inputs:")
+    for name, xs in split.items():
+        print(f"  {name:34s} {_stats(xs)}")
+    print(f"  feedback / full step (median): {np.median(split['feedback phase']) / np.median(split['full step']):.2f}")
     e_rti, e_ip = res["rti"].summary["rms_position_error"], res["ipopt"].summary["rms_position_error"]
     print(f"closed-loop rms position error RTI / IPOPT: {e_rti / e_ip:.3f}")
 
