@@ -1,7 +1,7 @@
 """HIL benchmark (not a test): every figure is measured in this run, on this machine.
 
     .venv/bin/python -m benchmarks.bench_hil [--lockstep-seconds 10] [--realtime-seconds 60]
-                                             [--rt-priority 50] [--no-pin] [--skip-pdo]
+                                             [--rt-priority 50] [--no-pin] [--no-spread] [--skip-pdo]
 
 1. The 1 kHz PDO path: canopen's PdoMap (variables set through the object dictionary, then
    ``transmit``; ``on_message`` then reading the variables) against struct + python-can, per
@@ -15,8 +15,10 @@
 3. Real time: wall-clock pacing at the 1 kHz drive cycle with the NMPC at 100 Hz in a worker
    process (``AsyncNMPC(mode="realtime")``, primed before the run, references tabulated), the
    drives in a thread of this process; period mean/min/max, jitter p99, deadline misses
-   (targets: misses <= 0.1 %, jitter p99 <= 200 us), the work of the NMPC cycles and of the
-   others; then the PoseLoop for the HIL alone.
+   (targets: misses <= 0.1 %, jitter p99 <= 200 us), the work of the NMPC cycles, of the cycles
+   just before and after them and of the others; then the PoseLoop for the HIL alone. The loop
+   spreads each NMPC step's work over three cycles (``ControlLoop(spread=True)``, as ``hexapod
+   hil --realtime --nmpc-worker``); ``--no-spread`` does all of it in the NMPC cycle.
 
 Pinning (default; ``--no-pin`` to leave it to the scheduler): this process's cyclic phase on core
 0, the NMPC worker on core 1. ``--rt-priority P``: the real-time cyclic phase SCHED_FIFO at P
@@ -155,7 +157,7 @@ def _rms(result, model) -> float:
     return tracking_figures(log, result.columns, model.machine, model)["rms_position_error"]
 
 
-def bench_realtime(seconds: float, pin: bool, rt_priority: int | None) -> None:
+def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True) -> None:
     from hexapod.controller import Plant
     from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
@@ -173,11 +175,11 @@ def bench_realtime(seconds: float, pin: bool, rt_priority: int | None) -> None:
     ref.prefill(seconds + 1.0)
     sc_rt = dataclasses.replace(sc, reference=ref)
     print(f"3. Real time, 1 kHz drive cycle, drives in a thread of this process, up to {seconds:g} s "
-          f"(pinned: {pin}; SCHED_FIFO: {rt_priority}; {_load()})")
+          f"(pinned: {pin}; SCHED_FIFO: {rt_priority}; NMPC work spread: {spread}; {_load()})")
     nm = AsyncNMPC(sc_rt, "rti", mode="realtime", model=model, cpu=1 if pin else None)
 
     def with_nmpc(th):
-        loop = ControlLoop(model, sc_rt, "rti", theta0=th, nmpc=nm)
+        loop = ControlLoop(model, sc_rt, "rti", theta0=th, nmpc=nm, spread=spread)
         nm.prime(loop.estimator.x, *loop.references(0.0))
         return loop
 
@@ -198,6 +200,7 @@ def bench_realtime(seconds: float, pin: bool, rt_priority: int | None) -> None:
                     print(f"      {key}: {v['count']} cycles, mean {v['mean'] * 1e6:.0f} us, p99 {v['p99'] * 1e6:.0f} us, "
                           f"misses {v['misses']}")
             if make is with_nmpc:
+                _print_neighbours(res.extra["cycle_times"], m.drive_cycle)
                 print(f"      NMPC: failures {nm.failures}, fallbacks {nm.fallbacks}, late {nm.late}, skipped {nm.skipped}, "
                       f"worker error {nm.worker_error}")
             if not res.stop["normal_end"]:
@@ -207,12 +210,25 @@ def bench_realtime(seconds: float, pin: bool, rt_priority: int | None) -> None:
         nm.close()
 
 
+def _print_neighbours(ct: dict, dt: float) -> None:
+    """Work of the cycles just before and just after the NMPC cycles (where spread puts some of it)."""
+    w, m = ct["work"], np.asarray(ct["nmpc"], dtype=bool)[:len(ct["work"])]
+    idx = np.flatnonzero(m)
+    for name, sel in (("cycle before", idx[idx >= 1] - 1), ("cycle after", idx[idx + 1 < len(w)] + 1)):
+        sel = sel[~m[sel]]
+        if len(sel):
+            print(f"      work of the {name} the NMPC cycle: {len(sel)} cycles, mean {w[sel].mean() * 1e6:.0f} us, "
+                  f"p99 {np.percentile(w[sel], 99) * 1e6:.0f} us, misses {int(np.sum(w[sel] > dt))}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lockstep-seconds", type=float, default=10.0)
     ap.add_argument("--realtime-seconds", type=float, default=60.0)
     ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the real-time run (root)")
     ap.add_argument("--no-pin", action="store_true", help="do not pin the run to core 0 and the NMPC worker to core 1")
+    ap.add_argument("--no-spread", action="store_true",
+                    help="real time: the NMPC step's work all in its own cycle (ControlLoop spread=False)")
     ap.add_argument("--skip-pdo", action="store_true")
     ap.add_argument("--skip-lockstep", action="store_true")
     ap.add_argument("--skip-realtime", action="store_true")
@@ -223,7 +239,7 @@ def main() -> None:
     if not args.skip_lockstep:
         bench_lockstep(args.lockstep_seconds, pin)
     if not args.skip_realtime:
-        bench_realtime(args.realtime_seconds, pin, args.rt_priority)
+        bench_realtime(args.realtime_seconds, pin, args.rt_priority, spread=not args.no_spread)
 
 
 if __name__ == "__main__":

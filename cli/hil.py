@@ -99,9 +99,11 @@ def run_hil_command(args: argparse.Namespace) -> int:
         worker = AsyncNMPC(scenario, args.solver, mode="realtime" if args.realtime else "lockstep", model=model)
 
     def make_loop(theta0: np.ndarray) -> ControlLoop:
+        # real time: each NMPC step's work spread over the drive cycles around it (ControlLoop's spread);
+        # lockstep: all of it in the NMPC cycle (the results of before)
         if worker is None:
-            return ControlLoop(model, scenario, args.solver, theta0=theta0)
-        loop = ControlLoop(model, scenario, args.solver, theta0=theta0, nmpc=worker)
+            return ControlLoop(model, scenario, args.solver, theta0=theta0, spread=bool(args.realtime))
+        loop = ControlLoop(model, scenario, args.solver, theta0=theta0, nmpc=worker, spread=bool(args.realtime))
         if args.realtime:
             worker.prime(loop.estimator.x, *loop.references(0.0))
         return loop

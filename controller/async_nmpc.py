@@ -24,6 +24,14 @@ its ``nmpc=`` argument: ``dt``, ``N``, ``method``, ``failures``, ``fallbacks``, 
 - the first call has no plan for now: it solves from the estimate and waits for that solve
   (the machine is at rest at start-up).
 
+Spreading a call's work over neighbouring drive cycles (``ControlLoop(spread=True)`` does it):
+:meth:`AsyncNMPC.poll` takes an answer that has arrived before the call that uses it (the call
+then only builds its step from it), and ``step(..., defer_request=True)`` keeps the request for
+the next call (its prediction and sending) until :meth:`AsyncNMPC.send_request`, e.g. a drive
+cycle or two later. Neither changes what is solved: the same request, the same plan for the same
+call (lockstep: bit for bit); a deferred request not sent by the next call is sent at its start
+(too late for it in real time: that call falls back on the shifted plan).
+
 Modes:
 
 - ``"lockstep"`` -- every call first waits for the answer to the previous call's request: the
@@ -235,6 +243,8 @@ class AsyncNMPC:
         self._main_fallbacks = 0
         self._calls = 0
         self._outstanding: int | None = None
+        self._deferred: tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        """The request kept by ``step(defer_request=True)``: (call, x_hat, q_ref, dq_ref, plan)."""
         N = self.N
         self._shift_plan = [np.minimum(np.arange(N + 1) + a, N) for a in range(N + 1)]
         self._shift_Q = [np.minimum(np.arange(N) + a, N - 1) for a in range(N + 1)]
@@ -456,11 +466,59 @@ class AsyncNMPC:
         np.multiply(dq_ref[N], 2.0, out=dq[N])
         dq[N] -= dq_ref[N - 1]
 
-    def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> MPCStep:
-        """Return the plan for now (solved one call ago); send the request for the next call."""
+    def poll(self) -> bool:
+        """Take the answer to the outstanding request if it has arrived (never waits; real time:
+        no system call); :meth:`step` does the same for an answer not taken yet. Returns True when a plan
+        was taken now. Calling it between two calls (e.g. in the drive cycle before the one that
+        calls :meth:`step`) moves that work out of the call's cycle; the plan used is the same."""
+        if self._outstanding is None or self.worker_error is not None or not self._ready:
+            return False
+        if self.mode == "lockstep":
+            # the worker's notice on the pipe goes with the answer: taken together, or the next
+            # call would take the notice for its own answer
+            try:
+                if not self._conn.poll(0):
+                    return False
+            except (EOFError, OSError) as err:
+                self._dead(f"the worker's pipe closed: {err!r}")
+                return False
+            self._receive(timeout=_READY_TIMEOUT)  # the notice is there: no wait
+        else:
+            self._receive(timeout=None)
+        return self._outstanding is None
+
+    @property
+    def request_pending(self) -> bool:
+        """A request kept by ``step(defer_request=True)`` waits for :meth:`send_request`."""
+        return self._deferred is not None
+
+    def send_request(self) -> bool:
+        """Predict and send the request kept by the last ``step(defer_request=True)`` (what that
+        step would have sent itself). Returns True when a request was sent."""
+        d = self._deferred
+        if d is None:
+            return False
+        self._deferred = None
+        if self.worker_error is not None:
+            return False
+        if self._outstanding is not None:  # cannot happen: a request is kept only when none is outstanding
+            self.skipped += 1
+            return False
+        call, x_hat, q_ref, dq_ref, plan = d
+        self._fill_forward(self._request_buf, call, x_hat, q_ref, dq_ref, plan)
+        self._send(self._request_buf)
+        return True
+
+    def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, *, defer_request: bool = False) -> MPCStep:
+        """Return the plan for now (solved one call ago); send the request for the next call
+        (``defer_request=True``: keep it for :meth:`send_request`)."""
         t0 = time.perf_counter()
+        if defer_request is not True and defer_request is not False:
+            raise InputError(f"defer_request = {defer_request!r}: expected True or False")
         call = self._calls
         x_hat, q_ref, dq_ref = self._checked(x_hat, q_ref, dq_ref)
+        if self._deferred is not None:
+            self.send_request()  # the previous call's request, not sent since: it goes now
         self._calls += 1
         if not self._ready and self.worker_error is None:
             try:
@@ -482,8 +540,12 @@ class AsyncNMPC:
         st = self._command(call, x_hat)
         if st.status != STOP and self.worker_error is None:
             if self._outstanding is None:
-                self._fill_forward(self._request_buf, call + 1, x_hat, q_ref, dq_ref, st.plan)
-                self._send(self._request_buf)
+                if defer_request:
+                    # copies: the caller may reuse its arrays before the request is sent
+                    self._deferred = (call + 1, x_hat.copy(), q_ref.copy(), dq_ref.copy(), st.plan.copy())
+                else:
+                    self._fill_forward(self._request_buf, call + 1, x_hat, q_ref, dq_ref, st.plan)
+                    self._send(self._request_buf)
             else:
                 self.skipped += 1
         call_time = time.perf_counter() - t0

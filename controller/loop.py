@@ -13,6 +13,18 @@ feed-forward. ruckig produces the jerk-limited 1 kHz setpoint stream inside the 
 :meth:`ControlLoop.stop` (and an NMPC ``stop`` status) switches to a controlled stop: ruckig
 brings the setpoints to rest under the jerk limit, the feed-forward becomes gravity
 compensation at the estimate.
+
+``ControlLoop(..., spread=True)`` (the real-time HIL's choice) spreads an NMPC step's work over
+the neighbouring drive cycles, so that the cycle taking the plan fits the drive cycle: one cycle
+before it, the NMPC references of the coming step (they depend on time only); in the NMPC cycle,
+the step itself and the force feed-forward; one cycle after it, the target's IK and ruckig's
+re-target, with ``minimum_duration`` one drive cycle shorter (the target arrives when it is due,
+as without spreading). With an :class:`~hexapod.controller.async_nmpc.AsyncNMPC` also: two
+cycles before, taking the worker's answer if it is in (``AsyncNMPC.poll``; else the step takes
+it), and two cycles after, the request for its next call (``step(defer_request=True)``, then
+``send_request``: the worker gets the same request two drive cycles later). The setpoints of
+the NMPC cycle itself still head for the previous target: one drive cycle of delay in the
+re-target, nothing else. The default (``spread=False``) does everything in the NMPC cycle.
 """
 
 from __future__ import annotations
@@ -25,6 +37,7 @@ import numpy as np
 
 from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
+from hexapod.models.exceptions import InputError
 
 from .drive import SetpointGenerator
 from .estimator import Estimator
@@ -96,10 +109,18 @@ def _monitor_function(model: Model) -> ca.Function:
 
 
 class ControlLoop:
-    """Estimator + NMPC + ruckig: one :meth:`step` per drive cycle."""
+    """Estimator + NMPC + ruckig: one :meth:`step` per drive cycle.
+
+    ``spread=True``: an NMPC step's work is spread over the drive cycles around it (two before
+    to two after, module docstring); False (default): all of it in the NMPC cycle.
+    """
 
     def __init__(self, model: Model, scenario: Scenario, solver: str = "rti", *, theta0: np.ndarray,
-                 nmpc: NMPC | None = None, backend: str = "auto"):
+                 nmpc: NMPC | None = None, backend: str = "auto", spread: bool = False):
+        if spread is not True and spread is not False:
+            raise InputError(f"spread = {spread!r}: expected True or False")
+        self.spread = spread
+        """Spread each NMPC step's work over the drive cycles around it (module docstring)."""
         self.model = model
         self.scenario = scenario
         self.machine = model.machine
@@ -133,6 +154,20 @@ class ControlLoop:
         self.last_mpc: MPCStep | None = None
         self.solve_times: list[float] = []
         self.statuses: dict[str, int] = {k: 0 for k in STATUS_CODES}
+        # spread: what the neighbouring cycles do for an NMPC step
+        self._next_refs: tuple[float, np.ndarray, np.ndarray] | None = None
+        """(t, q_ref, dq_ref) fetched in the cycle before the NMPC step at t."""
+        self._pending_target: np.ndarray | None = None
+        """The NMPC plan's stage ``lookahead`` (12,), re-targeted in the cycle after the step."""
+        self._split_nmpc = spread and all(hasattr(self.nmpc, a) for a in ("poll", "send_request", "request_pending"))
+        """The NMPC's own work can be split too (AsyncNMPC: poll, step(defer_request=True), send_request)."""
+        r = self.ratio
+        send = min(2, r - 1) if r >= 2 else None
+        self._phases = {"send": send, "poll": r - 2 if r - 2 > (send or 0) else None, "refs": r - 1 if r >= 2 else None}
+        """spread: the cycle (k mod ratio; 0 is the NMPC step's) of each piece of work moved out of
+        the NMPC cycle (the re-target is in the cycle after it): the request for the next call
+        two cycles after it, the poll for the answer two cycles before it, the references one
+        before (closer together when there are fewer than five cycles per NMPC step)."""
 
     # ------------------------------------------------------------------------------------------
     def stop(self, t: float, reason: str) -> None:
@@ -142,6 +177,8 @@ class ControlLoop:
             self.stop_reason = reason
             self.stop_time = float(t)
             self.setpoints.stop()
+            self._pending_target = None
+            self._next_refs = None
 
     def reference_at(self, t: float) -> np.ndarray:
         """q_ref at time t (the log's reference)."""
@@ -162,27 +199,74 @@ class ControlLoop:
             self.estimator.reset(theta0=theta_measured, dq0=self.estimator.dq)
             self.estimator_resets += 1
         mpc_step = None
-        if self._k % self.ratio == 0 and not self.stopping:
+        if self.spread:
+            mpc_step = self._spread_step(t)
+        elif self._k % self.ratio == 0 and not self.stopping:
             q_ref, dq_ref = self.references(t)
             mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref)
-            self.mpc_steps += 1
-            self.last_mpc = mpc_step
-            self.solve_times.append(mpc_step.solve_time)
-            self.statuses[mpc_step.status] += 1
-            if mpc_step.status == STOP:
-                self.stop(t, "nmpc: repeated solver failures")
-            else:
-                ins = self._target.inputs
-                ins[0][:], ins[1][:] = mpc_step.plan[self.lookahead, :6], mpc_step.plan[self.lookahead, 6:]
-                theta_t, dtheta_t = self._target()
-                if np.all(np.isfinite(theta_t)) and np.all(np.isfinite(dtheta_t)):
-                    self.setpoints.set_target(theta_t, dtheta_t, minimum_duration=self.lookahead * self.nmpc.dt)
+            self._account(t, mpc_step)
+            if mpc_step.status != STOP:
+                self._retarget(mpc_step.plan[self.lookahead], self.lookahead * self.nmpc.dt)
                 self._Q_ff = mpc_step.Q
         if self.stopping:
             self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
         self._k += 1
         sp = self.setpoints.step()
         return Command(sp.theta, sp.dtheta, self._Q_ff.copy(), self.stopping, mpc_step)
+
+    def _account(self, t: float, mpc_step: MPCStep) -> None:
+        self.mpc_steps += 1
+        self.last_mpc = mpc_step
+        self.solve_times.append(mpc_step.solve_time)
+        self.statuses[mpc_step.status] += 1
+        if mpc_step.status == STOP:
+            self.stop(t, "nmpc: repeated solver failures")
+
+    def _retarget(self, x_target: np.ndarray, minimum_duration: float) -> None:
+        """ruckig's target: the actuators' state at the NMPC plan's state x_target (q, dq)."""
+        ins = self._target.inputs
+        ins[0][:], ins[1][:] = x_target[:6], x_target[6:]
+        theta_t, dtheta_t = self._target()
+        if np.all(np.isfinite(theta_t)) and np.all(np.isfinite(dtheta_t)):
+            self.setpoints.set_target(theta_t, dtheta_t, minimum_duration=minimum_duration)
+
+    def _spread_step(self, t: float) -> MPCStep | None:
+        """The NMPC part of a cycle with ``spread=True`` (module docstring)."""
+        if self._pending_target is not None:
+            # the cycle after an NMPC step: its re-target, one drive cycle later and shorter
+            x_target, self._pending_target = self._pending_target, None
+            self._retarget(x_target, self.lookahead * self.nmpc.dt - self.cycle)
+        phase = self._k % self.ratio
+        ph = self._phases
+        if phase == ph["send"] and self._split_nmpc and self.nmpc.request_pending:
+            self.nmpc.send_request()
+        if self.stopping:
+            return None
+        if phase == 0:
+            pre = self._next_refs
+            self._next_refs = None
+            if pre is not None and abs(pre[0] - t) <= 1e-6 * self.cycle:
+                q_ref, dq_ref = pre[1], pre[2]
+            else:  # the first step, or a caller whose times are not one cycle apart
+                q_ref, dq_ref = self.references(t)
+            if self._split_nmpc and ph["send"] is not None:
+                mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref, defer_request=True)
+            else:
+                mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref)
+            self._account(t, mpc_step)
+            if mpc_step.status != STOP:
+                self._Q_ff = mpc_step.Q
+                if self.lookahead * self.nmpc.dt > self.cycle:
+                    self._pending_target = mpc_step.plan[self.lookahead].copy()
+                else:  # no later cycle to re-target in before the target is due
+                    self._retarget(mpc_step.plan[self.lookahead], self.lookahead * self.nmpc.dt)
+            return mpc_step
+        if phase == ph["poll"] and self._split_nmpc:
+            self.nmpc.poll()  # the answer for the coming step, if it is in
+        if phase == ph["refs"]:
+            t_next = t + self.cycle  # the references of the coming step
+            self._next_refs = (t_next, *self.references(t_next))
+        return None
 
     # ------------------------------------------------------------------------------------------
     def monitor(self, q: np.ndarray) -> tuple[float, float]:

@@ -26,6 +26,8 @@ from hexapod.models import Model
 from hexapod.models.exceptions import InputError
 
 STATUSES = {"solved", "inaccurate", "fallback", "stop"}
+_LONG = 120.0
+"""s: a wait for the worker that only a broken worker exceeds (not a timing assertion)."""
 
 
 @pytest.fixture(scope="module")
@@ -89,6 +91,38 @@ def test_lockstep_plans_are_nmpc_steps_of_the_predicted_inputs(scenario, model):
             expected = ref.step(*_predicted(x, q_ref, dq_ref, st.plan, nm.dt))
         assert nm.failures == nm.fallbacks == nm.late == nm.skipped == 0
     assert not nm._proc.is_alive()
+
+
+def test_deferred_request_and_poll_solve_the_same_plans(scenario, model):
+    """step(defer_request=True) + send_request (and poll before the next call), as ControlLoop's
+    spread uses them, against an NMPC of this process fed the documented prediction: the same
+    plans bit for bit (lockstep); a deferred request left unsent goes at the next call's start."""
+    ref = NMPC(model, scenario.mpc, "rti")
+    rng = np.random.default_rng(11)
+    with AsyncNMPC(scenario, "rti", mode="lockstep", model=model) as nm:
+        assert not nm.request_pending and not nm.send_request() and not nm.poll()
+        expected = None
+        for j in range(10):
+            x, q_ref, dq_ref = _inputs(scenario, j, nm.N, nm.dt, rng)
+            st = nm.step(x, q_ref, dq_ref, defer_request=True)
+            if j == 0:
+                expected = ref.step(x, q_ref, dq_ref)
+            assert st.status == expected.status == SOLVED and st.extra["age"] == 0
+            np.testing.assert_array_equal(st.plan, expected.plan)
+            np.testing.assert_array_equal(st.Q, expected.Q)
+            assert nm.request_pending  # kept, not sent
+            expected = ref.step(*_predicted(x, q_ref, dq_ref, st.plan, nm.dt))
+            x[:] = np.nan  # the caller reuses its arrays: the kept request holds copies
+            q_ref[:] = np.nan
+            if j % 3 != 2:  # every third request is left for the next call to send
+                assert nm.send_request() and not nm.request_pending
+                assert not nm.send_request()  # nothing left
+                if j % 2:
+                    nm._conn.poll(_LONG)  # the answer is in: poll takes it, the next call uses it
+                    assert nm.poll() and not nm.poll()
+        assert nm.failures == nm.fallbacks == nm.late == nm.skipped == 0
+        with pytest.raises(InputError, match="defer_request = 1: expected True or False"):
+            nm.step(x, q_ref, dq_ref, defer_request=1)
 
 
 @pytest.mark.parametrize("start_method", ["fork", "spawn"])

@@ -1,7 +1,9 @@
 """The pieces of the real-time path that can be checked without a clock: the tabulated
 reference against the scenario's own, the CAN log written later in the idle time against the one
-written frame by frame, the plant's deferred step against the immediate one, and the options'
-bad values. (How fast a real-time run is, is measured by benchmarks/bench_hil.py, not tested.)
+written frame by frame, the plant's deferred step against the immediate one, the controller's
+NMPC work spread over neighbouring cycles (``ControlLoop(spread=True)``) against the limits and
+against the loop that does it all in the NMPC cycle, and the options' bad values. (How fast a
+real-time run is, is measured by benchmarks/bench_hil.py, not tested.)
 """
 
 from __future__ import annotations
@@ -11,13 +13,17 @@ import numpy as np
 import pytest
 
 from hexapod.controller import Plant
+from hexapod.controller.async_nmpc import AsyncNMPC
+from hexapod.controller.drive import DriveServo, Setpoint
+from hexapod.controller.loop import ControlLoop
 from hexapod.controller.scenario import load_scenario
 from hexapod.hil import HilInputError, HilSettings, run_hil
 from hexapod.hil.bus import frame
 from hexapod.hil.drive import DriveSimulator
 from hexapod.hil.master import FrameLog
 from hexapod.hil.realtime import TabulatedReference
-from hexapod.models import load_machine
+from hexapod.models import Model, load_machine
+from hexapod.models.exceptions import InputError
 
 
 def test_tabulated_reference_is_the_reference():
@@ -102,3 +108,97 @@ def test_frame_is_a_message_and_copies_as_one():
     dup = copy.deepcopy(msg)
     assert dup.equals(msg) and dup.data is not msg.data
     assert msg.dlc == 8 and not msg.is_fd and not msg.is_remote_frame and not msg.is_extended_id
+
+
+def _closed_loop(sc, model, spread, nmpc=None, duration=0.6, on_cycle=None):
+    """The controller on the simulated machine as ``hexapod simulate`` runs it (servo, plant,
+    seeded noise), recording the setpoints it commands and the plant's pose."""
+    m = sc.machine
+    dt = m.drive_cycle
+    q0, _ = sc.reference(0.0)
+    plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
+    loop = ControlLoop(model, sc, "rti", theta0=plant.measure(), nmpc=nmpc, spread=spread)
+    servo = DriveServo(m.limits, dt, sc.servo)
+    Q_applied = loop.nmpc.gravity_compensation(plant.q)
+    theta_sp, dtheta_sp, pose, ref = [], [], [], []
+    for k in range(int(round(duration / dt))):
+        t = k * dt
+        theta = plant.measure()
+        cmd = loop.step(t, theta, Q_applied)
+        if on_cycle is not None:
+            on_cycle(k, loop, cmd)
+        theta_sp.append(cmd.theta)
+        dtheta_sp.append(cmd.dtheta)
+        pose.append(plant.q.copy())
+        ref.append(loop.reference_at(t).copy())
+        Q = servo.step(Setpoint(cmd.theta, cmd.dtheta, np.zeros(6), False), theta, cmd.Q_ff)
+        Q_applied = plant.step(Q).Q_applied
+    return loop, np.array(theta_sp), np.array(dtheta_sp), np.array(pose), np.array(ref)
+
+
+@pytest.fixture(scope="module")
+def figure8():
+    sc = load_scenario("figure8")
+    return sc, Model(sc.machine)
+
+
+@pytest.mark.parametrize("nmpc", ["in process", "worker"])
+def test_spread_nmpc_work_stays_in_the_limits_and_tracks_as_unspread(figure8, nmpc):
+    """spread=True against spread=False on a short figure8 closed loop. The NMPC in process:
+    the references a cycle early and the re-target a cycle late. In a worker (lockstep, so
+    that both runs are deterministic): also the answer taken two cycles early and the request
+    sent two cycles late, which must not change a single plan."""
+    sc, model = figure8
+    m = sc.machine
+    lim, dt = m.limits, m.drive_cycle
+    runs = {}
+    for spread in (False, True):
+        seen = []
+
+        def watch(k, loop, cmd):
+            if spread and nmpc == "worker" and k < 40:
+                # the request of the NMPC step at k is kept for two cycles, then sent
+                seen.append((k % loop.ratio, loop.nmpc.request_pending))
+
+        if nmpc == "worker":
+            with AsyncNMPC(sc, "rti", mode="lockstep", model=model) as nm:
+                runs[spread] = _closed_loop(sc, model, spread, nmpc=nm, on_cycle=watch)
+                assert nm.failures == nm.fallbacks == nm.late == nm.skipped == 0
+        else:
+            runs[spread] = _closed_loop(sc, model, spread, on_cycle=watch)
+        if seen:
+            assert all(pending == (phase in (0, 1)) for phase, pending in seen[10:]), seen
+    loop, theta_sp, dtheta_sp, pose, ref = runs[True]
+    assert loop.spread and not runs[False][0].spread
+    assert loop.mpc_steps == runs[False][0].mpc_steps == len(theta_sp) // loop.ratio
+    assert loop.statuses["solved"] + loop.statuses["inaccurate"] == loop.mpc_steps and not loop.stopping
+    # the setpoints themselves, independently of ruckig: inside the stroke, the velocity limit,
+    # and the jerk limit (the third difference of positions sampled every dt is a weighted mean
+    # of the jerk over 3 dt, so it is bounded by the largest jerk)
+    assert np.all(np.isfinite(theta_sp)) and np.all(np.isfinite(dtheta_sp))
+    assert theta_sp.min() >= lim.stroke_min and theta_sp.max() <= lim.stroke_max
+    assert np.abs(dtheta_sp).max() <= lim.velocity * (1 + 1e-9)
+    assert np.abs(np.diff(theta_sp, n=3, axis=0)).max() / dt**3 <= lim.jerk * (1 + 1e-6)
+    # tracking: spreading delays the re-target by one drive cycle (the target still arrives when
+    # due), so the pose may differ from the unspread loop's by at most what the reference moves
+    # in one cycle, and so may the rms tracking error
+    _, dq_ref = sc.reference(dt * np.arange(len(pose)))
+    v_cycle = np.linalg.norm(dq_ref[:, :3], axis=1).max() * dt  # m per cycle
+    w_cycle = np.linalg.norm(dq_ref[:, 3:], axis=1).max() * dt  # rad per cycle
+    pose0, ref0 = runs[False][3], runs[False][4]
+    np.testing.assert_array_equal(ref, ref0)
+    assert np.linalg.norm(pose[:, :3] - pose0[:, :3], axis=1).max() <= v_cycle
+    assert np.linalg.norm(pose[:, 3:] - pose0[:, 3:], axis=1).max() <= w_cycle
+
+    def rms(p):
+        return float(np.sqrt(np.mean(np.sum((p[:, :3] - ref[:, :3]) ** 2, axis=1))))
+
+    assert abs(rms(pose) - rms(pose0)) <= v_cycle
+
+
+def test_spread_false_is_the_default_and_bad_spread_is_refused(figure8):
+    sc, model = figure8
+    th0 = np.full(6, 0.1)
+    assert ControlLoop(model, sc, "rti", theta0=th0).spread is False
+    with pytest.raises(InputError, match="spread = 'yes': expected True or False"):
+        ControlLoop(model, sc, "rti", theta0=th0, spread="yes")
