@@ -150,7 +150,9 @@ def _worker(conn: Any, shared: Any, requests: Any, scenario: Scenario, method: s
     empty one ends the worker); real time, in the shared request block [sequence, request],
     looked at every :data:`_POLL` s (the sequence :data:`_STOP` ends the worker). The answer goes
     into the shared answer block (:func:`_write_answer`), so that the 1 kHz side sees it without
-    a system call; lockstep, one byte on the pipe also tells that it is there.
+    a system call; lockstep, one byte on the pipe also tells that it is there. After each answer
+    the worker runs the RTI's preparation phase for the next request (``NMPC.prepare``), so a
+    request costs it only the feedback phase (its answer's solve time).
     """
     block = np.frombuffer(shared, dtype=float)
     req = np.frombuffer(requests, dtype=float)
@@ -204,6 +206,7 @@ def _worker(conn: Any, shared: Any, requests: Any, scenario: Scenario, method: s
                 conn.send_bytes(b"\x01")
             except (EOFError, OSError):
                 return
+        nmpc.prepare()  # the next request's preparation phase (RTI), while the caller works
 
 
 class AsyncNMPC:

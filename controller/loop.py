@@ -25,11 +25,18 @@ it), and two cycles after, the request for its next call (``step(defer_request=T
 ``send_request``: the worker gets the same request two drive cycles later). The setpoints of
 the NMPC cycle itself still head for the previous target: one drive cycle of delay in the
 re-target, nothing else. The default (``spread=False``) does everything in the NMPC cycle.
+
+Preparation: with an in-process :class:`~hexapod.controller.mpc.NMPC`, the cycle after each step
+(spread: two after) runs :meth:`NMPC.prepare` -- the RTI's linearisation and refactorisation for
+the next step -- so the NMPC cycle holds only the feedback phase (estimate and references in, one
+warm-started QP out); its times are in ``preparation_times``. An AsyncNMPC's worker prepares by
+itself after each answer.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import casadi as ca
@@ -162,6 +169,14 @@ class ControlLoop:
         self._split_nmpc = spread and all(hasattr(self.nmpc, a) for a in ("poll", "send_request", "request_pending"))
         """The NMPC's own work can be split too (AsyncNMPC: poll, step(defer_request=True), send_request)."""
         r = self.ratio
+        self._prepare = getattr(self.nmpc, "prepare", None) if r >= 2 else None
+        """The NMPC's preparation phase (NMPC.prepare, RTI), run in a cycle after each step so that
+        the step's own cycle holds only the feedback phase (none for an AsyncNMPC: its worker
+        prepares after answering; none when the NMPC runs every cycle)."""
+        self._prepare_phase = min(2, r - 1) if spread else 1
+        """k mod ratio of the cycle that prepares (spread: after the re-target's cycle)."""
+        self.preparation_times: list[float] = []
+        """Wall time of each preparation phase, s."""
         send = min(2, r - 1) if r >= 2 else None
         self._phases = {"send": send, "poll": r - 2 if r - 2 > (send or 0) else None, "refs": r - 1 if r >= 2 else None}
         """spread: the cycle (k mod ratio; 0 is the NMPC step's) of each piece of work moved out of
@@ -208,6 +223,10 @@ class ControlLoop:
             if mpc_step.status != STOP:
                 self._retarget(mpc_step.plan[self.lookahead], self.lookahead * self.nmpc.dt)
                 self._Q_ff = mpc_step.Q
+        if self._prepare is not None and self._k % self.ratio == self._prepare_phase and not self.stopping:
+            t0 = time.perf_counter()
+            if self._prepare():
+                self.preparation_times.append(time.perf_counter() - t0)
         if self.stopping:
             self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
         self._k += 1

@@ -63,6 +63,13 @@ def _predicted(x, q_ref, dq_ref, plan, dt):
     return x_pred, q, dq
 
 
+def _worker_step(nmpc, *inputs):
+    """What the worker does with a request: the step, then the next step's preparation phase."""
+    st = nmpc.step(*inputs)
+    nmpc.prepare()
+    return st
+
+
 def _check_command(st, force_limit):
     assert st.status in STATUSES
     for a in (st.Q, st.plan, st.Q_plan, st.x_next, st.slack):
@@ -81,14 +88,14 @@ def test_lockstep_plans_are_nmpc_steps_of_the_predicted_inputs(scenario, model):
             x, q_ref, dq_ref = _inputs(scenario, j, nm.N, nm.dt, rng)
             st = nm.step(x, q_ref, dq_ref)
             if j == 0:
-                expected = ref.step(x, q_ref, dq_ref)  # the first call solves from the estimate
+                expected = _worker_step(ref, x, q_ref, dq_ref)  # the first call solves from the estimate
             assert st.status == expected.status == SOLVED
             np.testing.assert_array_equal(st.plan, expected.plan)
             np.testing.assert_array_equal(st.Q_plan, expected.Q_plan)
             np.testing.assert_array_equal(st.Q, expected.Q)
             assert st.extra["age"] == 0
             # what the worker solves now, for the next call
-            expected = ref.step(*_predicted(x, q_ref, dq_ref, st.plan, nm.dt))
+            expected = _worker_step(ref, *_predicted(x, q_ref, dq_ref, st.plan, nm.dt))
         assert nm.failures == nm.fallbacks == nm.late == nm.skipped == 0
     assert not nm._proc.is_alive()
 
@@ -106,12 +113,12 @@ def test_deferred_request_and_poll_solve_the_same_plans(scenario, model):
             x, q_ref, dq_ref = _inputs(scenario, j, nm.N, nm.dt, rng)
             st = nm.step(x, q_ref, dq_ref, defer_request=True)
             if j == 0:
-                expected = ref.step(x, q_ref, dq_ref)
+                expected = _worker_step(ref, x, q_ref, dq_ref)
             assert st.status == expected.status == SOLVED and st.extra["age"] == 0
             np.testing.assert_array_equal(st.plan, expected.plan)
             np.testing.assert_array_equal(st.Q, expected.Q)
             assert nm.request_pending  # kept, not sent
-            expected = ref.step(*_predicted(x, q_ref, dq_ref, st.plan, nm.dt))
+            expected = _worker_step(ref, *_predicted(x, q_ref, dq_ref, st.plan, nm.dt))
             x[:] = np.nan  # the caller reuses its arrays: the kept request holds copies
             q_ref[:] = np.nan
             if j % 3 != 2:  # every third request is left for the next call to send
@@ -135,7 +142,7 @@ def test_prime_gives_the_first_plan(scenario, model, start_method):
         nm.prime(x0, q_ref, dq_ref)  # the request follows the worker's "ready" at once
         x1 = x0 + rng.normal(0.0, 1e-5, 12)
         st = nm.step(x1, q_ref, dq_ref)
-        expected = ref.step(x0, q_ref, dq_ref)
+        expected = _worker_step(ref, x0, q_ref, dq_ref)
         assert st.extra["age"] == 0 and st.status == SOLVED
         np.testing.assert_array_equal(st.plan, expected.plan)
         with pytest.raises(RuntimeError, match="only before the first step"):
