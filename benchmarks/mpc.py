@@ -99,7 +99,12 @@ def main() -> None:
               f"  rms orientation error {np.degrees(s['rms_orientation_error']):.4f} deg  fallbacks {s['fallbacks']}")
     print(f"  RTI parts: linearisation {_stats(parts['linearise'])}")
     print(f"             OSQP update+solve {_stats(parts['osqp'])}")
-    print(f"IPOPT / RTI per-step time (median): {np.median(times['ipopt']) / np.median(times['rti']):.1f}x")
+    prep = res["rti"].summary["preparation_time"]
+    print(f"  RTI preparation phase (ControlLoop, the cycle after each step; the step above is the feedback phase): "
+          f"median {prep['median'] * 1e3:7.3f} ms  p99 {prep['p99'] * 1e3:7.3f} ms  max {prep['max'] * 1e3:7.3f} ms")
+    full_rti = np.median(times["rti"]) + prep["median"]
+    print(f"IPOPT / RTI per-step time (median): {np.median(times['ipopt']) / full_rti:.1f}x counting both RTI phases, "
+          f"{np.median(times['ipopt']) / np.median(times['rti']):.1f}x against the feedback phase")
     split = preparation_feedback(sc, inputs)
     print(f"RTI split into its two phases (NMPC.prepare between steps), replaying the {len(inputs)} steps' inputs,"
           f" interleaved with full steps on the same inputs:")

@@ -24,6 +24,7 @@ the caller must make a controlled stop; the command is gravity compensation at t
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -322,6 +323,11 @@ class NMPC:
 
     def _check_refs(self, x_hat, q_ref, dq_ref):
         x_hat = np.asarray(x_hat, dtype=float)
+        shape = (self.N + 1, 6)
+        if (x_hat.shape == (12,) and np.shape(q_ref) == shape and np.shape(dq_ref) == shape
+                and math.isfinite(float(x_hat.sum()) + float(np.sum(q_ref)) + float(np.sum(dq_ref)))):
+            return x_hat  # one sum per array: a NaN or infinity anywhere makes it non-finite
+        # else (or on an overflow of the sums) every element is looked at, naming the bad one
         if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
             raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
         for name, r in (("q_ref", q_ref), ("dq_ref", dq_ref)):
@@ -374,7 +380,7 @@ class NMPC:
         else:
             plan = np.hstack((w[ocp.iq], w[ocp.idq]))
             Q_plan = np.clip(w[ocp.iQ], -self.force_limit, self.force_limit)
-            slack = ocp.slacks(w)[0]
+            slack = ocp.first_slack(w)
         Q = Q_plan[0].copy()
         if not np.all(np.isfinite(Q)):  # cannot happen after the checks above; never pass NaN on
             Q, status = Q_g, STOP

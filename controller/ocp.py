@@ -441,6 +441,11 @@ class OCP:
         dq = w[self.idq]
         return (dq[1:] - dq[:-1]) / self.dt
 
+    def first_slack(self, w: np.ndarray) -> np.ndarray:
+        """Row 0 of :meth:`slacks` (stage 1's slack of each group), without the other stages."""
+        raw = np.maximum(w[self.islack[0]], 0.0) * self.slot_scale
+        return np.array([max(raw[0], raw[1]), raw[2], raw[3], max(raw[4], raw[5]), raw[6]])
+
     def slacks(self, w: np.ndarray) -> np.ndarray:
         """Slack of each group (N, 5) in SI units of its constraint (m, m^3, 1, m/s, m^2)."""
         raw = np.maximum(w[self.islack], 0.0) * self.slot_scale

@@ -42,6 +42,13 @@ class SimulationResult:
     summary: dict
 
 
+def _stats(x: np.ndarray) -> dict:
+    """median, p99 and max of x (None each when empty)."""
+    if not x.size:
+        return {"median": None, "p99": None, "max": None}
+    return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(np.max(x))}
+
+
 def _col(name: str) -> int:
     return LOG_COLUMNS.index(name)
 
@@ -105,6 +112,7 @@ def summarise(log: np.ndarray, machine: Machine, model: Model, loop: ControlLoop
         "solve_time": {"median": float(np.median(solve)) if solve.size else None,
                        "p99": float(np.percentile(solve, 99)) if solve.size else None,
                        "max": float(np.max(solve)) if solve.size else None},
+        "preparation_time": _stats(np.asarray(getattr(loop, "preparation_times", []), dtype=float)),
         "mpc_steps": int(loop.mpc_steps),
         "mpc_statuses": dict(loop.statuses),
         "failures": int(nm.failures),

@@ -373,3 +373,10 @@ def test_prepared_step_is_the_same_qp_as_an_unprepared_one(model, ocp):
     ip = NMPC(model, s, "ipopt", ocp=ocp)
     ip.step(x0, q_ref, dq_ref)
     assert not ip.prepare()
+
+
+def test_first_slack_is_the_first_row_of_slacks(ocp):
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        w = rng.normal(0.0, 1.0, ocp.nw)
+        np.testing.assert_array_equal(ocp.first_slack(w), ocp.slacks(w)[0])
