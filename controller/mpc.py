@@ -110,24 +110,31 @@ class RTISolver:
         self.ocp = ocp
         s = ocp.settings
         # OSQP sees the problem in scaled units: w = D w~ (each variable in the unit its cost
-        # weight gives it: 1 mm, 1 deg, 100 N, ...) and every row divided by its largest entry
-        # at the first linearisation. Without it, weights spread over 1e10 and ADMM stalls
-        # (200 iterations, 'solved inaccurate'); with it, ~20 iterations (measured).
+        # weight gives it: 1 mm, 1 deg, 100 N, ...) and every row divided by its largest entry,
+        # recomputed at every linearisation (:meth:`_row_scaling`). Without the variable units,
+        # weights spread over 1e10 and ADMM stalls (200 iterations, 'solved inaccurate'). With
+        # rows scaled once at the home pose, the pressure-angle rows grow as alpha nears its
+        # limit and ADMM slowed down exactly there (the `constraints` scenario: 25 iterations
+        # median, p90 159); rescaled every step, 5 and 9 on the same QPs (replayed, measured).
         D = np.ones(ocp.nw)
         weighted = ocp.P_track > 0
         D[weighted] = 1.0 / np.sqrt(ocp.P_track[weighted])
         D[ocp.stages[0].x] = D[ocp.stages[1].x]
+        self._D = D
+        A = ocp.A_pattern.copy()
+        self._rows = rows = A.indices
+        self._cols = np.repeat(np.arange(ocp.nw), np.diff(A.indptr))
+        self._DA = D[self._cols]                           # column unit of each CSC entry
+        order = np.argsort(rows, kind="stable")           # CSC entries grouped by row
+        self._by_row = order
+        self._row_starts = np.searchsorted(rows[order], np.arange(ocp.m))
+        if np.any(np.diff(np.r_[self._row_starts, len(rows)]) == 0):
+            raise RuntimeError("OCP layout: a constraint row without entries")
         x_home = np.r_[ocp.machine.home, np.zeros(6)]
         Ax, lo, hi = ocp.linearise(ocp.initial_guess(x_home, np.zeros(6)), x_home)
-        A = ocp.A_pattern.copy()
-        A.data = Ax
-        row_max = abs(A @ sp.diags(D)).max(axis=1).toarray().ravel()
-        E = 1.0 / np.where(row_max > 0, row_max, 1.0)
-        rows = A.indices
-        cols = np.repeat(np.arange(ocp.nw), np.diff(A.indptr))
-        self._D, self._E = D, E
-        self._fac = E[rows] * D[cols]
-        A.data = Ax * self._fac
+        E, fac = self._row_scaling(Ax)
+        self._E = E
+        A.data = Ax * fac
         Dm = sp.diags(D)
         P = sp.triu(Dm @ ocp.P @ Dm, format="csc")
         self.qp_time = 0.0
@@ -136,12 +143,20 @@ class RTISolver:
         self.qp.setup(P, np.zeros(ocp.nw), A, lo * E, hi * E, **OSQP_OPTIONS,
                       max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel)
         self._y = np.zeros(ocp.m)
+        """The last solution's multipliers in the rows' own (unscaled) units."""
         self._row_shift = self._row_shift_index()
         self._prepared: tuple[np.ndarray, np.ndarray] | None = None
         self.prepared = False
         """Whether the last solve was only the feedback phase (after :meth:`prepare`)."""
         self.prepare_time = 0.0
         """Wall time of the last preparation phase, s."""
+
+    def _row_scaling(self, Ax: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(E, fac): E[i] = 1 / (largest |entry| of row i of A D); fac = E[row] * D[col] per entry."""
+        mag = np.abs(Ax * self._DA)
+        row_max = np.maximum.reduceat(mag[self._by_row], self._row_starts)
+        E = 1.0 / np.where(row_max > 0, row_max, 1.0)
+        return E, E[self._rows] * self._DA
 
     def _row_shift_index(self) -> np.ndarray:
         """Row k's dual -> row k+1's (same structure), for shifting the warm start."""
@@ -170,8 +185,9 @@ class RTISolver:
         if lin is None:
             return False
         Ax, lo, hi = lin
-        self.qp.update(Ax=Ax * self._fac)
-        self._prepared = (lo * self._E, hi * self._E)
+        E, fac = self._row_scaling(Ax)
+        self.qp.update(Ax=Ax * fac)
+        self._prepared = (lo * E, hi * E, E)
         self.prepare_time = time.perf_counter() - t0
         return True
 
@@ -181,7 +197,7 @@ class RTISolver:
     def solve(self, x_hat: np.ndarray, w_guess: np.ndarray, qvec: np.ndarray) -> SolveOutcome:
         """One SQP step from ``w_guess`` (stage 0 = x_hat). After :meth:`prepare` of the same
         guess only the feedback phase runs; otherwise linearisation and refactorisation first."""
-        E, D = self._E, self._D
+        D = self._D
         prepared, self._prepared = self._prepared, None
         self.prepared = prepared is not None
         if prepared is None:
@@ -189,15 +205,18 @@ class RTISolver:
             if lin is None:
                 return SolveOutcome(None, False, False, "linearisation not finite", 0)
             Ax, lo, hi = lin
+            E, fac = self._row_scaling(Ax)
             t0 = time.perf_counter()
-            self.qp.update(q=qvec * D, l=lo * E, u=hi * E, Ax=Ax * self._fac)
+            self.qp.update(q=qvec * D, l=lo * E, u=hi * E, Ax=Ax * fac)
         else:
-            lo, hi = prepared
+            lo, hi, E = prepared
             init = self.ocp.rows_init
             lo[init] = hi[init] = x_hat * E[init]
             t0 = time.perf_counter()
             self.qp.update(q=qvec * D, l=lo, u=hi)
-        self.qp.warm_start(x=w_guess / D, y=self._y[self._row_shift])
+        self._E = E
+        # multipliers of the scaled rows: y~ = y / E (row i multiplied by E[i])
+        self.qp.warm_start(x=w_guess / D, y=self._y[self._row_shift] / E)
         res = self.qp.solve(raise_error=False)
         self.qp_time = time.perf_counter() - t0
         info = res.info
@@ -213,7 +232,7 @@ class RTISolver:
             accurate = False
         else:
             return SolveOutcome(None, False, False, status, it)
-        self._y = np.array(res.y)
+        self._y = np.array(res.y) * self._E
         return SolveOutcome(np.array(x), True, accurate, status, it)
 
     def reset(self) -> None:
