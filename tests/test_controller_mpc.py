@@ -380,3 +380,34 @@ def test_first_slack_is_the_first_row_of_slacks(ocp):
     for _ in range(5):
         w = rng.normal(0.0, 1.0, ocp.nw)
         np.testing.assert_array_equal(ocp.first_slack(w), ocp.slacks(w)[0])
+
+
+def test_rti_multipliers_are_the_unscaled_problems(model, ocp):
+    """The RTI keeps OSQP's multipliers in the rows' own units (rows are rescaled at every
+    linearisation): with them the unscaled QP's stationarity P w + q + A^T y = 0 holds, and each
+    multiplier has the sign its active bound needs (numpy on the unscaled data)."""
+    import scipy.sparse as sp
+
+    solver = RTISolver(ocp)
+    x_hat = np.r_[HOME + np.r_[0.003, 0.0, -0.002, 0.0, 0.25, 0.0], np.zeros(6)]  # pitch near alpha_KP
+    q_ref = np.tile(HOME + np.r_[0.0, 0.0, 0.0, 0.0, 0.6, 0.0], (ocp.N + 1, 1))
+    qvec = ocp.cost_vector(q_ref, np.zeros_like(q_ref), np.zeros(6))
+    w = ocp.initial_guess(x_hat, np.zeros(6))
+    for _ in range(3):
+        guess = w.copy()
+        out = solver.solve(x_hat, guess, qvec)
+        assert out.ok
+        w = out.w
+    Ax, lo, hi = ocp.linearise(guess, x_hat)
+    A = sp.csc_matrix((Ax, ocp.A_pattern.indices, ocp.A_pattern.indptr), shape=ocp.A_pattern.shape)
+    y = solver._y
+    grad = ocp.P @ w + qvec + A.T @ y
+    assert np.max(np.abs(grad * solver._D)) < 1e-5 * max(1.0, np.max(np.abs(qvec * solver._D)))
+    r = A @ w
+    tol = 1e-6 * np.maximum(1.0, np.abs(r))
+    small = 1e-6 * np.max(np.abs(y))
+    # OSQP's sign convention: y > 0 pushes on an upper bound, y < 0 on a lower one
+    assert np.all(y[r < hi - tol] <= small)   # upper bound not active
+    assert np.all(y[r > lo + tol] >= -small)  # lower bound not active
+    alpha_rows = np.concatenate([rc[7:13] for rc in ocp.rows_con])
+    assert np.max(y[alpha_rows]) > 0  # the alpha limit is active in this problem
