@@ -44,15 +44,16 @@ __all__ = ["NMPC", "MPCStep", "RTISolver", "IpoptSolver", "SolveOutcome", "METHO
 
 METHODS = ("rti", "ipopt")
 
-OSQP_OPTIONS = dict(verbose=False, warm_starting=True, polishing=False, check_termination=5,
+OSQP_OPTIONS = dict(verbose=False, warm_starting=True, polishing=False, check_termination=6,
                     adaptive_rho=True, adaptive_rho_interval=25, scaling=0, alpha=1.2)
 """OSQP settings of the RTI besides the tolerances and the iteration limit (MPCSettings).
 
 alpha = 1.2 (OSQP's default over-relaxation is 1.6): the shifted warm start is so close to the
 solution that less over-relaxation converges sooner. Replaying 300 figure8 QPs with a
 termination check every iteration took a median of 13 iterations at 1.6 and 5 at 1.2, with
-the same distance to the 1e-8 solution. A check costs about as much as an iteration, so the
-check comes every 5 iterations."""
+the same distance to the 1e-8 solution. A check costs about as much as an iteration; at the
+default tolerances (1e-3, rows rescaled each step) the loop converges in 5-6 iterations, so
+the check comes every 6."""
 
 SOLVED, INACCURATE, FALLBACK, STOP = "solved", "inaccurate", "fallback", "stop"
 STATUS_CODES = {SOLVED: 0, INACCURATE: 1, FALLBACK: 2, STOP: 3}

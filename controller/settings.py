@@ -340,9 +340,12 @@ class MPCSettings(_SettingsMixin):
     """The NMPC asks alpha_i <= alpha_KP - alpha_backoff, rad (deg in a file: 0.2 deg)."""
     max_iter: int = 200
     """OSQP iteration limit per NMPC step (warm started)."""
-    eps_abs: float = 1e-4
-    """OSQP absolute tolerance."""
-    eps_rel: float = 1e-4
+    eps_abs: float = 1e-3
+    """OSQP absolute tolerance, in the QP's scaled units (variables in their cost units, rows
+    divided by their largest entry). 1e-3 tracks as well as 1e-4 on figure8 and better on
+    `constraints` (largest x, y, z error 38 against 54 um), in 5-6 ADMM iterations instead of
+    6-16 (measured in closed loop)."""
+    eps_rel: float = 1e-3
     """OSQP relative tolerance."""
     failure_limit: int = 5
     """Consecutive solver failures after which the loop makes a controlled stop; before that the
