@@ -12,6 +12,8 @@ them; from rest-to-rest moves between positions inside the stroke it stays insid
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +27,8 @@ def _vector(name: str, v, n: int = 6) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (n,):
         raise InputError(f"{name}: expected {n} values, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
+    # one sum: a NaN or an infinity makes it non-finite (so may an overflow: then every element is looked at)
+    if not math.isfinite(float(a.sum())) and not np.all(np.isfinite(a)):
         i = int(np.flatnonzero(~np.isfinite(a))[0])
         raise InputError(f"{name}[{i}] = {a[i]}: not finite")
     return a
@@ -81,11 +84,12 @@ class SetpointGenerator:
         dtheta = np.zeros(6) if dtheta is None else _vector("target dtheta", dtheta)
         lim = self.limits
         clipped = np.clip(theta, lim.stroke_min, lim.stroke_max)
-        if np.any(clipped != theta):
+        outside = clipped != theta
+        if outside.any():
             self.clipped += 1
-            dtheta = np.where(clipped != theta, 0.0, dtheta)
-        self._inp.target_position = list(clipped)
-        self._inp.target_velocity = list(np.clip(dtheta, -lim.velocity, lim.velocity))
+            dtheta = np.where(outside, 0.0, dtheta)
+        self._inp.target_position = clipped.tolist()
+        self._inp.target_velocity = np.clip(dtheta, -lim.velocity, lim.velocity).tolist()
         self._inp.minimum_duration = minimum_duration
 
     def stop(self) -> None:
