@@ -55,7 +55,6 @@ NMPC, its solver failures) are passed on and added to the counts.
 from __future__ import annotations
 
 import ctypes
-import math
 import multiprocessing as mp
 import os
 import threading
@@ -71,7 +70,7 @@ from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
 
-from .mpc import FALLBACK, INACCURATE, METHODS, SOLVED, STOP, MPCStep
+from .mpc import FALLBACK, INACCURATE, METHODS, SOLVED, STOP, MPCStep, check_step_inputs
 from .scenario import Scenario
 
 __all__ = ["AsyncNMPC", "MODES"]
@@ -419,22 +418,7 @@ class AsyncNMPC:
 
     def _checked(self, x_hat: Any, q_ref: Any, dq_ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The inputs as float arrays, checked (InputError naming the bad value, as NMPC.step)."""
-        x_hat, q_ref, dq_ref = np.asarray(x_hat, dtype=float), np.asarray(q_ref, dtype=float), np.asarray(dq_ref, dtype=float)
-        shape = (self.N + 1, 6)
-        # one sum per array: a NaN or an infinity anywhere makes it non-finite (then, or on an
-        # overflow of the sum, every element is looked at)
-        if (x_hat.shape == (12,) and q_ref.shape == shape and dq_ref.shape == shape
-                and math.isfinite(float(x_hat.sum()) + float(q_ref.sum()) + float(dq_ref.sum()))):
-            return x_hat, q_ref, dq_ref
-        if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
-            raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
-        for name, r in (("q_ref", q_ref), ("dq_ref", dq_ref)):
-            if r.shape != shape:
-                raise InputError(f"{name}: expected shape ({self.N + 1}, 6) (horizon + 1 stages), got {r.shape}")
-            if not np.all(np.isfinite(r)):
-                k, i = np.argwhere(~np.isfinite(r))[0]
-                raise InputError(f"{name}[{k}, {i}] = {r[k, i]}: not finite")
-        return x_hat, q_ref, dq_ref
+        return check_step_inputs(self.N, x_hat, q_ref, dq_ref)
 
     def forward_request(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray,
                         plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -40,7 +40,7 @@ from hexapod.models.exceptions import InputError
 from .ocp import OCP
 from .settings import MPCSettings
 
-__all__ = ["NMPC", "MPCStep", "RTISolver", "IpoptSolver", "SolveOutcome", "METHODS"]
+__all__ = ["NMPC", "MPCStep", "RTISolver", "IpoptSolver", "SolveOutcome", "METHODS", "check_step_inputs"]
 
 METHODS = ("rti", "ipopt")
 
@@ -49,15 +49,34 @@ OSQP_OPTIONS = dict(verbose=False, warm_starting=True, polishing=False, check_te
 """OSQP settings of the RTI besides the tolerances and the iteration limit (MPCSettings).
 
 alpha = 1.2 (OSQP's default over-relaxation is 1.6): the shifted warm start is so close to the
-solution that less over-relaxation converges sooner. Replaying 300 figure8 QPs with a
-termination check every iteration took a median of 13 iterations at 1.6 and 5 at 1.2, with
-the same distance to the 1e-8 solution. A check costs about as much as an iteration; at the
-default tolerances (1e-3, rows rescaled each step) the loop converges in 5-6 iterations, so
-the check comes every 6."""
+solution that less over-relaxation converges sooner. A termination check costs about as much
+as an iteration; at the default tolerances (1e-3, rows rescaled each step) the loop converges
+in about 6 iterations, so the check comes every 6 (docs/controller.md)."""
 
 SOLVED, INACCURATE, FALLBACK, STOP = "solved", "inaccurate", "fallback", "stop"
 STATUS_CODES = {SOLVED: 0, INACCURATE: 1, FALLBACK: 2, STOP: 3}
 """Numeric code of each status (the ``mpc_status`` column of the simulation log)."""
+
+
+def check_step_inputs(N: int, x_hat, q_ref, dq_ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The inputs of an NMPC step as float arrays, checked: x_hat (12,) and q_ref, dq_ref
+    (N + 1, 6), all finite; InputError names the bad value."""
+    x_hat, q_ref, dq_ref = (np.asarray(v, dtype=float) for v in (x_hat, q_ref, dq_ref))
+    shape = (N + 1, 6)
+    # one sum per array: a NaN or an infinity anywhere makes it non-finite (then, or on an
+    # overflow of the sum, every element is looked at)
+    if (x_hat.shape == (12,) and q_ref.shape == shape and dq_ref.shape == shape
+            and math.isfinite(float(x_hat.sum()) + float(q_ref.sum()) + float(dq_ref.sum()))):
+        return x_hat, q_ref, dq_ref
+    if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
+        raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
+    for name, r in (("q_ref", q_ref), ("dq_ref", dq_ref)):
+        if r.shape != shape:
+            raise InputError(f"{name}: expected shape ({N + 1}, 6) (horizon + 1 stages), got {r.shape}")
+        if not np.all(np.isfinite(r)):
+            k, i = np.argwhere(~np.isfinite(r))[0]
+            raise InputError(f"{name}[{k}, {i}] = {r[k, i]}: not finite")
+    return x_hat, q_ref, dq_ref
 
 
 @dataclass
@@ -115,8 +134,7 @@ class RTISolver:
         # recomputed at every linearisation (:meth:`_row_scaling`). Without the variable units,
         # weights spread over 1e10 and ADMM stalls (200 iterations, 'solved inaccurate'). With
         # rows scaled once at the home pose, the pressure-angle rows grow as alpha nears its
-        # limit and ADMM slowed down exactly there (the `constraints` scenario: 25 iterations
-        # median, p90 159); rescaled every step, 5 and 9 on the same QPs (replayed, measured).
+        # limit and ADMM slowed down exactly there (the `constraints` scenario, docs/controller.md).
         D = np.ones(ocp.nw)
         weighted = ocp.P_track > 0
         D[weighted] = 1.0 / np.sqrt(ocp.P_track[weighted])
@@ -124,11 +142,9 @@ class RTISolver:
         self._D = D
         A = ocp.A_pattern.copy()
         self._rows = rows = A.indices
-        self._cols = np.repeat(np.arange(ocp.nw), np.diff(A.indptr))
-        self._DA = D[self._cols]                           # column unit of each CSC entry
-        order = np.argsort(rows, kind="stable")           # CSC entries grouped by row
-        self._by_row = order
-        self._row_starts = np.searchsorted(rows[order], np.arange(ocp.m))
+        self._DA = D[np.repeat(np.arange(ocp.nw), np.diff(A.indptr))]  # column unit of each CSC entry
+        self._by_row = np.argsort(rows, kind="stable")                  # CSC entries grouped by row
+        self._row_starts = np.searchsorted(rows[self._by_row], np.arange(ocp.m))
         if np.any(np.diff(np.r_[self._row_starts, len(rows)]) == 0):
             raise RuntimeError("OCP layout: a constraint row without entries")
         x_home = np.r_[ocp.machine.home, np.zeros(6)]
@@ -146,9 +162,8 @@ class RTISolver:
         self._y = np.zeros(ocp.m)
         """The last solution's multipliers in the rows' own (unscaled) units."""
         self._row_shift = self._row_shift_index()
-        self._prepared: tuple[np.ndarray, np.ndarray] | None = None
-        self.prepared = False
-        """Whether the last solve was only the feedback phase (after :meth:`prepare`)."""
+        self._prepared: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        """(lo, hi, E) of the prepared linearisation, scaled."""
         self.prepare_time = 0.0
         """Wall time of the last preparation phase, s."""
 
@@ -200,7 +215,6 @@ class RTISolver:
         guess only the feedback phase runs; otherwise linearisation and refactorisation first."""
         D = self._D
         prepared, self._prepared = self._prepared, None
-        self.prepared = prepared is not None
         if prepared is None:
             lin = self._linearised(w_guess, x_hat)
             if lin is None:
@@ -342,22 +356,7 @@ class NMPC:
         return False
 
     def _check_refs(self, x_hat, q_ref, dq_ref):
-        x_hat = np.asarray(x_hat, dtype=float)
-        shape = (self.N + 1, 6)
-        if (x_hat.shape == (12,) and np.shape(q_ref) == shape and np.shape(dq_ref) == shape
-                and math.isfinite(float(x_hat.sum()) + float(np.sum(q_ref)) + float(np.sum(dq_ref)))):
-            return x_hat  # one sum per array: a NaN or infinity anywhere makes it non-finite
-        # else (or on an overflow of the sums) every element is looked at, naming the bad one
-        if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
-            raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
-        for name, r in (("q_ref", q_ref), ("dq_ref", dq_ref)):
-            r = np.asarray(r)
-            if r.shape != (self.N + 1, 6):
-                raise InputError(f"{name}: expected shape ({self.N + 1}, 6) (horizon + 1 stages), got {r.shape}")
-            if not np.all(np.isfinite(r)):
-                k, i = np.argwhere(~np.isfinite(r))[0]
-                raise InputError(f"{name}[{k}, {i}] = {r[k, i]}: not finite")
-        return x_hat
+        return check_step_inputs(self.N, x_hat, q_ref, dq_ref)[0]
 
     def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> MPCStep:
         """One NMPC step from the state estimate x_hat toward the references."""

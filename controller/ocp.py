@@ -113,8 +113,8 @@ def _pressure_jacobian(model: Model, q: ca.SX, alpha_limit: float) -> ca.SX:
         d row_i/dq_j  = 2 cos^2(alpha_limit) V_i . dV_i/dq_j.
 
     X is adj(E) / det(E) (the model's cofactors, shared with the row values by CSE). Automatic
-    differentiation through the cofactors costs 19.3k instructions per stage; this costs a
-    fraction of that (the OCP's stage call is dominated by it). Tested against finite differences.
+    differentiation through the cofactors was the largest part of the stage call; this is a
+    fraction of it. Tested against finite differences.
     """
     c2 = math.cos(alpha_limit) ** 2
     E = model.sym.wrench(q)[0]
@@ -443,14 +443,17 @@ class OCP:
 
     def first_slack(self, w: np.ndarray) -> np.ndarray:
         """Row 0 of :meth:`slacks` (stage 1's slack of each group), without the other stages."""
-        raw = np.maximum(w[self.islack[0]], 0.0) * self.slot_scale
-        return np.array([max(raw[0], raw[1]), raw[2], raw[3], max(raw[4], raw[5]), raw[6]])
+        return self._group_slacks(w[self.islack[0]])
 
     def slacks(self, w: np.ndarray) -> np.ndarray:
         """Slack of each group (N, 5) in SI units of its constraint (m, m^3, 1, m/s, m^2)."""
-        raw = np.maximum(w[self.islack], 0.0) * self.slot_scale
-        return np.stack([np.maximum(raw[:, 0], raw[:, 1]), raw[:, 2], raw[:, 3],
-                         np.maximum(raw[:, 4], raw[:, 5]), raw[:, 6]], axis=1)
+        return self._group_slacks(w[self.islack])
+
+    def _group_slacks(self, s: np.ndarray) -> np.ndarray:
+        """Slack slots (..., 7) -> groups (..., 5) in SI units: a two-sided group takes its larger side."""
+        raw = np.maximum(s, 0.0) * self.slot_scale
+        return np.stack([np.maximum(raw[..., 0], raw[..., 1]), raw[..., 2], raw[..., 3],
+                         np.maximum(raw[..., 4], raw[..., 5]), raw[..., 6]], axis=-1)
 
     # ------------------------------------------------------------------------------------------
     def nlp(self) -> dict:

@@ -342,9 +342,8 @@ class MPCSettings(_SettingsMixin):
     """OSQP iteration limit per NMPC step (warm started)."""
     eps_abs: float = 1e-3
     """OSQP absolute tolerance, in the QP's scaled units (variables in their cost units, rows
-    divided by their largest entry). 1e-3 tracks as well as 1e-4 on figure8 and better on
-    `constraints` (largest x, y, z error 38 against 54 um), in 5-6 ADMM iterations instead of
-    6-16 (measured in closed loop)."""
+    divided by their largest entry). With the rows rescaled at every step, 1e-3 tracks as well
+    as 1e-4 in fewer ADMM iterations (docs/controller.md)."""
     eps_rel: float = 1e-3
     """OSQP relative tolerance."""
     failure_limit: int = 5
