@@ -256,7 +256,7 @@ class Estimator:
         self.filter: ExtendedKalmanFilter | None = None
         """filterpy's filter (x, P, F, Q, R, y, S, K of the last step); None with the compiled engine."""
         if engine == "compiled":
-            self._fn = FastFunction(step_function(model), ESTIMATOR_FLAGS, backend)
+            self._fn = FastFunction.cached("ekf_step", lambda: step_function(model), (model.machine,), ESTIMATOR_FLAGS, backend)
             ins = self._fn.inputs
             self._x_in, self._P_in, self._Q_in, self._z_in = ins[0], ins[1], ins[2], ins[3]
             values = (self.dt, s2, r, self.gate_threshold, float(self.settings.iterated_update))
@@ -264,7 +264,8 @@ class Estimator:
                 buf[0] = value
             self._x_new, self._P_new, self._nis, self._accepted, self._check = self._fn.outputs
         else:
-            self._fn = FastFunction(prediction_function(model), ESTIMATOR_FLAGS, backend)
+            self._fn = FastFunction.cached("ekf_predict", lambda: prediction_function(model), (model.machine,), ESTIMATOR_FLAGS,
+                                          backend)
             self._x_in, self._Q_in, h_in, s2_in = self._fn.inputs
             h_in[0], s2_in[0] = self.dt, s2
             self._x_next, self._F, self._Qd, self._theta, self._H, self._check = self._fn.outputs
@@ -273,7 +274,8 @@ class Estimator:
             self._R6 = r * np.eye(6)
             self.filter = _PropagatedEKF(dim_x=12, dim_z=6)
             self.filter.R = self._R6.copy()
-            self._meas = FastFunction(measurement_function(model), ESTIMATOR_FLAGS, backend)
+            self._meas = FastFunction.cached("ekf_meas", lambda: measurement_function(model), (model.machine,), ESTIMATOR_FLAGS,
+                                             backend)
             self._theta1, self._J1 = self._meas.outputs
             self._H1 = np.zeros((6, 12))
         self.rejections = 0

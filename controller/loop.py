@@ -137,8 +137,8 @@ class ControlLoop:
         """Drive cycles per NMPC step."""
         self.estimator = Estimator(model, scenario.estimator, theta0=theta0, backend=backend)
         self.setpoints = SetpointGenerator(self.machine.limits, self.cycle, theta0)
-        self._target = FastFunction(_target_function(model), backend=backend)
-        self._monitor = FastFunction(_monitor_function(model), backend=backend)
+        self._target = FastFunction.cached("nmpc_target", lambda: _target_function(model), (model.machine,), backend=backend)
+        self._monitor = FastFunction.cached("loop_monitor", lambda: _monitor_function(model), (model.machine,), backend=backend)
         ref = scenario.reference
         if not isinstance(ref, TabulatedReference):
             # evaluated a second of drive cycles at a time, each table also holding the NMPC's

@@ -161,7 +161,8 @@ class Plant:
         self.force_limit = float(machine.limits.force)
         self.saturation_steps = 0
         """Number of steps in which at least one drive saturated."""
-        self._step_fn = FastFunction(_plant_step_function(self.model, self.machine), PLANT_FLAGS, backend)
+        self._step_fn = FastFunction.cached("plant_rk4_step", lambda: _plant_step_function(self.model, self.machine),
+                                            (self.model.machine, self.machine), PLANT_FLAGS, backend)
         self._x_in, self._Q_in, self._w_in, self._h_in = self._step_fn.inputs
         self._x_out, self._theta_out, self._check_out = self._step_fn.outputs
         self._has_wrench = disturbance is not None or self.settings.has_disturbance

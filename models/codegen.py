@@ -7,6 +7,14 @@ disk under a key made of the generated source, the compiler and its flags, so a 
 (or a later run) loads it without compiling. Files are written under a temporary name and
 renamed, so concurrent processes never see half a library.
 
+Building the symbolic functions themselves (the EKF's step, the plant's RK4 step) takes most of
+a loop's set-up, a large part of it spent on the same machine each time. :func:`cached_function`
+keeps the serialized ``casadi.Function`` on disk under a key made of its name, what it was built
+from (the machine's parameters, settings), the CasADi version and the source text of the
+modules that build functions (``models/`` and ``controller/``): any change of code or
+parameters is a new key. With that key the shared object needs no generated source either, so
+a second run loads both without building or generating anything.
+
 Cache folder: ``$HEXAPOD_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/hexapod-mpc``, else
 ``~/.cache/hexapod-mpc``. Compiler: ``$CC`` if set, else ``cc`` or ``gcc`` on the PATH. With no
 working compiler, :func:`compile_function` raises
@@ -17,6 +25,8 @@ back to CasADi's virtual machine with one warning per process.
 from __future__ import annotations
 
 import ctypes
+import dataclasses
+import functools
 import warnings
 from collections.abc import Callable
 import hashlib
@@ -111,10 +121,85 @@ def warn_no_compiler(err: Exception) -> None:
         _warned_no_compiler = True
 
 
-class CompiledFunction:
-    """A compiled ``casadi.Function`` with dense inputs and outputs, evaluated in batches."""
+def fingerprint(obj: object) -> str:
+    """Exact, canonical text of what a function is built from: dataclasses field by field, arrays
+    by dtype, shape and bytes, floats by ``float.hex``; raises TypeError for anything else."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = ",".join(f"{f.name}={fingerprint(getattr(obj, f.name))}" for f in dataclasses.fields(obj))
+        return f"{type(obj).__qualname__}({fields})"
+    if isinstance(obj, np.ndarray):
+        return f"array({obj.dtype.str},{obj.shape},{obj.tobytes().hex()})"
+    if isinstance(obj, (bool, np.bool_)):
+        return repr(bool(obj))
+    if isinstance(obj, (int, np.integer)):
+        return repr(int(obj))
+    if isinstance(obj, (float, np.floating)):
+        return float(obj).hex()
+    if obj is None or isinstance(obj, str):
+        return repr(obj)
+    if isinstance(obj, (tuple, list)):
+        return "(" + ",".join(fingerprint(v) for v in obj) + ")"
+    if isinstance(obj, dict):
+        return "{" + ",".join(f"{fingerprint(k)}:{fingerprint(v)}" for k, v in sorted(obj.items(), key=lambda kv: repr(kv[0]))) + "}"
+    raise TypeError(f"fingerprint: cannot key a function on a {type(obj).__name__}")
 
-    def __init__(self, f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS):
+
+@functools.lru_cache(maxsize=1)
+def source_fingerprint() -> str:
+    """SHA-256 of the source text of the packages that build CasADi functions (models, controller)."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for pkg in ("models", "controller"):
+        for path in sorted((root / pkg).glob("*.py")):
+            h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def function_key(name: str, *parts: object) -> str:
+    """The cache key of function ``name`` built from ``parts`` by this code and CasADi version."""
+    text = "\0".join([name, ca.__version__, source_fingerprint(), fingerprint(parts)])
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def cached_function(name: str, build: Callable[[], ca.Function], *parts: object) -> tuple[ca.Function, str]:
+    """``(build(), key)``, or the function saved by an earlier call with the same key.
+
+    ``parts`` must determine the function completely (with the code): the machine, the settings
+    that enter it. A file that cannot be read back (truncated, another CasADi) is rebuilt and
+    replaced; an unwritable cache folder only means the next call builds again.
+    """
+    key = function_key(name, *parts)
+    folder = cache_dir()
+    path = folder / f"{name}-{key}.casadi"
+    if path.exists():
+        try:
+            return ca.Function.load(str(path)), key
+        except RuntimeError:
+            pass  # unreadable: built again below, and the file replaced
+    f = build()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}-", suffix=".casadi")
+        os.close(fd)
+        try:
+            f.save(tmp)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    except (OSError, RuntimeError):
+        pass
+    return f, key
+
+
+class CompiledFunction:
+    """A compiled ``casadi.Function`` with dense inputs and outputs, evaluated in batches.
+
+    ``key``: the function's :func:`cached_function` key; the shared object is then looked up
+    under it, and the C source is generated only to compile.
+    """
+
+    def __init__(self, f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS, key: str | None = None):
         for k in range(f.n_in()):
             if not f.sparsity_in(k).is_dense():
                 raise ValueError(f"{f.name()}: input {f.name_in(k)} must be dense")
@@ -124,13 +209,13 @@ class CompiledFunction:
         self.function = f
         self.name = f.name()
         compiler = find_compiler()
-        source = generate_source(f)
-        key = hashlib.sha256("\0".join([source, compiler, *flags]).encode()).hexdigest()[:24]
+        source = None if key is not None else generate_source(f)
+        so_key = hashlib.sha256("\0".join(["key:" + key if key is not None else source, compiler, *flags]).encode()).hexdigest()[:24]
         folder = cache_dir()
-        self.path = folder / f"{self.name}-{key}.so"
+        self.path = folder / f"{self.name}-{so_key}.so"
         self.compiled_now = False
         if not self.path.exists():
-            self._compile(source, compiler, flags, folder)
+            self._compile(source if source is not None else generate_source(f), compiler, flags, folder)
             self.compiled_now = True
         self._lib = ctypes.CDLL(str(self.path))
         self._grid = getattr(self._lib, f"{self.name}_grid")
@@ -203,7 +288,7 @@ class FastFunction:
     machine is used (same numbers, slower) after a warning.
     """
 
-    def __init__(self, f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS, backend: str = "auto"):
+    def __init__(self, f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS, backend: str = "auto", key: str | None = None):
         if backend not in ("auto", "compiled", "vm"):
             raise ValueError(f"backend = {backend!r}: expected one of auto, compiled, vm")
         f = densified(f)
@@ -222,12 +307,19 @@ class FastFunction:
         self._c_call: Callable[[], int] | None = None
         if backend in ("auto", "compiled"):
             try:
-                self._bind(CompiledFunction(f, flags=flags))
+                self._bind(CompiledFunction(f, flags=flags, key=key))
                 self.backend = "compiled"
             except CompilerUnavailable as err:
                 if backend == "compiled":
                     raise
                 warn_no_compiler(err)
+
+    @classmethod
+    def cached(cls, name: str, build: Callable[[], ca.Function], parts: tuple[object, ...],
+               flags: tuple[str, ...] = DEFAULT_FLAGS, backend: str = "auto") -> "FastFunction":
+        """The FastFunction of ``build()`` through :func:`cached_function` (``parts`` as there)."""
+        f, key = cached_function(name, build, *parts)
+        return cls(f, flags, backend, key=key)
 
     def _bind(self, compiled: CompiledFunction) -> None:
         lib = ctypes.CDLL(str(compiled.path))
