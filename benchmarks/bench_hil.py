@@ -2,6 +2,7 @@
 
     .venv/bin/python -m benchmarks.bench_hil [--lockstep-seconds 10] [--realtime-seconds 60]
                                              [--rt-priority 50] [--no-pin] [--no-spread] [--skip-pdo]
+                                             [--skip-lockstep] [--skip-realtime] [--skip-transports]
 
 1. The 1 kHz PDO path: canopen's PdoMap (variables set through the object dictionary, then
    ``transmit``; ``on_message`` then reading the variables) against struct + python-can, per
@@ -19,6 +20,12 @@
    just before and after them and of the others; then the PoseLoop for the HIL alone. The loop
    spreads each NMPC step's work over three cycles (``ControlLoop(spread=True)``, as ``hexapod
    hil --realtime --nmpc-worker``); ``--no-spread`` does all of it in the NMPC cycle.
+4. Cross-process buses (``--skip-transports`` to leave out): one drive cycle's frames -- SYNC and
+   6 RPDOs out, 12 TPDOs back, sent by a responder as soon as it hears the SYNC -- round trip,
+   over python-can's virtual bus with the responder in a thread of this process (what the HIL
+   does), and over python-can-remote (extra ``bench``) with the responder in another process on a
+   virtual bus hosted by a ``RemoteServer`` bound to 127.0.0.1. This is the floor of a HIL whose
+   drives run in another process.
 
 Pinning (default; ``--no-pin`` to leave it to the scheduler): this process's cyclic phase on core
 0, the NMPC worker on core 1. ``--rt-priority P``: the real-time cyclic phase SCHED_FIFO at P
@@ -221,6 +228,105 @@ def _print_neighbours(ct: dict, dt: float) -> None:
                   f"p99 {np.percentile(w[sel], 99) * 1e6:.0f} us, misses {int(np.sum(w[sel] > dt))}")
 
 
+N_TPDO = 12
+
+
+def _respond(bus: can.BusABC, stop) -> None:
+    """Answer every SYNC with 12 TPDO-sized frames (the drives' side of a cycle)."""
+    payload = bytes(TPDO1.size)
+    while not stop.is_set():
+        msg = bus.recv(0.05)
+        if msg is not None and msg.arbitration_id == 0x080:
+            for i in range(N_TPDO):
+                bus.send(frame(0x181 + i, payload))
+
+
+def _remote_drives(channel: str, conn) -> None:
+    """Another process: a RemoteServer on 127.0.0.1 hosting a virtual bus, and the responder on it."""
+    import threading
+
+    from can_remote.server import RemoteServer
+
+    if hasattr(os, "sched_setaffinity") and {0, 1} <= os.sched_getaffinity(0):
+        os.sched_setaffinity(0, {1})
+    server = RemoteServer(host="127.0.0.1", port=0, interface="virtual", channel=channel)
+    bus = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+    threading.Thread(target=_respond, args=(bus, stop), daemon=True).start()
+    conn.send(server.server_port)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    conn.recv()  # until the parent is done
+    stop.set()
+    server.shutdown()
+    bus.shutdown()
+
+
+def _round_trips(bus: can.BusABC, cycles: int) -> np.ndarray:
+    sync, rpdo = bytes(1), bytes(RPDO1.size)
+    out = []
+    for _ in range(cycles):
+        t0 = time.perf_counter()
+        bus.send(frame(0x080, sync))
+        for i in range(6):
+            bus.send(frame(0x201 + i, rpdo))
+        n = 0
+        while n < N_TPDO:
+            msg = bus.recv(0.5)
+            if msg is None:
+                raise RuntimeError("cross-process bus: a TPDO did not come back within 0.5 s")
+            n += 0x181 <= msg.arbitration_id < 0x181 + N_TPDO
+        out.append(time.perf_counter() - t0)
+    return np.array(out[cycles // 10:])
+
+
+def bench_transports(cycles: int = 2000) -> None:
+    import multiprocessing as mp
+    import threading
+
+    print(f"4. Cross-process buses: one drive cycle's frames (SYNC + 6 RPDOs out, 12 TPDOs back) round trip, "
+          f"{cycles} cycles ({_load()})")
+    if hasattr(os, "sched_setaffinity") and {0, 1} <= os.sched_getaffinity(0):
+        os.sched_setaffinity(0, {0})
+    a, b = can.Bus(interface="virtual", channel="bench-rt"), can.Bus(interface="virtual", channel="bench-rt")
+    stop = threading.Event()
+    th = threading.Thread(target=_respond, args=(b, stop), daemon=True)
+    th.start()
+    try:
+        rt = _round_trips(a, cycles)
+    finally:
+        stop.set()
+        th.join()
+        a.shutdown()
+        b.shutdown()
+    base = np.median(rt)
+    print(f"   virtual bus, responder in a thread of this process:     median {base * 1e6:6.0f} us  p99 {np.percentile(rt, 99) * 1e6:6.0f} us")
+    try:
+        import can_remote  # noqa: F401
+    except ImportError:
+        print("   python-can-remote is not installed (pip install -e '.[bench]'): skipped")
+        return
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_remote_drives, args=("bench-remote", child), daemon=True)
+    proc.start()
+    try:
+        port = parent.recv()
+        bus = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
+        try:
+            rt = _round_trips(bus, cycles)
+        finally:
+            try:
+                bus.shutdown()
+            except OSError:
+                pass  # the websocket is already closed by the server
+    finally:
+        parent.send(None)
+        proc.join(5)
+    med = np.median(rt)
+    print(f"   python-can-remote, responder in another process:       median {med * 1e6:6.0f} us  p99 {np.percentile(rt, 99) * 1e6:6.0f} us"
+          f"  ({med / base:.1f}x the virtual bus; the drive cycle is 1000 us)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lockstep-seconds", type=float, default=10.0)
@@ -232,6 +338,7 @@ def main() -> None:
     ap.add_argument("--skip-pdo", action="store_true")
     ap.add_argument("--skip-lockstep", action="store_true")
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--skip-transports", action="store_true")
     args = ap.parse_args()
     pin = not args.no_pin and hasattr(os, "sched_setaffinity") and {0, 1} <= os.sched_getaffinity(0)
     if not args.skip_pdo:
@@ -240,6 +347,8 @@ def main() -> None:
         bench_lockstep(args.lockstep_seconds, pin)
     if not args.skip_realtime:
         bench_realtime(args.realtime_seconds, pin, args.rt_priority, spread=not args.no_spread)
+    if not args.skip_transports:
+        bench_transports()
 
 
 if __name__ == "__main__":
