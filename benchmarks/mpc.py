@@ -3,7 +3,8 @@
     python -m benchmarks.mpc [--seconds 3]
 
 Prints, for the ``figure8`` scenario on the reference machine: the per-step time of the
-real-time iteration (median, p99, max; and its parts: stage linearisation, OSQP), the RTI's
+real-time iteration (median, p99, max; and its parts: the linearisation with the rows' rescaling,
+the OSQP update and solve), the RTI's
 feedback and preparation phases (``NMPC.prepare`` between steps) against full steps on the same
 inputs, the per-step time of IPOPT to convergence, their ratio, the closed-loop tracking of both, and the
 estimator's step time. Every number comes from this run on this machine.
@@ -58,9 +59,8 @@ def main() -> None:
     res = {}
     parts: dict[str, list[float]] = {"linearise": [], "osqp": []}
     from hexapod.controller import mpc as mpc_mod
-    from hexapod.controller import ocp as ocp_mod
 
-    lin0 = ocp_mod.OCP.linearise
+    lin0 = mpc_mod.RTISolver._linearise
     solve0 = mpc_mod.RTISolver.solve
 
     def lin(self, *a):
@@ -81,11 +81,11 @@ def main() -> None:
         inputs.append((np.array(x_hat), np.array(q_ref), np.array(dq_ref)))
         return step0(self, x_hat, q_ref, dq_ref)
 
-    ocp_mod.OCP.linearise = lin
+    mpc_mod.RTISolver._linearise = lin
     mpc_mod.RTISolver.solve = solve
     mpc_mod.NMPC.step = step
     res["rti"] = simulate(sc, "rti", duration=args.seconds)
-    ocp_mod.OCP.linearise = lin0
+    mpc_mod.RTISolver._linearise = lin0
     mpc_mod.RTISolver.solve = solve0
     mpc_mod.NMPC.step = step0
     res["ipopt"] = simulate(sc, "ipopt", duration=args.seconds)
@@ -97,7 +97,7 @@ def main() -> None:
         s = r.summary
         print(f"{name:6s} step: {_stats(st)}   rms position error {s['rms_position_error'] * 1e6:7.2f} um"
               f"  rms orientation error {np.degrees(s['rms_orientation_error']):.4f} deg  fallbacks {s['fallbacks']}")
-    print(f"  RTI parts: linearisation {_stats(parts['linearise'])}")
+    print(f"  RTI parts: linearisation {_stats(parts['linearise'])}  (stage call, matrix values, row scaling)")
     print(f"             OSQP update+solve {_stats(parts['osqp'])}")
     prep = res["rti"].summary["preparation_time"]
     print(f"  RTI preparation phase (ControlLoop, the cycle after each step; the step above is the feedback phase): "

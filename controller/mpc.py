@@ -131,7 +131,7 @@ class RTISolver:
         s = ocp.settings
         # OSQP sees the problem in scaled units: w = D w~ (each variable in the unit its cost
         # weight gives it: 1 mm, 1 deg, 100 N, ...) and every row divided by its largest entry,
-        # recomputed at every linearisation (:meth:`_row_scaling`). Without the variable units,
+        # recomputed at every linearisation (:meth:`_linearise`). Without the variable units,
         # weights spread over 1e10 and ADMM stalls (200 iterations, 'solved inaccurate'). With
         # rows scaled once at the home pose, the pressure-angle rows grow as alpha nears its
         # limit and ADMM slowed down exactly there (the `constraints` scenario, docs/controller.md).
@@ -143,36 +143,49 @@ class RTISolver:
         A = ocp.A_pattern.copy()
         self._rows = rows = A.indices
         self._DA = D[np.repeat(np.arange(ocp.nw), np.diff(A.indptr))]  # column unit of each CSC entry
-        self._by_row = np.argsort(rows, kind="stable")                  # CSC entries grouped by row
-        self._row_starts = np.searchsorted(rows[self._by_row], np.arange(ocp.m))
-        if np.any(np.diff(np.r_[self._row_starts, len(rows)]) == 0):
+        # Only the linearised rows (ocp.lin_rows) change: their scale is recomputed at every
+        # linearisation, from their CSC entries grouped by row; the other rows keep the scale
+        # they get here (their entries and bounds are constant).
+        lin = ocp.lin_rows
+        self._lin = lin
+        by_row = np.argsort(rows, kind="stable")
+        count = np.bincount(rows, minlength=ocp.m)
+        if np.any(count == 0):
             raise RuntimeError("OCP layout: a constraint row without entries")
+        first = np.r_[0, np.cumsum(count)[:-1]]
+        self._lin_entries = np.concatenate([by_row[first[r]:first[r] + count[r]] for r in lin])
+        self._lin_starts = np.r_[0, np.cumsum(count[lin])[:-1]]
+        self._lin_lo0, self._lin_hi0 = ocp.lo0[lin], ocp.hi0[lin]
         x_home = np.r_[ocp.machine.home, np.zeros(6)]
         Ax, lo, hi = ocp.linearise(ocp.initial_guess(x_home, np.zeros(6)), x_home)
-        E, fac = self._row_scaling(Ax)
-        self._E = E
-        A.data = Ax * fac
+        mag = np.abs(Ax * self._DA)
+        row_max = np.maximum.reduceat(mag[by_row], first)
+        self._E = 1.0 / np.where(row_max > 0, row_max, 1.0)
+        """Row scale of the current linearisation: row i of A D multiplied by E[i]."""
+        # OSQP takes infinite bounds as +-OSQP_INFTY (its wrapper clips them on every update)
+        self._infty = float(osqp.constant("OSQP_INFTY"))
+        self._l = np.maximum(lo * self._E, -self._infty)
+        self._u = np.minimum(hi * self._E, self._infty)
+        """Scaled bounds of the current linearisation (x_0 rows: set by each solve)."""
+        A.data = Ax * (self._E[rows] * self._DA)
         Dm = sp.diags(D)
         P = sp.triu(Dm @ ocp.P @ Dm, format="csc")
         self.qp_time = 0.0
         """Wall time of the last OSQP solve (the update's refactorisation is part of it), s."""
         self.qp = osqp.OSQP()
-        self.qp.setup(P, np.zeros(ocp.nw), A, lo * E, hi * E, **OSQP_OPTIONS,
+        self.qp.setup(P, np.zeros(ocp.nw), A, self._l, self._u, **OSQP_OPTIONS,
                       max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel)
+        # Each step talks to the extension's solver object directly: the wrapper's update and
+        # solve clip the bounds again, keep copies for derivatives and build an info namespace
+        # on every call (about a tenth of an RTI step). Its exit codes are checked here.
+        self._osqp = self.qp._solver
         self._y = np.zeros(ocp.m)
         """The last solution's multipliers in the rows' own (unscaled) units."""
         self._row_shift = self._row_shift_index()
-        self._prepared: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        """(lo, hi, E) of the prepared linearisation, scaled."""
+        self._prepared = False
+        """Whether OSQP holds the matrix of a preparation not yet solved (:meth:`prepare`)."""
         self.prepare_time = 0.0
         """Wall time of the last preparation phase, s."""
-
-    def _row_scaling(self, Ax: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(E, fac): E[i] = 1 / (largest |entry| of row i of A D); fac = E[row] * D[col] per entry."""
-        mag = np.abs(Ax * self._DA)
-        row_max = np.maximum.reduceat(mag[self._by_row], self._row_starts)
-        E = 1.0 / np.where(row_max > 0, row_max, 1.0)
-        return E, E[self._rows] * self._DA
 
     def _row_shift_index(self) -> np.ndarray:
         """Row k's dual -> row k+1's (same structure), for shifting the warm start."""
@@ -183,63 +196,71 @@ class RTISolver:
             shift[ocp.rows_con[k]] = ocp.rows_con[k + 1]
         return shift
 
-    def _linearised(self, w_guess: np.ndarray, x0: np.ndarray):
-        Ax, lo, hi = self.ocp.linearise(w_guess, x0)
-        if not (np.all(np.isfinite(Ax)) and np.all(np.isfinite(lo[np.isfinite(self.ocp.lo0)]))):
-            return None
-        return Ax, lo, hi
+    def _linearise(self, w_guess: np.ndarray) -> np.ndarray | None:
+        """Linearise at ``w_guess`` and rescale the linearised rows: the new scaled matrix values
+        (CSC order); E and the scaled bounds are updated in place (the x_0 rows excepted). None,
+        and nothing changed, when the linearisation is not finite."""
+        Ax, b = self.ocp.linearised_values(w_guess)
+        DA = self._DA
+        mag = Ax * DA
+        np.abs(mag, out=mag)
+        row_max = np.maximum.reduceat(mag.take(self._lin_entries), self._lin_starts)
+        # a NaN or an infinity in a row makes its maximum, and the sum, non-finite (an overflow
+        # of the sum alone is told apart by the exact check)
+        if not math.isfinite(float(row_max.sum()) + float(b.sum())):
+            if not (np.all(np.isfinite(row_max)) and np.all(np.isfinite(b))):
+                return None
+        E_lin = 1.0 / np.where(row_max > 0, row_max, 1.0)
+        E, lin = self._E, self._lin
+        E[lin] = E_lin
+        self._l[lin] = np.maximum((self._lin_lo0 + b) * E_lin, -self._infty)
+        self._u[lin] = np.minimum((self._lin_hi0 + b) * E_lin, self._infty)
+        return Ax * (E.take(self._rows) * DA)
 
     def prepare(self, w_guess: np.ndarray) -> bool:
         """The RTI's preparation phase, before the next state estimate is known: linearise at
         ``w_guess`` (its stage 0 the predicted state) and give OSQP the new matrix, which
         refactorises its KKT system. The next :meth:`solve` is then only the feedback phase:
         x_0 = x_hat and the cost's references into the bounds and q, warm start, ADMM. False (and
-        nothing prepared) when the linearisation is not finite."""
+        nothing prepared) when the linearisation is not finite or OSQP rejects the matrix."""
         t0 = time.perf_counter()
-        self._prepared = None
-        lin = self._linearised(w_guess, w_guess[self.ocp.stages[0].x])
-        if lin is None:
+        self._prepared = False
+        Ax = self._linearise(w_guess)
+        if Ax is None or self._osqp.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None) != 0:
             return False
-        Ax, lo, hi = lin
-        E, fac = self._row_scaling(Ax)
-        self.qp.update(Ax=Ax * fac)
-        self._prepared = (lo * E, hi * E, E)
+        self._prepared = True
         self.prepare_time = time.perf_counter() - t0
         return True
 
     def discard_preparation(self) -> None:
-        self._prepared = None
+        self._prepared = False
 
     def solve(self, x_hat: np.ndarray, w_guess: np.ndarray, qvec: np.ndarray) -> SolveOutcome:
         """One SQP step from ``w_guess`` (stage 0 = x_hat). After :meth:`prepare` of the same
         guess only the feedback phase runs; otherwise linearisation and refactorisation first."""
-        D = self._D
-        prepared, self._prepared = self._prepared, None
-        if prepared is None:
-            lin = self._linearised(w_guess, x_hat)
-            if lin is None:
+        D, E, qp = self._D, self._E, self._osqp
+        prepared, self._prepared = self._prepared, False
+        if not math.isfinite(float(x_hat.sum())):
+            return SolveOutcome(None, False, False, "x_hat not finite", 0)
+        t0 = time.perf_counter()
+        if not prepared:
+            Ax = self._linearise(w_guess)
+            if Ax is None:
                 return SolveOutcome(None, False, False, "linearisation not finite", 0)
-            Ax, lo, hi = lin
-            E, fac = self._row_scaling(Ax)
             t0 = time.perf_counter()
-            self.qp.update(q=qvec * D, l=lo * E, u=hi * E, Ax=Ax * fac)
-        else:
-            lo, hi, E = prepared
-            init = self.ocp.rows_init
-            lo[init] = hi[init] = x_hat * E[init]
-            t0 = time.perf_counter()
-            self.qp.update(q=qvec * D, l=lo, u=hi)
-        self._E = E
+            if qp.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None) != 0:
+                return SolveOutcome(None, False, False, "OSQP rejected the matrix update", 0)
+        init = self.ocp.rows_init
+        self._l[init] = self._u[init] = x_hat * E[init]
+        if qp.update_data_vec(q=qvec * D, l=self._l, u=self._u) != 0:
+            return SolveOutcome(None, False, False, "OSQP rejected the vector update", 0)
         # multipliers of the scaled rows: y~ = y / E (row i multiplied by E[i])
-        self.qp.warm_start(x=w_guess / D, y=self._y[self._row_shift] / E)
-        res = self.qp.solve(raise_error=False)
+        qp.warm_start(w_guess / D, self._y.take(self._row_shift) / E)
+        qp.solve()
         self.qp_time = time.perf_counter() - t0
-        info = res.info
+        info = qp.info
         status = info.status
         it = int(info.iter)
-        x = None if res.x is None else res.x * self._D
-        if x is None or not np.all(np.isfinite(x)):
-            return SolveOutcome(None, False, False, status, it)
         val = info.status_val
         if val == osqp.SolverStatus.OSQP_SOLVED:
             accurate = True
@@ -247,12 +268,17 @@ class RTISolver:
             accurate = False
         else:
             return SolveOutcome(None, False, False, status, it)
-        self._y = np.array(res.y) * self._E
-        return SolveOutcome(np.array(x), True, accurate, status, it)
+        sol = qp.solution
+        x = sol.x * D
+        s = float(x.sum())
+        if not (math.isfinite(s) or np.all(np.isfinite(x))):
+            return SolveOutcome(None, False, False, status, it)
+        self._y = sol.y * E
+        return SolveOutcome(x, True, accurate, status, it)
 
     def reset(self) -> None:
         self._y[:] = 0.0
-        self._prepared = None
+        self._prepared = False
 
 
 class IpoptSolver:

@@ -197,7 +197,7 @@ class OCP:
         Z = ca.MX.sym("Z", NZ, N + 1)
         mapped = stage.map(N + 1, "serial")
         self._eval = FastFunction(ca.Function("nmpc_stages", [Z], mapped(Z), ["Z"], stage.name_out()), STAGE_FLAGS, backend)
-        self._Z = self._eval.inputs[0].reshape(N + 1, NZ).T  # (24, N+1) view, column k = stage k
+        self._Z = self._eval.inputs[0].reshape(-1)  # flat, stage k's z at [k * NZ, (k + 1) * NZ)
         # z indices of each stage in w (stage N has no residual: zeros in the call)
         self.z_index = np.full((N + 1, NZ), -1)
         for k, st in enumerate(stages):
@@ -205,8 +205,9 @@ class OCP:
             if k < N:
                 self.z_index[k, 12:18] = stages[k + 1].x[6:]
                 self.z_index[k, 18:24] = st.Q
-        self._z_cols, self._z_rows = np.nonzero(self.z_index >= 0)  # stage k, entry of z
-        self._z_src = self.z_index[self._z_cols, self._z_rows]
+        z_stage, z_entry = np.nonzero(self.z_index >= 0)
+        self._z_dst = z_stage * NZ + z_entry   # place in the call's input of each loaded entry
+        self._z_src = self.z_index[z_stage, z_entry]
 
         # -- constraint rows ----------------------------------------------------------------
         group_scale = {g: getattr(s, f"{g}_slack_scale") for g in CONSTRAINT_GROUPS}
@@ -328,16 +329,23 @@ class OCP:
             raise RuntimeError("OCP layout: duplicate constraint entries")
         perm = (A.data - 1).astype(np.int64)    # CSC position -> entry number
         self.A_pattern = A
-        self._A_const = np.zeros(A.nnz)
+        # every CSC entry is taken from one buffer [Jr of all stages, Jc of all stages, constants]
+        # (one gather per linearisation; the constants at the end never change)
+        n_var = off_c + nnz_c * (N + 1)
         is_const = perm < n_const
-        self._A_const[is_const] = np.array(const_v)[perm[is_const]]
-        self._A_var_pos = np.nonzero(~is_const)[0]
-        self._A_var_src = np.array(var_src, dtype=np.int64)[perm[~is_const] - n_const]
-        lin_rows = np.array(lin_rows)
-        self._lin_rows_r = np.array([r for r, (kind, _) in zip(lin_rows, lin_src) if kind == "r"])
-        self._lin_src_r = np.array([i for kind, i in lin_src if kind == "r"])
-        self._lin_rows_c = np.array([r for r, (kind, _) in zip(lin_rows, lin_src) if kind == "c"])
-        self._lin_src_c = np.array([i for kind, i in lin_src if kind == "c"])
+        self._A_src = np.empty(A.nnz, dtype=np.int64)
+        self._A_src[is_const] = n_var + np.arange(A.nnz)[is_const]
+        self._A_src[~is_const] = np.array(var_src, dtype=np.int64)[perm[~is_const] - n_const]
+        self._A_buf = np.zeros(n_var + A.nnz)
+        self._A_buf[n_var:][is_const] = np.array(const_v)[perm[is_const]]
+        self._n_Jr = off_c
+        # the same for the linearised rows' bounds: one buffer [lin_r of all stages, lin_c of all stages]
+        self.lin_rows = np.array(lin_rows)
+        """Rows whose entries and bounds come from the stage call (dynamics residuals, stage
+        constraints), in the order of :meth:`linearised_values`' bound shifts."""
+        off_lc = 6 * (N + 1)
+        self._b_src = np.array([i if kind == "r" else off_lc + i for kind, i in lin_src], dtype=np.int64)
+        self._b_buf = np.zeros(off_lc + NC * (N + 1))
         self._build_cost()
 
     def _build_cost(self) -> None:
@@ -393,25 +401,32 @@ class OCP:
 
     def linearise(self, w_bar: np.ndarray, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Constraint matrix values (CSC order) and bounds of the QP linearised at w_bar."""
-        self._load_stages(w_bar)
-        self._eval()
-        values = np.concatenate((self._eval.flat_outputs[0], self._eval.flat_outputs[2]))
-        Ax = self._A_const.copy()
-        Ax[self._A_var_pos] = values[self._A_var_src]
+        Ax, b = self.linearised_values(w_bar)
         lo, hi = self.lo0.copy(), self.hi0.copy()
-        lr = self._eval.flat_outputs[1][self._lin_src_r]
-        lc = self._eval.flat_outputs[3][self._lin_src_c]
-        lo[self._lin_rows_r] += lr
-        hi[self._lin_rows_r] += lr
-        lo[self._lin_rows_c] += lc
-        hi[self._lin_rows_c] += lc
+        lo[self.lin_rows] += b
+        hi[self.lin_rows] += b
         lo[self.rows_init] = x_hat
         hi[self.rows_init] = x_hat
         return Ax, lo, hi
 
+    def linearised_values(self, w_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Ax, b) of the QP linearised at w_bar: the constraint matrix values (CSC order of
+        ``A_pattern``, a new array) and the shift b of the bounds of the rows ``lin_rows`` (their
+        bounds are lo0 + b, hi0 + b; the other rows' are lo0, hi0, and x_hat on ``rows_init``)."""
+        self._load_stages(w_bar)
+        self._eval()
+        out = self._eval.flat_outputs
+        buf, n_r = self._A_buf, self._n_Jr
+        buf[:n_r] = out[0]
+        buf[n_r:n_r + len(out[2])] = out[2]
+        bb = self._b_buf
+        bb[:len(out[1])] = out[1]
+        bb[len(out[1]):] = out[3]
+        return buf.take(self._A_src), bb.take(self._b_src)
+
     def _load_stages(self, w: np.ndarray) -> None:
         """The stage points z_k of w into the compiled call's input (absent entries stay 0)."""
-        self._Z[self._z_rows, self._z_cols] = w[self._z_src]
+        self._Z[self._z_dst] = w.take(self._z_src)
 
     def stage_residuals(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(r (N+1, 6), c (N+1, 25)) evaluated at w (for diagnostics and tests)."""
