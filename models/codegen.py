@@ -12,8 +12,9 @@ a loop's set-up, a large part of it spent on the same machine each time. :func:`
 keeps the serialized ``casadi.Function`` on disk under a key made of its name, what it was built
 from (the machine's parameters, settings), the CasADi version and the source text of the
 modules that build functions (``models/`` and ``controller/``): any change of code or
-parameters is a new key. With that key the shared object needs no generated source either, so
-a second run loads both without building or generating anything.
+parameters is a new key. Under that key a small index file names the shared object, which
+stays keyed by its source: a second run loads both without building or generating anything,
+and a code edit that does not change the generated C does not recompile.
 
 Cache folder: ``$HEXAPOD_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/hexapod-mpc``, else
 ``~/.cache/hexapod-mpc``. Compiler: ``$CC`` if set, else ``cc`` or ``gcc`` on the PATH. With no
@@ -192,11 +193,33 @@ def cached_function(name: str, build: Callable[[], ca.Function], *parts: object)
     return f, key
 
 
+def _digest(*parts: str) -> str:
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
+
+
+def _read_index(path: Path) -> str | None:
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        return None
+    return text if len(text) == 24 and all(c in "0123456789abcdef" for c in text) else None
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".index-")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # an unwritable cache: the source is generated again next time
+
+
 class CompiledFunction:
     """A compiled ``casadi.Function`` with dense inputs and outputs, evaluated in batches.
 
-    ``key``: the function's :func:`cached_function` key; the shared object is then looked up
-    under it, and the C source is generated only to compile.
+    ``key``: the function's :func:`cached_function` key; an index file under it names the
+    shared object, so the C source is generated only when the index or the library is missing.
     """
 
     def __init__(self, f: ca.Function, flags: tuple[str, ...] = DEFAULT_FLAGS, key: str | None = None):
@@ -209,14 +232,23 @@ class CompiledFunction:
         self.function = f
         self.name = f.name()
         compiler = find_compiler()
-        source = None if key is not None else generate_source(f)
-        so_key = hashlib.sha256("\0".join(["key:" + key if key is not None else source, compiler, *flags]).encode()).hexdigest()[:24]
         folder = cache_dir()
+        # with a function key, a small index file names the library: no source is generated on a
+        # hit, and the library itself stays keyed by its source (shared across code edits that
+        # do not change the function)
+        index = folder / f"{self.name}-{_digest(key, compiler, *flags)}.key" if key is not None else None
+        so_key = _read_index(index) if index is not None else None
+        source = None
+        if so_key is None or not (folder / f"{self.name}-{so_key}.so").exists():
+            source = generate_source(f)
+            so_key = _digest(source, compiler, *flags)
         self.path = folder / f"{self.name}-{so_key}.so"
         self.compiled_now = False
         if not self.path.exists():
-            self._compile(source if source is not None else generate_source(f), compiler, flags, folder)
+            self._compile(source, compiler, flags, folder)
             self.compiled_now = True
+        if index is not None and source is not None:
+            _write_text_atomic(index, so_key)
         self._lib = ctypes.CDLL(str(self.path))
         self._grid = getattr(self._lib, f"{self.name}_grid")
         self._grid.restype = ctypes.c_int

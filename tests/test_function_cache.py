@@ -123,3 +123,24 @@ def test_cached_fast_function_compiled_equals_vm(cache, machine):
         np.testing.assert_allclose(Jc, Jv, rtol=0, atol=1e-12)
     # the shared object is keyed by the function's key: one library for the two instances
     assert len(list(cache.glob("ekf_meas-*.so"))) == 1
+
+
+def test_the_index_names_the_library_and_a_missing_library_is_rebuilt(cache, machine, monkeypatch):
+    from hexapod.models import codegen
+
+    model = Model(machine, backend="vm")
+    f, key = cached_function("ekf_meas", lambda: measurement_function(model), machine)
+    first = FastFunction(f, key=key, backend="compiled")
+    generated = []
+    real = codegen.generate_source
+    monkeypatch.setattr(codegen, "generate_source", lambda g: generated.append(1) or real(g))
+    again = FastFunction(f, key=key, backend="compiled")  # index and library present: no C generated
+    assert generated == [] and again.backend == "compiled"
+    (so,) = cache.glob("ekf_meas-*.so")
+    so.unlink()
+    rebuilt = FastFunction(f, key=key, backend="compiled")  # the index names a missing library
+    assert generated == [1] and so.exists()
+    q = _poses(1, 4)[0]
+    for ff in (first, rebuilt):
+        ff.inputs[0][:] = q
+    np.testing.assert_array_equal(first()[1], rebuilt()[1])
