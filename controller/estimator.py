@@ -72,8 +72,11 @@ PREDICTION_NOT_FINITE = "prediction_not_finite"
 """Status reason: the prediction left the model's domain; the estimate was kept, re-initialise."""
 
 #: -O1: the ~60k-instruction step compiles in ~23 s on the reference machine; -O0 compiles in a
-#: few seconds but runs the dynamics Jacobian ~3x slower, -O2 doubles the compile time
-ESTIMATOR_FLAGS = ("-O1", "-fPIC", "-shared")
+#: few seconds but runs the dynamics Jacobian ~3x slower, -O2 doubles the compile time.
+#: -ftree-vectorize (no change of the floating-point operations: no reassociation without
+#: -ffast-math) took the C call from 60-68 to 50-52 us at the same compile time, as fast as -O3
+#: (which takes three times as long to compile)
+ESTIMATOR_FLAGS = ("-O1", "-ftree-vectorize", "-fPIC", "-shared")
 
 ENGINES = ("compiled", "filterpy")
 
