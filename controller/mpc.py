@@ -53,6 +53,8 @@ solution that less over-relaxation converges sooner. A termination check costs a
 as an iteration; at the default tolerances (1e-3, rows rescaled each step) the loop converges
 in about 6 iterations, so the check comes every 6 (docs/controller.md)."""
 
+_OSQP_SOLVED, _OSQP_SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+
 SOLVED, INACCURATE, FALLBACK, STOP = "solved", "inaccurate", "fallback", "stop"
 STATUS_CODES = {SOLVED: 0, INACCURATE: 1, FALLBACK: 2, STOP: 3}
 """Numeric code of each status (the ``mpc_status`` column of the simulation log)."""
@@ -156,6 +158,9 @@ class RTISolver:
         self._lin_entries = np.concatenate([by_row[first[r]:first[r] + count[r]] for r in lin])
         self._lin_starts = np.r_[0, np.cumsum(count[lin])[:-1]]
         self._lin_lo0, self._lin_hi0 = ocp.lo0[lin], ocp.hi0[lin]
+        # linearised rows with an infinite bound (alpha: lower; eps, reach: upper), always the same
+        self._lin_no_lo = np.nonzero(np.isneginf(self._lin_lo0))[0]
+        self._lin_no_hi = np.nonzero(np.isposinf(self._lin_hi0))[0]
         x_home = np.r_[ocp.machine.home, np.zeros(6)]
         Ax, lo, hi = ocp.linearise(ocp.initial_guess(x_home, np.zeros(6)), x_home)
         mag = np.abs(Ax * self._DA)
@@ -167,6 +172,7 @@ class RTISolver:
         self._l = np.maximum(lo * self._E, -self._infty)
         self._u = np.minimum(hi * self._E, self._infty)
         """Scaled bounds of the current linearisation (x_0 rows: set by each solve)."""
+        self._E_init = self._E[ocp.rows_init]   # constant rows
         A.data = Ax * (self._E[rows] * self._DA)
         Dm = sp.diags(D)
         P = sp.triu(Dm @ ocp.P @ Dm, format="csc")
@@ -205,16 +211,27 @@ class RTISolver:
         mag = Ax * DA
         np.abs(mag, out=mag)
         row_max = np.maximum.reduceat(mag.take(self._lin_entries), self._lin_starts)
-        # a NaN or an infinity in a row makes its maximum, and the sum, non-finite (an overflow
-        # of the sum alone is told apart by the exact check)
-        if not math.isfinite(float(row_max.sum()) + float(b.sum())):
+        # a NaN or an infinity in a row makes its maximum (>= 0), and so the dot product with
+        # b, non-finite, as does one in b (inf * 0 is NaN); an overflow of the sum alone is told
+        # apart by the exact check
+        if not math.isfinite(float(row_max.dot(b))):
             if not (np.all(np.isfinite(row_max)) and np.all(np.isfinite(b))):
                 return None
-        E_lin = 1.0 / np.where(row_max > 0, row_max, 1.0)
+        # E = 1 / row_max (1 for a row of zeros, which the OCP's rows do not have: each holds a
+        # slack's or the mass matrix's entries)
+        E_lin = 1.0 / row_max if row_max.all() else 1.0 / np.where(row_max > 0, row_max, 1.0)
         E, lin = self._E, self._lin
         E[lin] = E_lin
-        self._l[lin] = np.maximum((self._lin_lo0 + b) * E_lin, -self._infty)
-        self._u[lin] = np.minimum((self._lin_hi0 + b) * E_lin, self._infty)
+        # the scaled bounds; an infinite one stays infinite (+-OSQP_INFTY), a finite one is far
+        # below OSQP_INFTY
+        lo = self._lin_lo0 + b
+        lo *= E_lin
+        lo[self._lin_no_lo] = -self._infty
+        self._l[lin] = lo
+        hi = self._lin_hi0 + b
+        hi *= E_lin
+        hi[self._lin_no_hi] = self._infty
+        self._u[lin] = hi
         return Ax * (E.take(self._rows) * DA)
 
     def prepare(self, w_guess: np.ndarray) -> bool:
@@ -251,7 +268,7 @@ class RTISolver:
             if qp.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None) != 0:
                 return SolveOutcome(None, False, False, "OSQP rejected the matrix update", 0)
         init = self.ocp.rows_init
-        self._l[init] = self._u[init] = x_hat * E[init]
+        self._l[init] = self._u[init] = x_hat * self._E_init
         if qp.update_data_vec(q=qvec * D, l=self._l, u=self._u) != 0:
             return SolveOutcome(None, False, False, "OSQP rejected the vector update", 0)
         # multipliers of the scaled rows: y~ = y / E (row i multiplied by E[i])
@@ -262,9 +279,9 @@ class RTISolver:
         status = info.status
         it = int(info.iter)
         val = info.status_val
-        if val == osqp.SolverStatus.OSQP_SOLVED:
+        if val == _OSQP_SOLVED:
             accurate = True
-        elif val == osqp.SolverStatus.OSQP_SOLVED_INACCURATE:
+        elif val == _OSQP_SOLVED_INACCURATE:
             accurate = False
         else:
             return SolveOutcome(None, False, False, status, it)
@@ -342,6 +359,7 @@ class NMPC:
         self.force_limit = self.ocp.force_limit
         gc = FastFunction(model.sym.gravity_compensation, backend=backend)
         self._gc = gc
+        self._plan_index = np.hstack((self.ocp.iq, self.ocp.idq))   # w -> plan (N+1, 12)
         self._w: np.ndarray | None = None     # last accepted solution
         self._age = 0                          # steps since it was computed
         self.failures = 0
@@ -353,7 +371,8 @@ class NMPC:
 
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         self._gc.inputs[0][:] = q
-        return np.clip(self._gc()[0], -self.force_limit, self.force_limit).copy()
+        F = self.force_limit
+        return np.minimum(np.maximum(self._gc()[0], -F), F)  # a new array, clipped
 
     def reset(self) -> None:
         self._w = None
@@ -423,11 +442,12 @@ class NMPC:
             Q_plan = np.tile(Q_g, (self.N, 1))
             slack = np.zeros(5)
         else:
-            plan = np.hstack((w[ocp.iq], w[ocp.idq]))
-            Q_plan = np.clip(w[ocp.iQ], -self.force_limit, self.force_limit)
+            plan = w.take(self._plan_index)
+            F = self.force_limit
+            Q_plan = np.minimum(np.maximum(w.take(ocp.iQ), -F), F)
             slack = ocp.first_slack(w)
         Q = Q_plan[0].copy()
-        if not np.all(np.isfinite(Q)):  # cannot happen after the checks above; never pass NaN on
+        if not math.isfinite(float(Q.sum())):  # cannot happen after the checks above; never pass NaN on
             Q, status = Q_g, STOP
         extra = {"prepared": prepared}
         if prepared:

@@ -62,6 +62,10 @@ single two-sided row (half the rows of a lower and an upper row with one slack; 
 factorisation is the largest part of an RTI step)."""
 
 NX, NQ, NS = 12, 6, len(SLACK_SLOTS)
+# the first and the last slack slot of each group (a one-sided group's one slot twice)
+_GROUP_FIRST, _GROUP_SECOND = (
+    np.array([[i for i, slot in enumerate(SLACK_SLOTS) if slot.split("_")[0] == g][end] for g in CONSTRAINT_GROUPS])
+    for end in (0, -1))
 NZ = 24  # stage point z = (q_k, dq_k, dq_{k+1}, Q_k): the residual's arguments
 NC = 25  # c = (theta 6, sigma det 1, alpha excess 6, J_theta dq 6, reach margin 6)
 
@@ -188,16 +192,8 @@ class OCP:
         self._Jc_rows, self._Jc_cols = (np.array(v) for v in Jc.sparsity().get_triplet())
         lin_r = ca.mtimes(Jr, z) - r   # the linearised row is Jr z = Jr z_bar - r(z_bar)
         lin_c = ca.mtimes(Jc, qv) - c
-        stage = ca.Function(
-            "nmpc_stage", [z], [Jr.nz[:], lin_r, Jc.nz[:], lin_c, r, c],
-            ["z"], ["Jr", "lin_r", "Jc", "lin_c", "r", "c"], {"cse": True},
-        )
         self.stage_values = ca.Function("nmpc_stage_values", [z], [r, c], ["z"], ["r", "c"], {"cse": True})
         """SX z -> (r, c): what IPOPT differentiates itself."""
-        Z = ca.MX.sym("Z", NZ, N + 1)
-        mapped = stage.map(N + 1, "serial")
-        self._eval = FastFunction(ca.Function("nmpc_stages", [Z], mapped(Z), ["Z"], stage.name_out()), STAGE_FLAGS, backend)
-        self._Z = self._eval.inputs[0].reshape(-1)  # flat, stage k's z at [k * NZ, (k + 1) * NZ)
         # z indices of each stage in w (stage N has no residual: zeros in the call)
         self.z_index = np.full((N + 1, NZ), -1)
         for k, st in enumerate(stages):
@@ -214,6 +210,20 @@ class OCP:
         self.slot_scale = np.array([group_scale[slot.split("_")[0]] for slot in SLACK_SLOTS])
         """Unit of each slack slot (the ``*_slack_scale`` of its group), SI."""
         self._build_rows(lim)
+
+        # -- the compiled call: one output vector per stage, [Jr, Jc, lin_r, lin_c, constants]:
+        # the matrix values and the bound shifts are each one gather from it (the constant
+        # entries' few distinct values ride along, so that nothing is copied first)
+        consts = np.unique(self._A_const)
+        stage = ca.Function(
+            "nmpc_stage", [z], [ca.vertcat(Jr.nz[:], Jc.nz[:], lin_r, lin_c, ca.SX(ca.DM(consts))), r, c],
+            ["z"], ["lin", "r", "c"], {"cse": True},
+        )
+        Z = ca.MX.sym("Z", NZ, N + 1)
+        mapped = stage.map(N + 1, "serial")
+        self._eval = FastFunction(ca.Function("nmpc_stages", [Z], mapped(Z), ["Z"], stage.name_out()), STAGE_FLAGS, backend)
+        self._Z = self._eval.inputs[0].reshape(-1)  # flat, stage k's z at [k * NZ, (k + 1) * NZ)
+        self._call_sources(consts)
 
     # ------------------------------------------------------------------------------------------
     def _build_rows(self, lim) -> None:
@@ -329,24 +339,41 @@ class OCP:
             raise RuntimeError("OCP layout: duplicate constraint entries")
         perm = (A.data - 1).astype(np.int64)    # CSC position -> entry number
         self.A_pattern = A
-        # every CSC entry is taken from one buffer [Jr of all stages, Jc of all stages, constants]
-        # (one gather per linearisation; the constants at the end never change)
-        n_var = off_c + nnz_c * (N + 1)
+        # where each CSC entry's value comes from: a Jr or Jc entry of a stage (self._A_var:
+        # stage, entry; Jc entries after the Jr ones), or a constant (self._A_const)
         is_const = perm < n_const
-        self._A_src = np.empty(A.nnz, dtype=np.int64)
-        self._A_src[is_const] = n_var + np.arange(A.nnz)[is_const]
-        self._A_src[~is_const] = np.array(var_src, dtype=np.int64)[perm[~is_const] - n_const]
-        self._A_buf = np.zeros(n_var + A.nnz)
-        self._A_buf[n_var:][is_const] = np.array(const_v)[perm[is_const]]
-        self._n_Jr = off_c
-        # the same for the linearised rows' bounds: one buffer [lin_r of all stages, lin_c of all stages]
+        self._A_is_const = is_const
+        self._A_const = np.zeros(A.nnz)
+        self._A_const[is_const] = np.array(const_v)[perm[is_const]]
+        src = np.array(var_src, dtype=np.int64)[perm[~is_const] - n_const]
+        k_r, j_r = np.divmod(src, nnz_r)
+        k_c, j_c = np.divmod(src - off_c, nnz_c)
+        is_r = src < off_c
+        self._A_var = (np.where(is_r, k_r, k_c), np.where(is_r, j_r, nnz_r + j_c))
         self.lin_rows = np.array(lin_rows)
         """Rows whose entries and bounds come from the stage call (dynamics residuals, stage
         constraints), in the order of :meth:`linearised_values`' bound shifts."""
-        off_lc = 6 * (N + 1)
-        self._b_src = np.array([i if kind == "r" else off_lc + i for kind, i in lin_src], dtype=np.int64)
-        self._b_buf = np.zeros(off_lc + NC * (N + 1))
+        # the same for their bounds: stage and entry of lin_r (6), then of lin_c (NC)
+        places = [divmod(i, 6) if kind == "r" else divmod(i, NC) for kind, i in lin_src]
+        self._b_var = (np.array([k for k, _ in places]),
+                       np.array([nnz_r + nnz_c + (j if kind == "r" else 6 + j) for (kind, _), (_, j) in zip(lin_src, places)]))
         self._build_cost()
+
+    def _call_sources(self, consts: np.ndarray) -> None:
+        """Indices into the compiled call's output of every CSC entry and of every linearised
+        row's bound shift (:meth:`linearised_values`). Stage k's block starts at k * L; the
+        constants are taken from stage 0's."""
+        nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
+        L = nnz_r + nnz_c + 6 + NC + len(consts)
+        if self._eval.flat_outputs[0].size != L * (self.N + 1):
+            raise RuntimeError("OCP layout: the stage call's output is not [Jr, Jc, lin_r, lin_c, constants]")
+        src = np.empty(self.A_pattern.nnz, dtype=np.int64)
+        k, j = self._A_var
+        src[~self._A_is_const] = k * L + j
+        src[self._A_is_const] = nnz_r + nnz_c + 6 + NC + np.searchsorted(consts, self._A_const[self._A_is_const])
+        self._A_src = src
+        k, j = self._b_var
+        self._b_src = k * L + j
 
     def _build_cost(self) -> None:
         s, N, dt = self.settings, self.N, self.dt
@@ -362,6 +389,7 @@ class OCP:
         P[self.islack.ravel()] = 2 * s.slack_quadratic
         self.P_track = P
         """Diagonal of the tracking, force and slack weights (the part with references)."""
+        self._minus_P_track = -P
         # acceleration regularisation |(dq_{k+1} - dq_k) / dt|^2 / scale^2: a band of P
         c = 1.0 / (dt * s.acceleration_scale) ** 2
         rows, cols, vals = list(range(self.nw)), list(range(self.nw)), list(P)
@@ -393,7 +421,9 @@ class OCP:
         w_ref[self.iq] = q_ref
         w_ref[self.idq] = dq_ref
         w_ref[self.iQ] = Q_ref
-        return -self.P_track * w_ref + self.q_slack
+        w_ref *= self._minus_P_track
+        w_ref += self.q_slack
+        return w_ref
 
     def objective(self, w: np.ndarray, qvec: np.ndarray) -> float:
         """1/2 w^T P w + q^T w (the cost without its constant)."""
@@ -415,14 +445,8 @@ class OCP:
         bounds are lo0 + b, hi0 + b; the other rows' are lo0, hi0, and x_hat on ``rows_init``)."""
         self._load_stages(w_bar)
         self._eval()
-        out = self._eval.flat_outputs
-        buf, n_r = self._A_buf, self._n_Jr
-        buf[:n_r] = out[0]
-        buf[n_r:n_r + len(out[2])] = out[2]
-        bb = self._b_buf
-        bb[:len(out[1])] = out[1]
-        bb[len(out[1]):] = out[3]
-        return buf.take(self._A_src), bb.take(self._b_src)
+        out = self._eval.flat_outputs[0]
+        return out.take(self._A_src), out.take(self._b_src)
 
     def _load_stages(self, w: np.ndarray) -> None:
         """The stage points z_k of w into the compiled call's input (absent entries stay 0)."""
@@ -432,7 +456,7 @@ class OCP:
         """(r (N+1, 6), c (N+1, 25)) evaluated at w (for diagnostics and tests)."""
         self._load_stages(w)
         out = self._eval()
-        return out[4].T.copy(), out[5].T.copy()
+        return out[1].T.copy(), out[2].T.copy()
 
     def initial_guess(self, x_hat: np.ndarray, Q_hold: np.ndarray) -> np.ndarray:
         """w with every state at x_hat (at rest), the forces at Q_hold, no slack."""
@@ -467,8 +491,7 @@ class OCP:
     def _group_slacks(self, s: np.ndarray) -> np.ndarray:
         """Slack slots (..., 7) -> groups (..., 5) in SI units: a two-sided group takes its larger side."""
         raw = np.maximum(s, 0.0) * self.slot_scale
-        return np.stack([np.maximum(raw[..., 0], raw[..., 1]), raw[..., 2], raw[..., 3],
-                         np.maximum(raw[..., 4], raw[..., 5]), raw[..., 6]], axis=-1)
+        return np.maximum(raw.take(_GROUP_FIRST, axis=-1), raw.take(_GROUP_SECOND, axis=-1))
 
     # ------------------------------------------------------------------------------------------
     def nlp(self) -> dict:
