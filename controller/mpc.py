@@ -67,8 +67,9 @@ def check_step_inputs(N: int, x_hat, q_ref, dq_ref) -> tuple[np.ndarray, np.ndar
     shape = (N + 1, 6)
     # one sum per array: a NaN or an infinity anywhere makes it non-finite (then, or on an
     # overflow of the sum, every element is looked at)
+    total = np.add.reduce
     if (x_hat.shape == (12,) and q_ref.shape == shape and dq_ref.shape == shape
-            and math.isfinite(float(x_hat.sum()) + float(q_ref.sum()) + float(dq_ref.sum()))):
+            and math.isfinite(total(x_hat, None) + total(q_ref, None) + total(dq_ref, None))):
         return x_hat, q_ref, dq_ref
     if x_hat.shape != (12,) or not np.all(np.isfinite(x_hat)):
         raise InputError(f"x_hat: expected 12 finite values (q, dq), got {x_hat!r}")
@@ -219,7 +220,7 @@ class RTISolver:
                 return None
         # E = 1 / row_max (1 for a row of zeros, which the OCP's rows do not have: each holds a
         # slack's or the mass matrix's entries)
-        E_lin = 1.0 / row_max if row_max.all() else 1.0 / np.where(row_max > 0, row_max, 1.0)
+        E_lin = 1.0 / (row_max if np.minimum.reduce(row_max) > 0 else np.where(row_max > 0, row_max, 1.0))
         E, lin = self._E, self._lin
         E[lin] = E_lin
         # the scaled bounds; an infinite one stays infinite (+-OSQP_INFTY), a finite one is far
@@ -368,6 +369,7 @@ class NMPC:
         """Steps that used the shifted previous plan."""
         self.consecutive_failures = 0
         self._prepared_for: np.ndarray | None = None
+        self._prepared_guess: np.ndarray | None = None
 
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         self._gc.inputs[0][:] = q
@@ -395,8 +397,10 @@ class NMPC:
         self._prepared_for = None
         if self.method != "rti" or self._w is None:
             return False
-        if self.solver.prepare(self._w[self.ocp.shift_index]):
+        guess = self._w[self.ocp.shift_index]
+        if self.solver.prepare(guess):
             self._prepared_for = self._w
+            self._prepared_guess = guess
             return True
         return False
 
@@ -410,13 +414,15 @@ class NMPC:
         ocp = self.ocp
         Q_g = self.gravity_compensation(x_hat[:6])
         qvec = ocp.cost_vector(q_ref, dq_ref, Q_g)
+        prepared = self._prepared_for is not None and self._prepared_for is self._w
+        self._prepared_for = None
         if self._w is None:
             guess = ocp.initial_guess(x_hat, Q_g)
+        elif prepared:
+            guess = self._prepared_guess   # the same shift of the same plan
         else:
             guess = self._w[ocp.shift_index]
         guess[ocp.stages[0].x] = x_hat
-        prepared = self._prepared_for is not None and self._prepared_for is self._w
-        self._prepared_for = None
         if not prepared and self.method == "rti":
             self.solver.discard_preparation()
         out = self.solver.solve(x_hat, guess, qvec)

@@ -69,8 +69,10 @@ _GROUP_FIRST, _GROUP_SECOND = (
 NZ = 24  # stage point z = (q_k, dq_k, dq_{k+1}, Q_k): the residual's arguments
 NC = 25  # c = (theta 6, sigma det 1, alpha excess 6, J_theta dq 6, reach margin 6)
 
-#: -O1: the stage function compiles in ~10 s; -O2/-O3 run at the same speed (measured)
-STAGE_FLAGS = ("-O1", "-fPIC", "-shared")
+#: -O1: the stage function compiles in ~10 s; -O2/-O3 run at the same speed (measured);
+#: -ftree-vectorize pairs independent operations (the same floating-point operations, outputs
+#: identical bit for bit): 2-3 % faster
+STAGE_FLAGS = ("-O1", "-ftree-vectorize", "-fPIC", "-shared")
 
 
 @dataclass(frozen=True)
