@@ -411,3 +411,30 @@ def test_rti_multipliers_are_the_unscaled_problems(model, ocp):
     assert np.all(y[r > lo + tol] >= -small)  # lower bound not active
     alpha_rows = np.concatenate([rc[7:13] for rc in ocp.rows_con])
     assert np.max(y[alpha_rows]) > 0  # the alpha limit is active in this problem
+
+
+def test_rti_rows_rescaled_at_each_linearisation(ocp):
+    """The matrix and bounds OSQP gets at a linearisation are diag(E) A diag(D) and E lo, E hi
+    with E = 1 / (largest |entry| of each row of A D), recomputed here by numpy over every row of
+    OCP.linearise's matrix (the RTI recomputes only the linearised rows); infinite bounds are
+    +-OSQP_INFTY."""
+    import osqp
+    import scipy.sparse as sp
+
+    solver = RTISolver(ocp)
+    pat = ocp.A_pattern
+    infty = osqp.constant("OSQP_INFTY")
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        w = _random_w(ocp, rng)
+        x_hat = w[ocp.stages[0].x]
+        scaled = solver._linearise(w)
+        Ax, lo, hi = ocp.linearise(w, x_hat)
+        AD = (sp.csc_matrix((Ax, pat.indices, pat.indptr), shape=pat.shape) @ sp.diags(solver._D)).toarray()
+        E = 1.0 / np.max(np.abs(AD), axis=1)
+        got = sp.csc_matrix((scaled, pat.indices, pat.indptr), shape=pat.shape).toarray()
+        np.testing.assert_allclose(got, E[:, None] * AD, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(solver._E, E, rtol=1e-15, atol=0)
+        rows = np.setdiff1d(np.arange(ocp.m), ocp.rows_init)   # x_0 = x_hat: set by the solve
+        np.testing.assert_allclose(solver._l[rows], np.maximum(lo * E, -infty)[rows], rtol=1e-15, atol=0)
+        np.testing.assert_allclose(solver._u[rows], np.minimum(hi * E, infty)[rows], rtol=1e-15, atol=0)
