@@ -104,7 +104,7 @@ def _load() -> str:
     return "load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def bench_lockstep(seconds: float, pin: bool) -> None:
+def bench_lockstep(seconds: float, pin: bool, machine: str | None = None) -> None:
     from hexapod.controller import Plant
     from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
@@ -114,7 +114,7 @@ def bench_lockstep(seconds: float, pin: bool) -> None:
     from hexapod.hil.baseline import PoseLoop
     from hexapod.models import Model
 
-    sc = load_scenario("figure8")
+    sc = load_scenario("figure8", machine=machine)
     m = sc.machine
     model = Model(m)
     q0, _ = sc.reference(0.0)
@@ -164,7 +164,8 @@ def _rms(result, model) -> float:
     return tracking_figures(log, result.columns, model.machine, model)["rms_position_error"]
 
 
-def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True) -> None:
+def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True,
+                   machine: str | None = None) -> None:
     from hexapod.controller import Plant
     from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
@@ -174,14 +175,14 @@ def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: b
     from hexapod.hil.realtime import TabulatedReference
     from hexapod.models import Model
 
-    sc = load_scenario("figure8")
+    sc = load_scenario("figure8", machine=machine)
     m = sc.machine
     model = Model(m)
     q0, _ = sc.reference(0.0)
     ref = TabulatedReference(sc.reference, m.drive_cycle)
     ref.prefill(seconds + 1.0)
     sc_rt = dataclasses.replace(sc, reference=ref)
-    print(f"3. Real time, 1 kHz drive cycle, drives in a thread of this process, up to {seconds:g} s "
+    print(f"3. Real time, {1e-3 / m.drive_cycle:g} kHz drive cycle, drives in a thread of this process, up to {seconds:g} s "
           f"(pinned: {pin}; SCHED_FIFO: {rt_priority}; NMPC work spread: {spread}; {_load()})")
     nm = AsyncNMPC(sc_rt, "rti", mode="realtime", model=model, cpu=1 if pin else None)
 
@@ -339,14 +340,16 @@ def main() -> None:
     ap.add_argument("--skip-lockstep", action="store_true")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--skip-transports", action="store_true")
+    ap.add_argument("--machine", default=None,
+                    help="machine file for the lockstep and real-time runs (e.g. another drive cycle); default the reference")
     args = ap.parse_args()
     pin = not args.no_pin and hasattr(os, "sched_setaffinity") and {0, 1} <= os.sched_getaffinity(0)
     if not args.skip_pdo:
         bench_pdo_path()
     if not args.skip_lockstep:
-        bench_lockstep(args.lockstep_seconds, pin)
+        bench_lockstep(args.lockstep_seconds, pin, args.machine)
     if not args.skip_realtime:
-        bench_realtime(args.realtime_seconds, pin, args.rt_priority, spread=not args.no_spread)
+        bench_realtime(args.realtime_seconds, pin, args.rt_priority, spread=not args.no_spread, machine=args.machine)
     if not args.skip_transports:
         bench_transports()
 
