@@ -47,7 +47,7 @@ import scipy.sparse as sp
 
 from hexapod.models import Model
 from hexapod.models import dynamics
-from hexapod.models.codegen import FastFunction
+from hexapod.models.codegen import FastFunction, cached_function
 from hexapod.models.screws import det_and_adjugate
 
 from .settings import MPCSettings
@@ -185,16 +185,30 @@ class OCP:
         self.islack = np.array([st.s for st in stages[1:]])   # (N, 7)
 
         # -- the stage function: values and Jacobians of every stage in one call ----------
+        # built from the stage expressions, or read back from the function cache (the machine,
+        # the alpha limit and dt determine them): a cached OCP builds no expression at all
         alpha_limit = lim.alpha_kp - s.alpha_backoff
-        z, r, c = _stage_expressions(model, alpha_limit, dt)
-        qv = z[0:12]
-        Jr = ca.jacobian(r, z)
-        Jc = _constraint_jacobian(model, z, c, alpha_limit)
-        self._Jr_rows, self._Jr_cols = (np.array(v) for v in Jr.sparsity().get_triplet())
-        self._Jc_rows, self._Jc_cols = (np.array(v) for v in Jc.sparsity().get_triplet())
-        lin_r = ca.mtimes(Jr, z) - r   # the linearised row is Jr z = Jr z_bar - r(z_bar)
-        lin_c = ca.mtimes(Jc, qv) - c
-        self.stage_values = ca.Function("nmpc_stage_values", [z], [r, c], ["z"], ["r", "c"], {"cse": True})
+        parts = (self.machine, float(alpha_limit), float(dt))
+        expressions: dict[str, ca.SX] = {}
+
+        def sym() -> dict[str, ca.SX]:
+            if not expressions:
+                z, r, c = _stage_expressions(model, alpha_limit, dt)
+                expressions.update(z=z, r=r, c=c, Jr=ca.jacobian(r, z), Jc=_constraint_jacobian(model, z, c, alpha_limit))
+            return expressions
+
+        def pattern() -> ca.Function:
+            e = sym()
+            return ca.Function("nmpc_pattern", [e["z"]], [e["Jr"], e["Jc"]], ["z"], ["Jr", "Jc"])
+
+        def values() -> ca.Function:
+            e = sym()
+            return ca.Function("nmpc_stage_values", [e["z"]], [e["r"], e["c"]], ["z"], ["r", "c"], {"cse": True})
+
+        sparsity, _ = cached_function("nmpc_pattern", pattern, *parts)
+        self._Jr_rows, self._Jr_cols = (np.array(v) for v in sparsity.sparsity_out(0).get_triplet())
+        self._Jc_rows, self._Jc_cols = (np.array(v) for v in sparsity.sparsity_out(1).get_triplet())
+        self.stage_values, _ = cached_function("nmpc_stage_values", values, *parts)
         """SX z -> (r, c): what IPOPT differentiates itself."""
         # z indices of each stage in w (stage N has no residual: zeros in the call)
         self.z_index = np.full((N + 1, NZ), -1)
@@ -217,13 +231,20 @@ class OCP:
         # the matrix values and the bound shifts are each one gather from it (the constant
         # entries' few distinct values ride along, so that nothing is copied first)
         consts = np.unique(self._A_const)
-        stage = ca.Function(
-            "nmpc_stage", [z], [ca.vertcat(Jr.nz[:], Jc.nz[:], lin_r, lin_c, ca.SX(ca.DM(consts))), r, c],
-            ["z"], ["lin", "r", "c"], {"cse": True},
-        )
-        Z = ca.MX.sym("Z", NZ, N + 1)
-        mapped = stage.map(N + 1, "serial")
-        self._eval = FastFunction(ca.Function("nmpc_stages", [Z], mapped(Z), ["Z"], stage.name_out()), STAGE_FLAGS, backend)
+
+        def stages() -> ca.Function:
+            e = sym()
+            z, r, c, Jr, Jc = e["z"], e["r"], e["c"], e["Jr"], e["Jc"]
+            lin_r = ca.mtimes(Jr, z) - r   # the linearised row is Jr z = Jr z_bar - r(z_bar)
+            lin_c = ca.mtimes(Jc, z[0:12]) - c
+            stage = ca.Function(
+                "nmpc_stage", [z], [ca.vertcat(Jr.nz[:], Jc.nz[:], lin_r, lin_c, ca.SX(ca.DM(consts))), r, c],
+                ["z"], ["lin", "r", "c"], {"cse": True},
+            )
+            Z = ca.MX.sym("Z", NZ, N + 1)
+            return ca.Function("nmpc_stages", [Z], stage.map(N + 1, "serial")(Z), ["Z"], stage.name_out())
+
+        self._eval = FastFunction.cached("nmpc_stages", stages, (*parts, N, consts), STAGE_FLAGS, backend)
         self._Z = self._eval.inputs[0].reshape(-1)  # flat, stage k's z at [k * NZ, (k + 1) * NZ)
         self._call_sources(consts)
 

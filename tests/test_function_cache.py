@@ -144,3 +144,37 @@ def test_the_index_names_the_library_and_a_missing_library_is_rebuilt(cache, mac
     for ff in (first, rebuilt):
         ff.inputs[0][:] = q
     np.testing.assert_array_equal(first()[1], rebuilt()[1])
+
+
+def test_a_cached_ocp_builds_no_expression_and_evaluates_the_same(cache, machine, monkeypatch):
+    from hexapod.controller import ocp as ocp_module
+    from hexapod.controller.settings import MPCSettings
+
+    model = Model(machine)
+    settings = MPCSettings(horizon=4)
+    built = ocp_module.OCP(model, settings)
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("the stage expressions were built again")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(ocp_module, "_stage_expressions", no_build)
+        loaded = ocp_module.OCP(model, settings)
+    for name in ("_Jr_rows", "_Jr_cols", "_Jc_rows", "_Jc_cols"):
+        np.testing.assert_array_equal(getattr(built, name), getattr(loaded, name))
+    rng = np.random.default_rng(5)
+    Z = np.tile(np.r_[machine.home, np.zeros(12), np.full(6, 20.0)], (settings.horizon + 1, 1))
+    Z += rng.normal(0.0, 1e-3, Z.shape)
+    outs = []
+    for ocp in (built, loaded):
+        ocp._eval.inputs[0][:] = Z.ravel()  # stage k's z at [k * NZ, (k + 1) * NZ)
+        outs.append([o.copy() for o in ocp._eval()])
+        r, c = ocp.stage_values(Z[1])
+        outs[-1] += [np.asarray(r), np.asarray(c)]
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)
+    # another alpha limit is another function: the pressure-angle rows move
+    other = ocp_module.OCP(model, MPCSettings(horizon=4, alpha_backoff=settings.alpha_backoff + 0.05))
+    _, c_other = other.stage_values(Z[1])
+    _, c_built = built.stage_values(Z[1])
+    assert not np.allclose(np.asarray(c_other), np.asarray(c_built))
