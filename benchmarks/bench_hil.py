@@ -104,17 +104,30 @@ def _load() -> str:
     return "load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def bench_lockstep(seconds: float, pin: bool, machine: str | None = None) -> None:
+def _scenario(machine: str | None, drive_cycle: float | None):
+    """figure8 on the machine file (default the reference), with another drive cycle if given."""
+    from hexapod.controller.scenario import load_scenario
+
+    sc = load_scenario("figure8", machine=machine)
+    if drive_cycle is not None:
+        ratio = 1.0 / (drive_cycle * sc.mpc.rate)
+        if not (drive_cycle > 0 and abs(ratio - round(ratio)) < 1e-9):
+            raise SystemExit(f"--drive-cycle {drive_cycle!r} s: expected a whole number of drive cycles per NMPC step "
+                             f"(1 / {sc.mpc.rate:g} Hz)")
+        sc = dataclasses.replace(sc, machine=dataclasses.replace(sc.machine, drive_cycle=float(drive_cycle)))
+    return sc
+
+
+def bench_lockstep(seconds: float, pin: bool, machine: str | None = None, drive_cycle: float | None = None) -> None:
     from hexapod.controller import Plant
     from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
-    from hexapod.controller.scenario import load_scenario
     from hexapod.controller.simulate import simulate
     from hexapod.hil import HilSettings, run_hil
     from hexapod.hil.baseline import PoseLoop
     from hexapod.models import Model
 
-    sc = load_scenario("figure8", machine=machine)
+    sc = _scenario(machine, drive_cycle)
     m = sc.machine
     model = Model(m)
     q0, _ = sc.reference(0.0)
@@ -165,17 +178,16 @@ def _rms(result, model) -> float:
 
 
 def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True,
-                   machine: str | None = None) -> None:
+                   machine: str | None = None, drive_cycle: float | None = None) -> None:
     from hexapod.controller import Plant
     from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
-    from hexapod.controller.scenario import load_scenario
     from hexapod.hil import HilSettings, run_hil
     from hexapod.hil.baseline import PoseLoop
     from hexapod.hil.realtime import TabulatedReference
     from hexapod.models import Model
 
-    sc = load_scenario("figure8", machine=machine)
+    sc = _scenario(machine, drive_cycle)
     m = sc.machine
     model = Model(m)
     q0, _ = sc.reference(0.0)
@@ -341,15 +353,18 @@ def main() -> None:
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--skip-transports", action="store_true")
     ap.add_argument("--machine", default=None,
-                    help="machine file for the lockstep and real-time runs (e.g. another drive cycle); default the reference")
+                    help="machine file for the lockstep and real-time runs; default the reference")
+    ap.add_argument("--drive-cycle", type=float, default=None,
+                    help="drive cycle of the lockstep and real-time runs, s (default the machine's, 0.001)")
     args = ap.parse_args()
     pin = not args.no_pin and hasattr(os, "sched_setaffinity") and {0, 1} <= os.sched_getaffinity(0)
     if not args.skip_pdo:
         bench_pdo_path()
     if not args.skip_lockstep:
-        bench_lockstep(args.lockstep_seconds, pin, args.machine)
+        bench_lockstep(args.lockstep_seconds, pin, args.machine, args.drive_cycle)
     if not args.skip_realtime:
-        bench_realtime(args.realtime_seconds, pin, args.rt_priority, spread=not args.no_spread, machine=args.machine)
+        bench_realtime(args.realtime_seconds, pin, args.rt_priority, spread=not args.no_spread, machine=args.machine,
+                       drive_cycle=args.drive_cycle)
     if not args.skip_transports:
         bench_transports()
 
