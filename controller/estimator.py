@@ -74,8 +74,7 @@ PREDICTION_NOT_FINITE = "prediction_not_finite"
 #: -O1: the ~60k-instruction step compiles in ~23 s on the reference machine; -O0 compiles in a
 #: few seconds but runs the dynamics Jacobian ~3x slower, -O2 doubles the compile time.
 #: -ftree-vectorize (no change of the floating-point operations: no reassociation without
-#: -ffast-math) took the C call from 60-68 to 50-52 us at the same compile time, as fast as -O3
-#: (which takes three times as long to compile)
+#: -ffast-math) makes the step about as fast as -O3 at -O1's compile time
 ESTIMATOR_FLAGS = ("-O1", "-ftree-vectorize", "-fPIC", "-shared")
 
 ENGINES = ("compiled", "filterpy")
