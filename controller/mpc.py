@@ -185,7 +185,10 @@ class RTISolver:
         # Each step talks to the extension's solver object directly: the wrapper's update and
         # solve clip the bounds again, keep copies for derivatives and build an info namespace
         # on every call (about a tenth of an RTI step). Its exit codes are checked here.
-        self._osqp = self.qp._solver
+        self._osqp = getattr(self.qp, "_solver", None)
+        if self._osqp is None:
+            raise RuntimeError(f"osqp {osqp.__version__}: its Python wrapper has no solver object (_solver); "
+                               "this controller needs osqp 1.x (pyproject: osqp>=1.0,<2)")
         self._y = np.zeros(ocp.m)
         """The last solution's multipliers in the rows' own (unscaled) units."""
         self._row_shift = self._row_shift_index()
