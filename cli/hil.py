@@ -35,12 +35,18 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--config", metavar="FILE", default=None,
                    help="TOML with a [hil] table (HilSettings keys) and optionally faults = [\"SPEC\", ...]")
     p.add_argument("--solver", choices=METHODS, default="rti", help="NMPC solver (default rti)")
-    p.add_argument("--nmpc-worker", action="store_true",
+    p.add_argument("--nmpc-worker", action=argparse.BooleanOptionalAction, default=None,
                    help="run the NMPC in a worker process (AsyncNMPC: one NMPC interval of latency, compensated); "
-                        "needed for --realtime, faster in lockstep")
+                        "default: with --realtime, which needs it, yes; in lockstep no (faster with it)")
     p.add_argument("--can-log", default="can.log", metavar="NAME", help=f"CAN log file name in DIR ({', '.join(CAN_LOG_SUFFIXES)})")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(run=run_hil_command)
+
+
+def nmpc_worker(args: argparse.Namespace) -> bool:
+    """Whether the NMPC runs in a worker process: as asked, else in real time only (in process,
+    the NMPC step's cycle overruns the 1 ms drive cycle)."""
+    return bool(args.realtime) if args.nmpc_worker is None else bool(args.nmpc_worker)
 
 
 def run_hil_command(args: argparse.Namespace) -> int:
@@ -83,7 +89,8 @@ def run_hil_command(args: argparse.Namespace) -> int:
         plant = Plant(machine, scenario.plant, rng=np.random.default_rng(scenario.seed), q0=q0)
 
     worker = None
-    if args.nmpc_worker:
+    use_worker = nmpc_worker(args)
+    if use_worker:
         from hexapod.controller.async_nmpc import AsyncNMPC
 
         if args.realtime:
@@ -112,7 +119,7 @@ def run_hil_command(args: argparse.Namespace) -> int:
         result, s, paths = run_to_directory(
             machine, make_loop, settings, out, duration=duration, model=model, plant=plant, faults=faults,
             realtime=args.realtime, can_log=args.can_log,
-            extra={"scenario": scenario.name, "solver": args.solver, "nmpc_worker": bool(args.nmpc_worker)})
+            extra={"scenario": scenario.name, "solver": args.solver, "nmpc_worker": use_worker})
     finally:
         if worker is not None:
             worker.close()

@@ -329,6 +329,20 @@ def test_cli_nmpc_worker_lockstep(tmp_path):
     assert s["failures"] == 0
 
 
+@pytest.mark.parametrize("flags, expected", [
+    ([], False), (["--realtime"], True), (["--realtime", "--no-nmpc-worker"], False),
+    (["--nmpc-worker"], True), (["--no-nmpc-worker"], False),
+])
+def test_cli_nmpc_worker_defaults_to_real_time_only(flags, expected):
+    """The worker is the default in real time (in process the NMPC cycle overruns the drive
+    cycle), not in lockstep; either can be asked for."""
+    from hexapod.cli.hil import nmpc_worker
+    from hexapod.cli.main import build_parser
+
+    args = build_parser().parse_args(["hil", "figure8", *flags, "--out", "x"])
+    assert nmpc_worker(args) is expected
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--fault", "loss:rate=2"], "rate = 2.0: expected 0 < rate <= 1"),
     (["--interface", "nosuchbus"], "hil.interface = 'nosuchbus': unknown python-can interface"),
