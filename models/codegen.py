@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from .exceptions import CompilerUnavailable
+from .fileio import atomic_write, atomic_write_text
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
 
@@ -156,10 +157,13 @@ def source_fingerprint() -> str:
     return h.hexdigest()
 
 
+def _digest(*parts: str) -> str:
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
+
+
 def function_key(name: str, *parts: object) -> str:
     """The cache key of function ``name`` built from ``parts`` by this code and CasADi version."""
-    text = "\0".join([name, ca.__version__, source_fingerprint(), fingerprint(parts)])
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+    return _digest(name, ca.__version__, source_fingerprint(), fingerprint(parts))
 
 
 def cached_function(name: str, build: Callable[[], ca.Function], *parts: object) -> tuple[ca.Function, str]:
@@ -179,22 +183,10 @@ def cached_function(name: str, build: Callable[[], ca.Function], *parts: object)
             pass  # unreadable: built again below, and the file replaced
     f = build()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}-", suffix=".casadi")
-        os.close(fd)
-        try:
-            f.save(tmp)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write(path, lambda tmp: f.save(str(tmp)))
     except (OSError, RuntimeError):
-        pass
+        pass  # an unwritable cache: built again next time
     return f, key
-
-
-def _digest(*parts: str) -> str:
-    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
 
 
 def _read_index(path: Path) -> str | None:
@@ -203,16 +195,6 @@ def _read_index(path: Path) -> str | None:
     except OSError:
         return None
     return text if len(text) == 24 and all(c in "0123456789abcdef" for c in text) else None
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".index-")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except OSError:
-        pass  # an unwritable cache: the source is generated again next time
 
 
 class CompiledFunction:
@@ -248,7 +230,10 @@ class CompiledFunction:
             self._compile(source, compiler, flags, folder)
             self.compiled_now = True
         if index is not None and source is not None:
-            _write_text_atomic(index, so_key)
+            try:
+                atomic_write_text(index, so_key)
+            except OSError:
+                pass  # an unwritable cache: the source is generated again next time
         self._lib = ctypes.CDLL(str(self.path))
         self._grid = getattr(self._lib, f"{self.name}_grid")
         self._grid.restype = ctypes.c_int
