@@ -132,49 +132,21 @@ class RTISolver:
     def __init__(self, ocp: OCP):
         self.ocp = ocp
         s = ocp.settings
-        # OSQP sees the problem in scaled units: w = D w~ (each variable in the unit its cost
-        # weight gives it: 1 mm, 1 deg, 100 N, ...) and every row divided by its largest entry,
-        # recomputed at every linearisation (:meth:`_linearise`). Without the variable units,
-        # weights spread over 1e10 and ADMM stalls (200 iterations, 'solved inaccurate'). With
-        # rows scaled once at the home pose, the pressure-angle rows grow as alpha nears its
-        # limit and ADMM slowed down exactly there (the `constraints` scenario, docs/controller.md).
-        D = np.ones(ocp.nw)
-        weighted = ocp.P_track > 0
-        D[weighted] = 1.0 / np.sqrt(ocp.P_track[weighted])
-        D[ocp.stages[0].x] = D[ocp.stages[1].x]
-        self._D = D
-        A = ocp.A_pattern.copy()
-        self._rows = rows = A.indices
-        self._DA = D[np.repeat(np.arange(ocp.nw), np.diff(A.indptr))]  # column unit of each CSC entry
-        # Only the linearised rows (ocp.lin_rows) change: their scale is recomputed at every
-        # linearisation, from their CSC entries grouped by row; the other rows keep the scale
-        # they get here (their entries and bounds are constant).
-        lin = ocp.lin_rows
-        self._lin = lin
-        by_row = np.argsort(rows, kind="stable")
-        count = np.bincount(rows, minlength=ocp.m)
-        if np.any(count == 0):
-            raise RuntimeError("OCP layout: a constraint row without entries")
-        first = np.r_[0, np.cumsum(count)[:-1]]
-        self._lin_entries = np.concatenate([by_row[first[r]:first[r] + count[r]] for r in lin])
-        self._lin_starts = np.r_[0, np.cumsum(count[lin])[:-1]]
-        self._lin_lo0, self._lin_hi0 = ocp.lo0[lin], ocp.hi0[lin]
-        # linearised rows with an infinite bound (alpha: lower; eps, reach: upper), always the same
-        self._lin_no_lo = np.nonzero(np.isneginf(self._lin_lo0))[0]
-        self._lin_no_hi = np.nonzero(np.isposinf(self._lin_hi0))[0]
-        x_home = np.r_[ocp.machine.home, np.zeros(6)]
-        Ax, lo, hi = ocp.linearise(ocp.initial_guess(x_home, np.zeros(6)), x_home)
-        mag = np.abs(Ax * self._DA)
-        row_max = np.maximum.reduceat(mag[by_row], first)
-        self._E = 1.0 / np.where(row_max > 0, row_max, 1.0)
-        """Row scale of the current linearisation: row i of A D multiplied by E[i]."""
-        # OSQP takes infinite bounds as +-OSQP_INFTY (its wrapper clips them on every update)
+        # OSQP sees the problem in scaled units (OCP.qp_values): w = D w~ (each variable in the
+        # unit its cost weight gives it) and every row divided by its largest entry, recomputed
+        # at every linearisation by the compiled call. With rows scaled once at the home pose,
+        # the pressure-angle rows grow as alpha nears its limit and ADMM slowed down exactly
+        # there (the `constraints` scenario, docs/controller.md).
+        self._D = D = ocp.D
+        # OSQP takes infinite bounds as +-OSQP_INFTY
         self._infty = float(osqp.constant("OSQP_INFTY"))
-        self._l = np.maximum(lo * self._E, -self._infty)
-        self._u = np.minimum(hi * self._E, self._infty)
-        """Scaled bounds of the current linearisation (x_0 rows: set by each solve)."""
+        x_home = np.r_[ocp.machine.home, np.zeros(6)]
+        Ax = self._linearise(ocp.initial_guess(x_home, np.zeros(6)))
+        if Ax is None:
+            raise RuntimeError("OCP: the linearisation at the home pose is not finite")
+        A = ocp.A_pattern.copy()
+        A.data = Ax
         self._E_init = self._E[ocp.rows_init]   # constant rows
-        A.data = Ax * (self._E[rows] * self._DA)
         Dm = sp.diags(D)
         P = sp.triu(Dm @ ocp.P @ Dm, format="csc")
         self.qp_time = 0.0
@@ -207,36 +179,19 @@ class RTISolver:
         return shift
 
     def _linearise(self, w_guess: np.ndarray) -> np.ndarray | None:
-        """Linearise at ``w_guess`` and rescale the linearised rows: the new scaled matrix values
-        (CSC order); E and the scaled bounds are updated in place (the x_0 rows excepted). None,
-        and nothing changed, when the linearisation is not finite."""
-        Ax, b = self.ocp.linearised_values(w_guess)
-        DA = self._DA
-        mag = Ax * DA
-        np.abs(mag, out=mag)
-        row_max = np.maximum.reduceat(mag.take(self._lin_entries), self._lin_starts)
-        # a NaN or an infinity in a row makes its maximum (>= 0), and so the dot product with
-        # b, non-finite, as does one in b (inf * 0 is NaN); an overflow of the sum alone is told
-        # apart by the exact check
-        if not math.isfinite(float(row_max.dot(b))):
-            if not (np.all(np.isfinite(row_max)) and np.all(np.isfinite(b))):
-                return None
-        # E = 1 / row_max (1 for a row of zeros, which the OCP's rows do not have: each holds a
-        # slack's or the mass matrix's entries)
-        E_lin = 1.0 / (row_max if np.minimum.reduce(row_max) > 0 else np.where(row_max > 0, row_max, 1.0))
-        E, lin = self._E, self._lin
-        E[lin] = E_lin
-        # the scaled bounds; an infinite one stays infinite (+-OSQP_INFTY), a finite one is far
-        # below OSQP_INFTY
-        lo = self._lin_lo0 + b
-        lo *= E_lin
-        lo[self._lin_no_lo] = -self._infty
-        self._l[lin] = lo
-        hi = self._lin_hi0 + b
-        hi *= E_lin
-        hi[self._lin_no_hi] = self._infty
-        self._u[lin] = hi
-        return Ax * (E.take(self._rows) * DA)
+        """Linearise at ``w_guess`` in scaled units (:meth:`OCP.qp_values`): the new matrix values
+        (CSC order); the row scales E and the scaled bounds (infinite ones as +-OSQP_INFTY) are
+        replaced (the x_0 rows' bounds are set by each solve). None, and nothing changed, when
+        the linearisation is not finite."""
+        Ax, lo, hi, E = self.ocp.qp_values(w_guess)
+        np.maximum(lo, -self._infty, out=lo)
+        np.minimum(hi, self._infty, out=hi)
+        # a NaN anywhere makes the sum NaN (np.maximum/minimum keep it); the scaled entries are
+        # at most 1 in magnitude and the bounds within +-OSQP_INFTY, so the sum cannot overflow
+        if not math.isfinite(float(Ax.sum()) + float(lo.sum()) + float(hi.sum()) + float(E.sum())):
+            return None
+        self._E, self._l, self._u = E, lo, hi
+        return Ax
 
     def prepare(self, w_guess: np.ndarray) -> bool:
         """The RTI's preparation phase, before the next state estimate is known: linearise at
@@ -259,7 +214,7 @@ class RTISolver:
     def solve(self, x_hat: np.ndarray, w_guess: np.ndarray, qvec: np.ndarray) -> SolveOutcome:
         """One SQP step from ``w_guess`` (stage 0 = x_hat). After :meth:`prepare` of the same
         guess only the feedback phase runs; otherwise linearisation and refactorisation first."""
-        D, E, qp = self._D, self._E, self._osqp
+        D, qp = self._D, self._osqp
         prepared, self._prepared = self._prepared, False
         if not math.isfinite(float(x_hat.sum())):
             return SolveOutcome(None, False, False, "x_hat not finite", 0)
@@ -271,6 +226,7 @@ class RTISolver:
             t0 = time.perf_counter()
             if qp.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None) != 0:
                 return SolveOutcome(None, False, False, "OSQP rejected the matrix update", 0)
+        E = self._E   # this linearisation's row scales (replaced by _linearise)
         init = self.ocp.rows_init
         self._l[init] = self._u[init] = x_hat * self._E_init
         if qp.update_data_vec(q=qvec * D, l=self._l, u=self._u) != 0:

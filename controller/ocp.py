@@ -62,17 +62,35 @@ single two-sided row (half the rows of a lower and an upper row with one slack; 
 factorisation is the largest part of an RTI step)."""
 
 NX, NQ, NS = 12, 6, len(SLACK_SLOTS)
+
+
+def _slack_terms() -> tuple[tuple[tuple[int, float], ...], ...]:
+    """(slack slot, sign) of each constraint value c_i's row: a two-sided row has one slack per side."""
+    slot = SLACK_SLOTS.index
+    two = lambda g: ((slot(f"{g}_lo"), +1.0), (slot(f"{g}_hi"), -1.0))  # noqa: E731
+    return ((two("stroke"),) * 6 + (((slot("eps"), +1.0),),) + (((slot("alpha"), -1.0),),) * 6
+            + (two("speed"),) * 6 + (((slot("reach"), +1.0),),) * 6)
+
+
+SLACK_TERMS = _slack_terms()
+"""Per constraint value c_i (the order of :func:`_stage_expressions`' c): its row's slack slots and signs."""
+_TERM_START = np.r_[0, np.cumsum([len(t) for t in SLACK_TERMS])[:-1]]
+N_TERMS = sum(len(t) for t in SLACK_TERMS)
+"""Slack entries in one stage's constraint rows."""
 # the first and the last slack slot of each group (a one-sided group's one slot twice)
 _GROUP_FIRST, _GROUP_SECOND = (
     np.array([[i for i, slot in enumerate(SLACK_SLOTS) if slot.split("_")[0] == g][end] for g in CONSTRAINT_GROUPS])
     for end in (0, -1))
 NZ = 24  # stage point z = (q_k, dq_k, dq_{k+1}, Q_k): the residual's arguments
 NC = 25  # c = (theta 6, sigma det 1, alpha excess 6, J_theta dq 6, reach margin 6)
+_CONST, _JR, _JC, _SLACK = range(4)
 
 #: -O1: the stage function compiles in ~10 s; -O2/-O3 run at the same speed (measured);
 #: -ftree-vectorize pairs independent operations (the same floating-point operations, outputs
-#: identical bit for bit): 2-3 % faster
-STAGE_FLAGS = ("-O1", "-ftree-vectorize", "-fPIC", "-shared")
+#: identical bit for bit); -fno-semantic-interposition -finline-small-functions: CasADi's helpers
+#: (casadi_fabs, casadi_fmax, casadi_sq) are inlined instead of called through the PLT, which the
+#: row scaling's fabs and fmax made the largest cost of the call after the Jacobians
+STAGE_FLAGS = ("-O1", "-ftree-vectorize", "-fno-semantic-interposition", "-finline-small-functions", "-fPIC", "-shared")
 
 
 @dataclass(frozen=True)
@@ -184,7 +202,7 @@ class OCP:
         self.iQ = np.array([st.Q for st in stages[:N]])       # (N, 6)
         self.islack = np.array([st.s for st in stages[1:]])   # (N, 7)
 
-        # -- the stage function: values and Jacobians of every stage in one call ----------
+        # -- the stage functions ------------------------------------------------------------
         # built from the stage expressions, or read back from the function cache (the machine,
         # the alpha limit and dt determine them): a cached OCP builds no expression at all
         alpha_limit = lim.alpha_kp - s.alpha_backoff
@@ -197,17 +215,21 @@ class OCP:
                 expressions.update(z=z, r=r, c=c, Jr=ca.jacobian(r, z), Jc=_constraint_jacobian(model, z, c, alpha_limit))
             return expressions
 
-        def pattern() -> ca.Function:
+        def linearisation() -> ca.Function:
             e = sym()
-            return ca.Function("nmpc_pattern", [e["z"]], [e["Jr"], e["Jc"]], ["z"], ["Jr", "Jc"])
+            return ca.Function("nmpc_linearisation", [e["z"]], [e["Jr"], e["Jc"], e["r"], e["c"]],
+                               ["z"], ["Jr", "Jc", "r", "c"], {"cse": True})
 
         def values() -> ca.Function:
             e = sym()
             return ca.Function("nmpc_stage_values", [e["z"]], [e["r"], e["c"]], ["z"], ["r", "c"], {"cse": True})
 
-        sparsity, _ = cached_function("nmpc_pattern", pattern, *parts)
-        self._Jr_rows, self._Jr_cols = (np.array(v) for v in sparsity.sparsity_out(0).get_triplet())
-        self._Jc_rows, self._Jc_cols = (np.array(v) for v in sparsity.sparsity_out(1).get_triplet())
+        self.stage_linearisation, _ = cached_function("nmpc_linearisation", linearisation, *parts)
+        """SX z -> (Jr, Jc, r, c) of one stage, unscaled: the diagnostic path of
+        :meth:`linearised_values`, evaluated by CasADi's virtual machine (the RTI uses the
+        compiled, scaled call of :meth:`qp_values`)."""
+        self._Jr_rows, self._Jr_cols = (np.array(v) for v in self.stage_linearisation.sparsity_out(0).get_triplet())
+        self._Jc_rows, self._Jc_cols = (np.array(v) for v in self.stage_linearisation.sparsity_out(1).get_triplet())
         self.stage_values, _ = cached_function("nmpc_stage_values", values, *parts)
         """SX z -> (r, c): what IPOPT differentiates itself."""
         # z indices of each stage in w (stage N has no residual: zeros in the call)
@@ -221,139 +243,124 @@ class OCP:
         self._z_dst = z_stage * NZ + z_entry   # place in the call's input of each loaded entry
         self._z_src = self.z_index[z_stage, z_entry]
 
-        # -- constraint rows ----------------------------------------------------------------
+        # -- constraint rows and cost -------------------------------------------------------
         group_scale = {g: getattr(s, f"{g}_slack_scale") for g in CONSTRAINT_GROUPS}
         self.slot_scale = np.array([group_scale[slot.split("_")[0]] for slot in SLACK_SLOTS])
         """Unit of each slack slot (the ``*_slack_scale`` of its group), SI."""
         self._build_rows(lim)
-
-        # -- the compiled call: one output vector per stage, [Jr, Jc, lin_r, lin_c, constants]:
-        # the matrix values and the bound shifts are each one gather from it (the constant
-        # entries' few distinct values ride along, so that nothing is copied first)
-        consts = np.unique(self._A_const)
-
-        def stages() -> ca.Function:
-            e = sym()
-            z, r, c, Jr, Jc = e["z"], e["r"], e["c"], e["Jr"], e["Jc"]
-            lin_r = ca.mtimes(Jr, z) - r   # the linearised row is Jr z = Jr z_bar - r(z_bar)
-            lin_c = ca.mtimes(Jc, z[0:12]) - c
-            stage = ca.Function(
-                "nmpc_stage", [z], [ca.vertcat(Jr.nz[:], Jc.nz[:], lin_r, lin_c, ca.SX(ca.DM(consts))), r, c],
-                ["z"], ["lin", "r", "c"], {"cse": True},
-            )
-            Z = ca.MX.sym("Z", NZ, N + 1)
-            return ca.Function("nmpc_stages", [Z], stage.map(N + 1, "serial")(Z), ["Z"], stage.name_out())
-
-        self._eval = FastFunction.cached("nmpc_stages", stages, (*parts, N, consts), STAGE_FLAGS, backend)
-        self._Z = self._eval.inputs[0].reshape(-1)  # flat, stage k's z at [k * NZ, (k + 1) * NZ)
-        self._call_sources(consts)
+        self._build_cost()
+        self.D = self._column_units()
+        """Unit of each variable (w = D w~), the one its cost weight gives it (1 mm, 1 deg,
+        100 N, ...): the QP of :meth:`qp_values` is in these units."""
+        self._build_scaled_call(sym, parts, backend)
 
     # ------------------------------------------------------------------------------------------
+    def _column_units(self) -> np.ndarray:
+        """D: 1 / sqrt(weight) of every weighted variable, 1 elsewhere; x_0 (fixed to the estimate,
+        unweighted) in stage 1's units. Without these units the weights spread over 1e10 and ADMM
+        stalls (200 iterations, 'solved inaccurate')."""
+        D = np.ones(self.nw)
+        weighted = self.P_track > 0
+        D[weighted] = 1.0 / np.sqrt(self.P_track[weighted])
+        D[self.stages[0].x] = D[self.stages[1].x]
+        return D
+
     def _build_rows(self, lim) -> None:
+        """The constraint rows: their entries (where each value comes from), bounds and groups."""
         s, N, dt = self.settings, self.N, self.dt
-        const_r, const_c, const_v = [], [], []      # constant entries
-        var_r, var_c, var_src = [], [], []          # entries filled from the stage call
+        # every entry: row, column and source: (CONST, -, -, value), (JR / JC, stage, nonzero of
+        # the stage's Jr / Jc), (SLACK, stage, slack entry of the stage's rows, value)
+        ent_r, ent_c, ent_kind, ent_stage, ent_index, ent_value = [], [], [], [], [], []
         lo, hi = [], []
-        lin_rows, lin_src = [], []                  # rows whose bounds shift by a linearisation
+        lin_rows, lin_kind, lin_stage, lin_index = [], [], [], []   # rows filled by a linearisation
+
+        def add(r, c, kind, stage=0, index=0, value=0.0):
+            ent_r.append(r)
+            ent_c.append(c)
+            ent_kind.append(kind)
+            ent_stage.append(stage)
+            ent_index.append(index)
+            ent_value.append(value)
+
         row = 0
-
-        def add_const(r, c, v):
-            const_r.append(r)
-            const_c.append(c)
-            const_v.append(v)
-
         # x_0 = x_hat
         for i in range(NX):
-            add_const(row + i, self.stages[0].x[i], 1.0)
+            add(row + i, self.stages[0].x[i], _CONST, value=1.0)
         self.rows_init = np.arange(row, row + NX)
         lo += [0.0] * NX
         hi += [0.0] * NX
         row += NX
-        nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
-        off_c = nnz_r * (N + 1)  # value sources: [Jr of all stages, Jc of all stages]
         inf = math.inf
         l_legs = np.broadcast_to(np.asarray(self.machine.geometry.l, dtype=float), (6,))
         margin_min = [float((li * lim.e_z_min) ** 2) for li in l_legs]
-        # (c index, [(slack slot, sign)], lower, upper)
-        slot = SLACK_SLOTS.index
-        con_spec = []
-        for i in range(6):
-            con_spec.append((i, [(slot("stroke_lo"), +1.0), (slot("stroke_hi"), -1.0)],
-                             lim.stroke_min + s.stroke_backoff, lim.stroke_max - s.stroke_backoff))
-        con_spec.append((6, [(slot("eps"), +1.0)], lim.eps_star + s.eps_backoff, inf))
-        for i in range(6):
-            con_spec.append((7 + i, [(slot("alpha"), -1.0)], -inf, 0.0))
-        for i in range(6):
-            con_spec.append((13 + i, [(slot("speed_lo"), +1.0), (slot("speed_hi"), -1.0)], -lim.velocity, lim.velocity))
-        for i in range(6):
-            con_spec.append((19 + i, [(slot("reach"), +1.0)], margin_min[i], inf))
-        self.con_spec = con_spec
+        bounds = ([(lim.stroke_min + s.stroke_backoff, lim.stroke_max - s.stroke_backoff)] * 6
+                  + [(lim.eps_star + s.eps_backoff, inf)] + [(-inf, 0.0)] * 6
+                  + [(-lim.velocity, lim.velocity)] * 6 + [(m, inf) for m in margin_min])
+        self.con_spec = [(ci, list(SLACK_TERMS[ci]), l_, u_) for ci, (l_, u_) in enumerate(bounds)]
+        """(c index, [(slack slot, sign)], lower, upper) of each stage constraint row."""
         self.rows_con = []       # per stage k=1..N: the rows of con_spec
         self.rows_res = []
         for k in range(N):
             st, nxt = self.stages[k], self.stages[k + 1]
             # kinematic integration (constant rows): q_{k+1} = q_k + dt/2 (dq_k + dq_{k+1})
             for i in range(6):
-                add_const(row + i, nxt.x[i], 1.0)
-                add_const(row + i, st.x[i], -1.0)
-                add_const(row + i, st.x[6 + i], -0.5 * dt)
-                add_const(row + i, nxt.x[6 + i], -0.5 * dt)
+                add(row + i, nxt.x[i], _CONST, value=1.0)
+                add(row + i, st.x[i], _CONST, value=-1.0)
+                add(row + i, st.x[6 + i], _CONST, value=-0.5 * dt)
+                add(row + i, nxt.x[6 + i], _CONST, value=-0.5 * dt)
             lo += [0.0] * 6
             hi += [0.0] * 6
             row += 6
             # dynamics residual: Jr z = lin_r
             zi = self.z_index[k]
             for j, (rr, cc) in enumerate(zip(self._Jr_rows, self._Jr_cols)):
-                var_r.append(row + rr)
-                var_c.append(zi[cc])
-                var_src.append(k * nnz_r + j)
+                add(row + rr, zi[cc], _JR, k, j)
             self.rows_res.append(np.arange(row, row + 6))
             for i in range(6):
                 lin_rows.append(row + i)
-                lin_src.append(("r", k * 6 + i))
+                lin_kind.append(_JR)
+                lin_stage.append(k)
+                lin_index.append(i)
             lo += [0.0] * 6
             hi += [0.0] * 6
             row += 6
+        by_c: dict[int, list[tuple[int, int]]] = {}   # Jc nonzeros by c index
+        for j, (rr, cc) in enumerate(zip(self._Jc_rows, self._Jc_cols)):
+            by_c.setdefault(int(rr), []).append((int(cc), j))
         for k in range(1, N + 1):
             st = self.stages[k]
             start = row
-            # Jc entries by c index
-            by_c: dict[int, list[tuple[int, int]]] = {}
-            for j, (rr, cc) in enumerate(zip(self._Jc_rows, self._Jc_cols)):
-                by_c.setdefault(int(rr), []).append((int(cc), j))
-            for ci, terms, l_, u_ in con_spec:
+            for ci, terms, l_, u_ in self.con_spec:
                 for cc, j in by_c.get(ci, []):
-                    var_r.append(row)
-                    var_c.append(st.x[cc])
-                    var_src.append(off_c + k * nnz_c + j)
-                for sl, sign in terms:
-                    add_const(row, st.s[sl], sign * self.slot_scale[sl])
+                    add(row, st.x[cc], _JC, k, j)
+                for t, (sl, sign) in enumerate(terms):
+                    add(row, st.s[sl], _SLACK, k, int(_TERM_START[ci]) + t, sign * self.slot_scale[sl])
                 lo.append(l_)
                 hi.append(u_)
                 lin_rows.append(row)
-                lin_src.append(("c", k * NC + ci))
+                lin_kind.append(_JC)
+                lin_stage.append(k)
+                lin_index.append(ci)
                 row += 1
             self.rows_con.append(np.arange(start, row))
         # hard bounds: forces and slacks
         F = self.force_limit
         for k in range(N):
             for i in range(6):
-                add_const(row, self.stages[k].Q[i], 1.0)
+                add(row, self.stages[k].Q[i], _CONST, value=1.0)
                 lo.append(-F)
                 hi.append(F)
                 row += 1
         for k in range(1, N + 1):
             for i in range(NS):
-                add_const(row, self.stages[k].s[i], 1.0)
+                add(row, self.stages[k].s[i], _CONST, value=1.0)
                 lo.append(0.0)
                 hi.append(inf)
                 row += 1
         self.m = row
         self.lo0, self.hi0 = np.array(lo), np.array(hi)
         # the sparse matrix and where each of its CSC entries comes from
-        n_const = len(const_v)
-        all_r = np.array(const_r + var_r)
-        all_c = np.array(const_c + var_c)
+        all_r, all_c = np.array(ent_r), np.array(ent_c)
         order = np.lexsort((all_r, all_c))   # CSC: by column, then row
         A = sp.csc_matrix((np.arange(1, len(all_r) + 1, dtype=float)[order], (all_r[order], all_c[order])),
                           shape=(self.m, self.nw))
@@ -362,41 +369,129 @@ class OCP:
             raise RuntimeError("OCP layout: duplicate constraint entries")
         perm = (A.data - 1).astype(np.int64)    # CSC position -> entry number
         self.A_pattern = A
-        # where each CSC entry's value comes from: a Jr or Jc entry of a stage (self._A_var:
-        # stage, entry; Jc entries after the Jr ones), or a constant (self._A_const)
-        is_const = perm < n_const
-        self._A_is_const = is_const
-        self._A_const = np.zeros(A.nnz)
-        self._A_const[is_const] = np.array(const_v)[perm[is_const]]
-        src = np.array(var_src, dtype=np.int64)[perm[~is_const] - n_const]
-        k_r, j_r = np.divmod(src, nnz_r)
-        k_c, j_c = np.divmod(src - off_c, nnz_c)
-        is_r = src < off_c
-        self._A_var = (np.where(is_r, k_r, k_c), np.where(is_r, j_r, nnz_r + j_c))
+        self._A_kind, self._A_stage, self._A_index = (np.array(v)[perm] for v in (ent_kind, ent_stage, ent_index))
+        self._A_value = np.array(ent_value)[perm]
+        """Source of each CSC entry: kind, stage, index, and the value of a constant or slack entry."""
         self.lin_rows = np.array(lin_rows)
         """Rows whose entries and bounds come from the stage call (dynamics residuals, stage
         constraints), in the order of :meth:`linearised_values`' bound shifts."""
-        # the same for their bounds: stage and entry of lin_r (6), then of lin_c (NC)
-        places = [divmod(i, 6) if kind == "r" else divmod(i, NC) for kind, i in lin_src]
-        self._b_var = (np.array([k for k, _ in places]),
-                       np.array([nnz_r + nnz_c + (j if kind == "r" else 6 + j) for (kind, _), (_, j) in zip(lin_src, places)]))
-        self._build_cost()
+        self._lin_kind, self._lin_stage, self._lin_index = (np.array(v) for v in (lin_kind, lin_stage, lin_index))
 
-    def _call_sources(self, consts: np.ndarray) -> None:
-        """Indices into the compiled call's output of every CSC entry and of every linearised
-        row's bound shift (:meth:`linearised_values`). Stage k's block starts at k * L; the
-        constants are taken from stage 0's."""
+    def _build_scaled_call(self, sym, parts: tuple, backend: str) -> None:
+        """The compiled call of :meth:`qp_values`: every stage's linearisation in the QP's scaled
+        units, rows scaled by their largest entry, in one output vector; and the index of every
+        matrix entry, bound and row scale in it.
+
+        Output: [stage k = 0..N-1's residual rows: Jr entries (scaled), E (6), E lin_r (6)],
+        [stage k = 1..N's constraint rows: Jc entries, slack entries (scaled), E (25),
+        E (lo + lin_c) (25), E (hi + lin_c) (25)], then the constants (input K: the scaled entries,
+        row scales and bounds of the constant rows, computed here once). The units D and the
+        bounds are inputs, not constants of the code: other settings do not compile again.
+        """
+        N = self.N
         nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
-        L = nnz_r + nnz_c + 6 + NC + len(consts)
-        if self._eval.flat_outputs[0].size != L * (self.N + 1):
-            raise RuntimeError("OCP layout: the stage call's output is not [Jr, Jc, lin_r, lin_c, constants]")
-        src = np.empty(self.A_pattern.nnz, dtype=np.int64)
-        k, j = self._A_var
-        src[~self._A_is_const] = k * L + j
-        src[self._A_is_const] = nnz_r + nnz_c + 6 + NC + np.searchsorted(consts, self._A_const[self._A_is_const])
+        Jr_rows, Jr_cols, Jc_rows, Jc_cols = (v.tolist() for v in (self._Jr_rows, self._Jr_cols, self._Jc_rows, self._Jc_cols))
+        # the constant rows: scaled once, here
+        A, D = self.A_pattern, self.D
+        rows = A.indices
+        cols = np.repeat(np.arange(self.nw), np.diff(A.indptr))
+        is_lin = np.zeros(self.m, dtype=bool)
+        is_lin[self.lin_rows] = True
+        const_pos = np.nonzero(~is_lin[rows])[0]     # CSC positions of the constant rows' entries
+        nonlin = np.nonzero(~is_lin)[0]
+        row_max = np.zeros(self.m)
+        np.maximum.at(row_max, rows[const_pos], np.abs(self._A_value[const_pos] * D[cols[const_pos]]))
+        if np.any(row_max[nonlin] == 0):
+            raise RuntimeError("OCP layout: a constant row without entries")
+        E_const = 1.0 / row_max[nonlin]
+        E_row = np.zeros(self.m)
+        E_row[nonlin] = E_const
+        K = np.concatenate([self._A_value[const_pos] * D[cols[const_pos]] * E_row[rows[const_pos]],
+                            E_const, self.lo0[nonlin] * E_const, self.hi0[nonlin] * E_const])
+        nk = K.size
+
+        def build() -> ca.Function:
+            e = sym()
+            z, r, c, Jr, Jc = e["z"], e["r"], e["c"], e["Jr"], e["Jc"]
+
+            def scaled_rows(values, value_rows, n_rows, extra=()):
+                """(scaled values, E) of rows with entries ``values`` in ``value_rows`` (and
+                ``extra`` (row, value) entries, scaled too)."""
+                biggest: list[ca.SX | None] = [None] * n_rows
+                for v, i in (*zip(values, value_rows), *[(v, i) for i, v in extra]):
+                    biggest[i] = ca.fabs(v) if biggest[i] is None else ca.fmax(biggest[i], ca.fabs(v))
+                E = [1.0 / b for b in biggest]
+                return [v * E[i] for v, i in zip(values, value_rows)], [v * E[i] for i, v in extra], E
+
+            dz = ca.SX.sym("dz", NZ)
+            jr = [Jr.nz[j] * dz[cc] for j, cc in enumerate(Jr_cols)]
+            jr_s, _, E_r = scaled_rows(jr, Jr_rows, 6)
+            lin_r = ca.mtimes(Jr, z) - r
+            res = ca.Function("nmpc_res", [z, dz], [ca.vertcat(*jr_s, *E_r, *[lin_r[i] * E_r[i] for i in range(6)])],
+                              {"cse": True})
+            pc = ca.SX.sym("pc", 2 * NS + 2 * NC)     # slack units (7), slot scales (7), lower (25), upper (25)
+            ds, scale, lo_c, hi_c = pc[0:NS], pc[NS:2 * NS], pc[2 * NS:2 * NS + NC], pc[2 * NS + NC:]
+            jc = [Jc.nz[j] * dz[cc] for j, cc in enumerate(Jc_cols)]
+            slack = [(ci, sign * scale[sl] * ds[sl]) for ci, terms in enumerate(SLACK_TERMS) for sl, sign in terms]
+            jc_s, slack_s, E_c = scaled_rows(jc, Jc_rows, NC, slack)
+            lin_c = ca.mtimes(Jc, z[0:12]) - c
+            con = ca.Function("nmpc_con", [z, dz, pc], [ca.vertcat(
+                *jc_s, *slack_s, *E_c, *[(lo_c[i] + lin_c[i]) * E_c[i] for i in range(NC)],
+                *[(hi_c[i] + lin_c[i]) * E_c[i] for i in range(NC)])], {"cse": True})
+            Z, DZ = ca.MX.sym("Z", NZ, N + 1), ca.MX.sym("DZ", NZ, N + 1)
+            PC, K_in = ca.MX.sym("PC", pc.numel(), N), ca.MX.sym("K", nk)
+            R = res.map(N, "serial")(Z[:, 0:N], DZ[:, 0:N])
+            C = con.map(N, "serial")(Z[:, 1:], DZ[:, 1:], PC)
+            # three outputs, one buffer (FastFunction.output_buffer): the maps write in place
+            return ca.Function("nmpc_qp", [Z, DZ, PC, K_in], [R, C, K_in], ["Z", "DZ", "PC", "K"], ["res", "con", "constants"])
+
+        self._eval = FastFunction.cached("nmpc_qp", build, (*parts, N, nk), STAGE_FLAGS, backend)
+        self._Z = self._eval.inputs[0].reshape(-1)  # flat, stage k's z at [k * NZ, (k + 1) * NZ)
+        DZ = np.where(self.z_index >= 0, D[np.maximum(self.z_index, 0)], 1.0)
+        self._eval.inputs[1][:] = DZ.ravel()
+        ds = D[self.islack]
+        if np.any(ds != ds[0]):
+            raise RuntimeError("OCP layout: the slack units differ between stages")
+        con_lo, con_hi = (np.array([spec[i] for spec in self.con_spec]) for i in (2, 3))
+        self._eval.inputs[2][:] = np.tile(np.concatenate([ds[0], self.slot_scale, con_lo, con_hi]), N)
+        self._eval.inputs[3][:] = K
+        # where everything is in the output
+        L_r, L_c = nnz_r + 12, nnz_c + N_TERMS + 3 * NC
+        off_c, off_k = N * L_r, N * (L_r + L_c)
+        if self._eval.output_buffer.size != off_k + nk:
+            raise RuntimeError("OCP layout: the stage call's output is not [residual rows, constraint rows, constants]")
+        kind, k, j = self._A_kind, self._A_stage, self._A_index
+        src = np.empty(A.nnz, dtype=np.int64)
+        src[kind == _JR] = (k * L_r + j)[kind == _JR]
+        src[kind == _JC] = (off_c + (k - 1) * L_c + j)[kind == _JC]
+        src[kind == _SLACK] = (off_c + (k - 1) * L_c + nnz_c + j)[kind == _SLACK]
+        if not np.array_equal(np.sort(np.nonzero(kind == _CONST)[0]), const_pos):
+            raise RuntimeError("OCP layout: constant entries in a linearised row")
+        src[const_pos] = off_k + np.arange(len(const_pos))
         self._A_src = src
-        k, j = self._b_var
-        self._b_src = k * L + j
+        n_nl = len(nonlin)
+        base = off_k + len(const_pos)
+        E_src, l_src, u_src = (np.empty(self.m, dtype=np.int64) for _ in range(3))
+        E_src[nonlin], l_src[nonlin], u_src[nonlin] = base + np.arange(n_nl), base + n_nl + np.arange(n_nl), base + 2 * n_nl + np.arange(n_nl)
+        lk, ls, li = self._lin_kind, self._lin_stage, self._lin_index
+        r_ = lk == _JR
+        at = np.where(r_, ls * L_r + nnz_r, off_c + (ls - 1) * L_c + nnz_c + N_TERMS)   # start of the row scales
+        n_rows = np.where(r_, 6, NC)
+        E_src[self.lin_rows] = at + li
+        l_src[self.lin_rows] = at + n_rows + li
+        u_src[self.lin_rows] = at + np.where(r_, 1, 2) * n_rows + li   # a residual row: l = u
+        self._E_src, self._l_src, self._u_src = E_src, l_src, u_src
+
+    def qp_values(self, w_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Ax, l, u, E): the QP linearised at w_bar in scaled units, from the compiled call.
+
+        The matrix is diag(E) A diag(D) (CSC order of ``A_pattern``, a new array), each row of A D
+        divided by its largest |entry| (E = 1 / that); l, u are E lo, E hi (infinite bounds stay
+        infinite; the x_0 rows' are 0: the solve sets them). A, lo, hi: :meth:`linearise`."""
+        self._load_stages(w_bar)
+        self._eval()
+        out = self._eval.output_buffer
+        return out.take(self._A_src), out.take(self._l_src), out.take(self._u_src), out.take(self._E_src)
 
     def _build_cost(self) -> None:
         s, N, dt = self.settings, self.N, self.dt
@@ -453,7 +548,7 @@ class OCP:
         return float(0.5 * np.dot(self.P @ w, w) + np.dot(qvec, w))
 
     def linearise(self, w_bar: np.ndarray, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Constraint matrix values (CSC order) and bounds of the QP linearised at w_bar."""
+        """Constraint matrix values (CSC order) and bounds of the QP linearised at w_bar, unscaled."""
         Ax, b = self.linearised_values(w_bar)
         lo, hi = self.lo0.copy(), self.hi0.copy()
         lo[self.lin_rows] += b
@@ -464,22 +559,45 @@ class OCP:
 
     def linearised_values(self, w_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(Ax, b) of the QP linearised at w_bar: the constraint matrix values (CSC order of
-        ``A_pattern``, a new array) and the shift b of the bounds of the rows ``lin_rows`` (their
-        bounds are lo0 + b, hi0 + b; the other rows' are lo0, hi0, and x_hat on ``rows_init``)."""
-        self._load_stages(w_bar)
-        self._eval()
-        out = self._eval.flat_outputs[0]
-        return out.take(self._A_src), out.take(self._b_src)
+        ``A_pattern``) and the shift b of the bounds of the rows ``lin_rows`` (their bounds are
+        lo0 + b, hi0 + b; the other rows' are lo0, hi0, and x_hat on ``rows_init``).
+
+        Unscaled, from :attr:`stage_linearisation` by CasADi's virtual machine, stage by stage:
+        for diagnostics and tests, a path independent of the compiled call the RTI uses."""
+        Z = np.zeros((self.N + 1, NZ))
+        Z.reshape(-1)[self._z_dst] = w_bar.take(self._z_src)
+        nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
+        Jr_v, Jc_v = np.zeros((self.N + 1, nnz_r)), np.zeros((self.N + 1, nnz_c))
+        lin_r, lin_c = np.zeros((self.N + 1, 6)), np.zeros((self.N + 1, NC))
+        for k in range(self.N + 1):
+            Jr, Jc, r, c = self.stage_linearisation(Z[k])
+            Jr_v[k], Jc_v[k] = np.array(Jr.nonzeros()), np.array(Jc.nonzeros())
+            Jr_d = np.zeros((6, NZ))
+            Jr_d[self._Jr_rows, self._Jr_cols] = Jr_v[k]
+            Jc_d = np.zeros((NC, 12))
+            Jc_d[self._Jc_rows, self._Jc_cols] = Jc_v[k]
+            lin_r[k] = Jr_d @ Z[k] - np.asarray(r).ravel()
+            lin_c[k] = Jc_d @ Z[k, 0:12] - np.asarray(c).ravel()
+        kind, st, j = self._A_kind, self._A_stage, self._A_index
+        Ax = self._A_value.copy()
+        for src, values in ((_JR, Jr_v), (_JC, Jc_v)):
+            at = kind == src
+            Ax[at] = values[st[at], j[at]]
+        lk, ls, li = self._lin_kind, self._lin_stage, self._lin_index
+        b = np.where(lk == _JR, lin_r[ls, np.minimum(li, 5)], lin_c[ls, li])
+        return Ax, b
 
     def _load_stages(self, w: np.ndarray) -> None:
         """The stage points z_k of w into the compiled call's input (absent entries stay 0)."""
         self._Z[self._z_dst] = w.take(self._z_src)
 
     def stage_residuals(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(r (N+1, 6), c (N+1, 25)) evaluated at w (for diagnostics and tests)."""
-        self._load_stages(w)
-        out = self._eval()
-        return out[1].T.copy(), out[2].T.copy()
+        """(r (N+1, 6), c (N+1, 25)) evaluated at w (for diagnostics and tests; stage N's r is
+        at a zero dq_next and Q)."""
+        Z = np.zeros((self.N + 1, NZ))
+        Z.reshape(-1)[self._z_dst] = w.take(self._z_src)
+        r, c = self.stage_values.map(self.N + 1)(Z.T)
+        return np.asarray(r).T.copy(), np.asarray(c).T.copy()
 
     def initial_guess(self, x_hat: np.ndarray, Q_hold: np.ndarray) -> np.ndarray:
         """w with every state at x_hat (at rest), the forces at Q_hold, no slack."""

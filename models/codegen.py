@@ -313,8 +313,12 @@ class FastFunction:
         self.name = f.name()
         self.inputs = [np.zeros(f.nnz_in(k)) for k in range(f.n_in())]
         """Flat input buffers (column-major for matrices)."""
-        self.flat_outputs = [np.zeros(f.nnz_out(k)) for k in range(f.n_out())]
-        """Flat output buffers (column-major for matrices); ``outputs`` are views of them."""
+        ends = np.cumsum([0] + [f.nnz_out(k) for k in range(f.n_out())])
+        self.output_buffer = np.zeros(int(ends[-1]))
+        """All outputs, one after the other (one gather can take from several)."""
+        self.flat_outputs = [self.output_buffer[a:b] for a, b in zip(ends[:-1], ends[1:])]
+        """Flat output buffers (column-major for matrices; views of ``output_buffer``); ``outputs``
+        are views of them."""
         self.outputs = [
             buf if f.size2_out(k) == 1 else buf.reshape(f.size2_out(k), f.size1_out(k)).T
             for k, buf in enumerate(self.flat_outputs)

@@ -415,9 +415,10 @@ def test_rti_multipliers_are_the_unscaled_problems(model, ocp):
 
 def test_rti_rows_rescaled_at_each_linearisation(ocp):
     """The matrix and bounds OSQP gets at a linearisation are diag(E) A diag(D) and E lo, E hi
-    with E = 1 / (largest |entry| of each row of A D), recomputed here by numpy over every row of
-    OCP.linearise's matrix (the RTI recomputes only the linearised rows); infinite bounds are
-    +-OSQP_INFTY."""
+    with E = 1 / (largest |entry| of each row of A D). The RTI's come from the compiled call,
+    which scales the rows itself; here numpy scales every row of OCP.linearise's matrix, which
+    CasADi's virtual machine evaluates stage by stage. Infinite bounds are +-OSQP_INFTY. (The
+    bounds differ in the last digits: the C code and numpy sum J z in other orders.)"""
     import osqp
     import scipy.sparse as sp
 
@@ -433,8 +434,8 @@ def test_rti_rows_rescaled_at_each_linearisation(ocp):
         AD = (sp.csc_matrix((Ax, pat.indices, pat.indptr), shape=pat.shape) @ sp.diags(solver._D)).toarray()
         E = 1.0 / np.max(np.abs(AD), axis=1)
         got = sp.csc_matrix((scaled, pat.indices, pat.indptr), shape=pat.shape).toarray()
-        np.testing.assert_allclose(got, E[:, None] * AD, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(got, E[:, None] * AD, rtol=1e-13, atol=0)
         np.testing.assert_allclose(solver._E, E, rtol=1e-15, atol=0)
         rows = np.setdiff1d(np.arange(ocp.m), ocp.rows_init)   # x_0 = x_hat: set by the solve
-        np.testing.assert_allclose(solver._l[rows], np.maximum(lo * E, -infty)[rows], rtol=1e-15, atol=0)
-        np.testing.assert_allclose(solver._u[rows], np.minimum(hi * E, infty)[rows], rtol=1e-15, atol=0)
+        np.testing.assert_allclose(solver._l[rows], np.maximum(lo * E, -infty)[rows], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(solver._u[rows], np.minimum(hi * E, infty)[rows], rtol=1e-12, atol=1e-12)
