@@ -69,9 +69,12 @@ def main() -> None:
         parts["linearise"].append(time.perf_counter() - t)
         return out
 
+    iterations: list[int] = []
+
     def solve(self, *a):
         out = solve0(self, *a)
         parts["osqp"].append(self.qp_time)
+        iterations.append(out.iterations)
         return out
 
     inputs = []
@@ -99,6 +102,9 @@ def main() -> None:
               f"  rms orientation error {np.degrees(s['rms_orientation_error']):.4f} deg  fallbacks {s['fallbacks']}")
     print(f"  RTI parts: linearisation {_stats(parts['linearise'])}  (stage call, matrix values, row scaling)")
     print(f"             OSQP update+solve {_stats(parts['osqp'])}")
+    counts = np.unique(iterations, return_counts=True)
+    print("             ADMM iterations per step (iterations: steps): "
+          + ", ".join(f"{int(i)}: {int(c)}" for i, c in zip(*counts)))
     prep = res["rti"].summary["preparation_time"]
     print(f"  RTI preparation phase (ControlLoop, the cycle after each step; the step above is the feedback phase): "
           f"median {prep['median'] * 1e3:7.3f} ms  p99 {prep['p99'] * 1e3:7.3f} ms  max {prep['max'] * 1e3:7.3f} ms")

@@ -44,14 +44,15 @@ __all__ = ["NMPC", "MPCStep", "RTISolver", "IpoptSolver", "SolveOutcome", "METHO
 
 METHODS = ("rti", "ipopt")
 
-OSQP_OPTIONS = dict(verbose=False, warm_starting=True, polishing=False, check_termination=6,
+OSQP_OPTIONS = dict(verbose=False, warm_starting=True, polishing=False, check_termination=5,
                     adaptive_rho=True, adaptive_rho_interval=25, scaling=0, alpha=1.2)
 """OSQP settings of the RTI besides the tolerances and the iteration limit (MPCSettings).
 
 alpha = 1.2 (OSQP's default over-relaxation is 1.6): the shifted warm start is so close to the
-solution that less over-relaxation converges sooner. A termination check costs about as much
-as an iteration; at the default tolerances (1e-3, rows rescaled each step) the loop converges
-in about 6 iterations, so the check comes every 6 (docs/controller.md)."""
+solution that less over-relaxation converges sooner. A termination check computes the
+residuals (three matrix-vector products); at the default tolerances (2e-3, rows rescaled each
+step) the loop converges in 5 iterations on figure8 (``benchmarks.mpc`` prints the counts), so
+the check comes every 5 (docs/controller.md)."""
 
 _OSQP_SOLVED, _OSQP_SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
 
@@ -186,9 +187,11 @@ class RTISolver:
         Ax, lo, hi, E = self.ocp.qp_values(w_guess)
         np.maximum(lo, -self._infty, out=lo)
         np.minimum(hi, self._infty, out=hi)
-        # a NaN anywhere makes the sum NaN (np.maximum/minimum keep it); the scaled entries are
-        # at most 1 in magnitude and the bounds within +-OSQP_INFTY, so the sum cannot overflow
-        if not math.isfinite(float(Ax.sum()) + float(lo.sum()) + float(hi.sum()) + float(E.sum())):
+        # a NaN anywhere makes a sum NaN (np.maximum/minimum keep it); the scaled entries are at
+        # most 1 in magnitude and the bounds within +-OSQP_INFTY, so the sums cannot overflow. A
+        # row scale that is not finite or zero comes from a row maximum that is zero, infinite or
+        # NaN, and makes the row's entries NaN (0 * inf, inf * 0): E needs no check of its own.
+        if not math.isfinite(np.add.reduce(Ax) + np.add.reduce(lo) + np.add.reduce(hi)):
             return None
         self._E, self._l, self._u = E, lo, hi
         return Ax

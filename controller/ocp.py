@@ -85,12 +85,15 @@ NZ = 24  # stage point z = (q_k, dq_k, dq_{k+1}, Q_k): the residual's arguments
 NC = 25  # c = (theta 6, sigma det 1, alpha excess 6, J_theta dq 6, reach margin 6)
 _CONST, _JR, _JC, _SLACK = range(4)
 
-#: -O1: the stage function compiles in ~10 s; -O2/-O3 run at the same speed (measured);
-#: -ftree-vectorize pairs independent operations (the same floating-point operations, outputs
-#: identical bit for bit); -fno-semantic-interposition -finline-small-functions: CasADi's helpers
-#: (casadi_fabs, casadi_fmax, casadi_sq) are inlined instead of called through the PLT, which the
-#: row scaling's fabs and fmax made the largest cost of the call after the Jacobians
-STAGE_FLAGS = ("-O1", "-ftree-vectorize", "-fno-semantic-interposition", "-finline-small-functions", "-fPIC", "-shared")
+#: -O1: the stage function compiles in ~10 s; -O2/-O3 run no faster (measured);
+#: -ftree-vectorize pairs independent operations; -fno-semantic-interposition
+#: -finline-small-functions: CasADi's helpers (casadi_fabs, casadi_fmax, casadi_sq) are inlined
+#: instead of called through the PLT, which made the row scaling's fabs and fmax the largest cost
+#: of the call after the Jacobians; -march=native with -ffp-contract=off: this processor's
+#: instruction set, the same floating-point operations (no fused multiply-add, no reordering:
+#: outputs identical bit for bit to a generic build). The library's cache key names the processor.
+STAGE_FLAGS = ("-O1", "-march=native", "-ffp-contract=off", "-ftree-vectorize", "-fno-semantic-interposition",
+               "-finline-small-functions", "-fPIC", "-shared")
 
 
 @dataclass(frozen=True)
@@ -480,18 +483,21 @@ class OCP:
         E_src[self.lin_rows] = at + li
         l_src[self.lin_rows] = at + n_rows + li
         u_src[self.lin_rows] = at + np.where(r_, 1, 2) * n_rows + li   # a residual row: l = u
-        self._E_src, self._l_src, self._u_src = E_src, l_src, u_src
+        self._bounds_src = np.concatenate([l_src, u_src, E_src])   # one gather for all three
 
     def qp_values(self, w_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(Ax, l, u, E): the QP linearised at w_bar in scaled units, from the compiled call.
 
         The matrix is diag(E) A diag(D) (CSC order of ``A_pattern``, a new array), each row of A D
         divided by its largest |entry| (E = 1 / that); l, u are E lo, E hi (infinite bounds stay
-        infinite; the x_0 rows' are 0: the solve sets them). A, lo, hi: :meth:`linearise`."""
+        infinite; the x_0 rows' are 0: the solve sets them). A, lo, hi: :meth:`linearise`. l, u
+        and E are views of one new array."""
         self._load_stages(w_bar)
         self._eval()
         out = self._eval.output_buffer
-        return out.take(self._A_src), out.take(self._l_src), out.take(self._u_src), out.take(self._E_src)
+        lue = out.take(self._bounds_src)
+        m = self.m
+        return out.take(self._A_src), lue[:m], lue[m:2 * m], lue[2 * m:]
 
     def _build_cost(self) -> None:
         s, N, dt = self.settings, self.N, self.dt

@@ -340,11 +340,12 @@ class MPCSettings(_SettingsMixin):
     """The NMPC asks alpha_i <= alpha_KP - alpha_backoff, rad (deg in a file: 0.2 deg)."""
     max_iter: int = 200
     """OSQP iteration limit per NMPC step (warm started)."""
-    eps_abs: float = 1e-3
+    eps_abs: float = 2e-3
     """OSQP absolute tolerance, in the QP's scaled units (variables in their cost units, rows
     divided by their largest entry). With the rows rescaled at every step, 1e-3 tracks as well
-    as 1e-4 in fewer ADMM iterations (docs/controller.md)."""
-    eps_rel: float = 1e-3
+    as 1e-4 in fewer ADMM iterations, and 2e-3 converges in 5 on figure8 where 1e-3 needs 5 or 6
+    (docs/controller.md)."""
+    eps_rel: float = 2e-3
     """OSQP relative tolerance."""
     failure_limit: int = 5
     """Consecutive solver failures after which the loop makes a controlled stop; before that the

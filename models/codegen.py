@@ -161,6 +161,24 @@ def _digest(*parts: str) -> str:
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
 
 
+@functools.cache
+def _host_cpu() -> str:
+    """What identifies this host's processor for code built with ``-march=native``: the model
+    name and feature flags of /proc/cpuinfo (empty where it cannot be read)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+    keep = [line for line in text.splitlines() if line.split(":")[0].strip() in ("model name", "flags")]
+    return "\n".join(sorted(set(keep)))
+
+
+def _build_parts(compiler: str, flags: tuple[str, ...]) -> tuple[str, ...]:
+    """The compiler, the flags and, for ``-march=native``, the processor: a library built for one
+    processor is never loaded on another that shares the cache folder."""
+    return (compiler, *flags, _host_cpu() if "-march=native" in flags else "")
+
+
 def function_key(name: str, *parts: object) -> str:
     """The cache key of function ``name`` built from ``parts`` by this code and CasADi version."""
     return _digest(name, ca.__version__, source_fingerprint(), fingerprint(parts))
@@ -218,12 +236,13 @@ class CompiledFunction:
         # with a function key, a small index file names the library: no source is generated on a
         # hit, and the library itself stays keyed by its source (shared across code edits that
         # do not change the function)
-        index = folder / f"{self.name}-{_digest(key, compiler, *flags)}.key" if key is not None else None
+        build = _build_parts(compiler, tuple(flags))
+        index = folder / f"{self.name}-{_digest(key, *build)}.key" if key is not None else None
         so_key = _read_index(index) if index is not None else None
         source = None
         if so_key is None or not (folder / f"{self.name}-{so_key}.so").exists():
             source = generate_source(f)
-            so_key = _digest(source, compiler, *flags)
+            so_key = _digest(source, *build)
         self.path = folder / f"{self.name}-{so_key}.so"
         self.compiled_now = False
         if not self.path.exists():

@@ -439,3 +439,22 @@ def test_rti_rows_rescaled_at_each_linearisation(ocp):
         rows = np.setdiff1d(np.arange(ocp.m), ocp.rows_init)   # x_0 = x_hat: set by the solve
         np.testing.assert_allclose(solver._l[rows], np.maximum(lo * E, -infty)[rows], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(solver._u[rows], np.minimum(hi * E, infty)[rows], rtol=1e-12, atol=1e-12)
+
+def test_native_stage_call_equals_a_generic_build_bit_for_bit(ocp):
+    """The stage call is compiled for this processor (STAGE_FLAGS: -march=native with
+    -ffp-contract=off); its outputs equal those of a build with generic flags exactly."""
+    from hexapod.controller.ocp import STAGE_FLAGS
+    from hexapod.models.codegen import FastFunction
+
+    assert "-march=native" in STAGE_FLAGS and "-ffp-contract=off" in STAGE_FLAGS
+    if ocp._eval.backend != "compiled":
+        pytest.skip("no C compiler: the stage call runs in CasADi's virtual machine")
+    generic = FastFunction(ocp._eval.function, flags=("-O1", "-fPIC", "-shared"), backend="compiled")
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        ocp._load_stages(_random_w(ocp, rng))
+        ocp._eval()
+        for k, buf in enumerate(ocp._eval.inputs):
+            generic.inputs[k][:] = buf
+        generic()
+        np.testing.assert_array_equal(generic.output_buffer, ocp._eval.output_buffer)
