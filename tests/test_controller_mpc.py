@@ -182,6 +182,35 @@ def test_osqp_iteration_limit_is_a_failure_not_a_silent_command(model):
     np.testing.assert_allclose(st.Q, nm.gravity_compensation(HOME))
 
 
+def test_a_linearisation_that_is_not_finite_is_a_failure(ocp):
+    """A point where the linearisation is not finite -- a NaN force (only the bounds' shifts are
+    NaN: the residual's Jacobian does not depend on Q), a NaN pose (everything), a pose the legs
+    cannot reach (the IK's square root) -- is refused by both phases: no preparation, a failed
+    solve, and OSQP keeps the last good data (the next good point solves as before)."""
+    solver = RTISolver(ocp)
+    x_hat = np.r_[HOME, np.zeros(6)]
+    q_ref = np.tile(HOME + np.r_[0.003, 0.0, 0.002, 0.0, 0.0, 0.0], (ocp.N + 1, 1))
+    qvec = ocp.cost_vector(q_ref, np.zeros_like(q_ref), np.zeros(6))
+    good = ocp.initial_guess(x_hat, np.full(6, 16.0))
+    reference = solver.solve(x_hat, good.copy(), qvec)
+    assert reference.ok
+    E, l, u = solver._E.copy(), solver._l.copy(), solver._u.copy()
+    bad_force, bad_pose, unreachable = good.copy(), good.copy(), good.copy()
+    bad_force[ocp.stages[3].Q[2]] = np.nan
+    bad_pose[ocp.stages[5].x[1]] = np.nan
+    unreachable[ocp.stages[4].x[0]] = 1.0   # 1 m sideways: farther than a leg reaches
+    for w in (bad_force, bad_pose, unreachable):
+        assert not solver.prepare(w)
+        out = solver.solve(x_hat, w, qvec)
+        assert not out.ok and out.w is None and out.status == "linearisation not finite"
+        np.testing.assert_array_equal(solver._E, E)
+        np.testing.assert_array_equal(solver._l[1:], l[1:])
+        np.testing.assert_array_equal(solver._u[1:], u[1:])
+    solver.reset()
+    again = solver.solve(x_hat, good.copy(), qvec)
+    assert again.ok and np.all(np.isfinite(again.w))
+
+
 # -- closed loop ------------------------------------------------------------------------------
 def _true_limits(log, machine, sigma, every=5):
     """Max violations of stroke, eps and alpha on the logged true poses, by numpy."""
