@@ -445,7 +445,7 @@ class OCP:
             PC, K_in = ca.MX.sym("PC", pc.numel(), N), ca.MX.sym("K", nk)
             R = res.map(N, "serial")(Z[:, 0:N], DZ[:, 0:N])
             C = con.map(N, "serial")(Z[:, 1:], DZ[:, 1:], PC)
-            # three outputs, one buffer (FastFunction.output_buffer): the maps write in place
+            # three outputs, one after another in FastFunction.output_buffer: one gather reaches all
             return ca.Function("nmpc_qp", [Z, DZ, PC, K_in], [R, C, K_in], ["Z", "DZ", "PC", "K"], ["res", "con", "constants"])
 
         self._eval = FastFunction.cached("nmpc_qp", build, (*parts, N, nk), STAGE_FLAGS, backend)
