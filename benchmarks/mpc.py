@@ -4,7 +4,7 @@
 
 Prints, for the ``figure8`` scenario on the reference machine: the per-step time of the
 real-time iteration (median, p99, max; and its parts: the linearisation with the rows' rescaling,
-the OSQP update and solve), the RTI's
+OSQP's update and solve, OSQP's refactorisation in the preparation; the ADMM iteration counts), the RTI's
 feedback and preparation phases (``NMPC.prepare`` between steps) against full steps on the same
 inputs, the per-step time of IPOPT to convergence, their ratio, the closed-loop tracking of both, and the
 estimator's step time. Every number comes from this run on this machine.
@@ -57,11 +57,18 @@ def main() -> None:
     print(f"figure8, horizon N = {sc.mpc.horizon}, NMPC at {sc.mpc.rate:g} Hz, {args.seconds:g} s closed loop each")
     simulate(sc, "rti", duration=0.05)  # compile and warm the caches
     res = {}
-    parts: dict[str, list[float]] = {"linearise": [], "osqp": []}
+    parts: dict[str, list[float]] = {"linearise": [], "osqp": [], "refactor": []}
     from hexapod.controller import mpc as mpc_mod
 
     lin0 = mpc_mod.RTISolver._linearise
     solve0 = mpc_mod.RTISolver.solve
+    prepare0 = mpc_mod.RTISolver.prepare
+
+    def prepare(self, *a):
+        ok = prepare0(self, *a)
+        if ok:
+            parts["refactor"].append(self.refactor_time)
+        return ok
 
     def lin(self, *a):
         t = time.perf_counter()
@@ -86,10 +93,12 @@ def main() -> None:
 
     mpc_mod.RTISolver._linearise = lin
     mpc_mod.RTISolver.solve = solve
+    mpc_mod.RTISolver.prepare = prepare
     mpc_mod.NMPC.step = step
     res["rti"] = simulate(sc, "rti", duration=args.seconds)
     mpc_mod.RTISolver._linearise = lin0
     mpc_mod.RTISolver.solve = solve0
+    mpc_mod.RTISolver.prepare = prepare0
     mpc_mod.NMPC.step = step0
     res["ipopt"] = simulate(sc, "ipopt", duration=args.seconds)
     times = {}
@@ -101,7 +110,9 @@ def main() -> None:
         print(f"{name:6s} step: {_stats(st)}   rms position error {s['rms_position_error'] * 1e6:7.2f} um"
               f"  rms orientation error {np.degrees(s['rms_orientation_error']):.4f} deg  fallbacks {s['fallbacks']}")
     print(f"  RTI parts: linearisation {_stats(parts['linearise'])}  (stage call, matrix values, row scaling)")
-    print(f"             OSQP update+solve {_stats(parts['osqp'])}")
+    print(f"             OSQP update+solve {_stats(parts['osqp'])}  (feedback phase: vectors, warm start, ADMM;"
+          " a step without a preparation also refactorises here)")
+    print(f"             OSQP refactorisation {_stats(parts['refactor'])}  (preparation phase: the matrix update)")
     counts = np.unique(iterations, return_counts=True)
     print("             ADMM iterations per step (iterations: steps): "
           + ", ".join(f"{int(i)}: {int(c)}" for i, c in zip(*counts)))

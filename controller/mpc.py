@@ -151,7 +151,10 @@ class RTISolver:
         Dm = sp.diags(D)
         P = sp.triu(Dm @ ocp.P @ Dm, format="csc")
         self.qp_time = 0.0
-        """Wall time of the last OSQP solve (the update's refactorisation is part of it), s."""
+        """Wall time of OSQP's part of the last solve, s: the vector update, warm start and ADMM,
+        and in a step without a preparation the matrix update (refactorisation) before them."""
+        self.refactor_time = 0.0
+        """Wall time of OSQP's matrix update (the KKT refactorisation) in the last preparation, s."""
         self.qp = osqp.OSQP()
         self.qp.setup(P, np.zeros(ocp.nw), A, self._l, self._u, **OSQP_OPTIONS,
                       max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel)
@@ -205,10 +208,15 @@ class RTISolver:
         t0 = time.perf_counter()
         self._prepared = False
         Ax = self._linearise(w_guess)
-        if Ax is None or self._osqp.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None) != 0:
+        if Ax is None:
             return False
+        t1 = time.perf_counter()
+        if self._osqp.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None) != 0:
+            return False
+        t2 = time.perf_counter()
         self._prepared = True
-        self.prepare_time = time.perf_counter() - t0
+        self.refactor_time = t2 - t1
+        self.prepare_time = t2 - t0
         return True
 
     def discard_preparation(self) -> None:

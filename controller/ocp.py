@@ -235,6 +235,7 @@ class OCP:
         self._Jc_rows, self._Jc_cols = (np.array(v) for v in self.stage_linearisation.sparsity_out(1).get_triplet())
         self.stage_values, _ = cached_function("nmpc_stage_values", values, *parts)
         """SX z -> (r, c): what IPOPT differentiates itself."""
+        self._stage_values_map: ca.Function | None = None   # over the N + 1 stages, on first use
         # z indices of each stage in w (stage N has no residual: zeros in the call)
         self.z_index = np.full((N + 1, NZ), -1)
         for k, st in enumerate(stages):
@@ -602,7 +603,9 @@ class OCP:
         at a zero dq_next and Q)."""
         Z = np.zeros((self.N + 1, NZ))
         Z.reshape(-1)[self._z_dst] = w.take(self._z_src)
-        r, c = self.stage_values.map(self.N + 1)(Z.T)
+        if self._stage_values_map is None:
+            self._stage_values_map = self.stage_values.map(self.N + 1)
+        r, c = self._stage_values_map(Z.T)
         return np.asarray(r).T.copy(), np.asarray(c).T.copy()
 
     def initial_guess(self, x_hat: np.ndarray, Q_hold: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ import warnings
 from collections.abc import Callable
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -163,20 +164,25 @@ def _digest(*parts: str) -> str:
 
 @functools.cache
 def _host_cpu() -> str:
-    """What identifies this host's processor for code built with ``-march=native``: the model
-    name and feature flags of /proc/cpuinfo (empty where it cannot be read)."""
+    """What identifies this host's processor for code built with ``-march=native``: the machine
+    type and, on Linux, the lines of /proc/cpuinfo that name the processor and its features
+    (x86: vendor, model name, flags; ARM: implementer, part, features). Elsewhere the machine
+    type and ``platform.processor()`` only."""
+    ident = [platform.machine(), platform.processor()]
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return ""
-    keep = [line for line in text.splitlines() if line.split(":")[0].strip() in ("model name", "flags")]
-    return "\n".join(sorted(set(keep)))
+        return "\n".join(ident)
+    keys = ("vendor_id", "model name", "flags", "CPU implementer", "CPU architecture", "CPU variant", "CPU part",
+            "Features")
+    keep = {line.strip() for line in text.splitlines() if line.split(":")[0].strip() in keys}
+    return "\n".join([*ident, *sorted(keep)])
 
 
 def _build_parts(compiler: str, flags: tuple[str, ...]) -> tuple[str, ...]:
-    """The compiler, the flags and, for ``-march=native``, the processor: a library built for one
-    processor is never loaded on another that shares the cache folder."""
-    return (compiler, *flags, _host_cpu() if "-march=native" in flags else "")
+    """The compiler and the flags and, for ``-march=native``, the processor: a library built for
+    one processor is not loaded on another that shares the cache folder."""
+    return (compiler, *flags, _host_cpu()) if "-march=native" in flags else (compiler, *flags)
 
 
 def function_key(name: str, *parts: object) -> str:

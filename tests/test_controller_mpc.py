@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from tests import reference_numpy as rn
 from tests.conftest import REF
 
@@ -96,6 +97,27 @@ def test_linearisation_matches_finite_differences(ocp):
                 value += sign * getattr(ocp.settings, f"{group}_slack_scale") * slack[slot]
             expected.append(value)
         np.testing.assert_allclose(lin[rows], expected, rtol=1e-5, atol=1e-10)
+
+
+def test_linearised_rows_equal_the_nonlinear_rows_at_the_linearisation_point(ocp):
+    """A w_bar - b (b: the bound shifts of OCP.linearise) is each linearised row's nonlinear value
+    at w_bar: the dynamics residual r, and c plus the row's slack terms, from the stage values
+    function (IPOPT's), independent of the bound shifts' layout."""
+    rng = np.random.default_rng(8)
+    for _ in range(2):
+        w_bar = _random_w(ocp, rng)
+        Ax, b = ocp.linearised_values(w_bar)
+        A = sp.csc_matrix((Ax, ocp.A_pattern.indices, ocp.A_pattern.indptr), shape=ocp.A_pattern.shape)
+        value = np.zeros(ocp.m)
+        value[ocp.lin_rows] = (A @ w_bar)[ocp.lin_rows] - b
+        r, c = ocp.stage_residuals(w_bar)
+        for k in range(ocp.N):
+            np.testing.assert_allclose(value[ocp.rows_res[k]], r[k], rtol=1e-9, atol=1e-9)
+        for k in range(1, ocp.N + 1):
+            s = w_bar[ocp.stages[k].s]
+            expected = [c[k, ci] + sum(sign * ocp.slot_scale[sl] * s[sl] for sl, sign in terms)
+                        for ci, terms, _, _ in ocp.con_spec]
+            np.testing.assert_allclose(value[ocp.rows_con[k - 1]], expected, rtol=1e-9, atol=1e-12)
 
 
 def test_constraint_values_match_numpy(ocp):
@@ -204,11 +226,12 @@ def test_a_linearisation_that_is_not_finite_is_a_failure(ocp):
         out = solver.solve(x_hat, w, qvec)
         assert not out.ok and out.w is None and out.status == "linearisation not finite"
         np.testing.assert_array_equal(solver._E, E)
-        np.testing.assert_array_equal(solver._l[1:], l[1:])
-        np.testing.assert_array_equal(solver._u[1:], u[1:])
+        np.testing.assert_array_equal(solver._l, l)
+        np.testing.assert_array_equal(solver._u, u)
     solver.reset()
     again = solver.solve(x_hat, good.copy(), qvec)
-    assert again.ok and np.all(np.isfinite(again.w))
+    assert again.ok
+    np.testing.assert_allclose(again.w, reference.w, rtol=1e-6, atol=1e-6)   # within the tolerance of the solve
 
 
 # -- closed loop ------------------------------------------------------------------------------
@@ -415,7 +438,6 @@ def test_rti_multipliers_are_the_unscaled_problems(model, ocp):
     """The RTI keeps OSQP's multipliers in the rows' own units (rows are rescaled at every
     linearisation): with them the unscaled QP's stationarity P w + q + A^T y = 0 holds, and each
     multiplier has the sign its active bound needs (numpy on the unscaled data)."""
-    import scipy.sparse as sp
 
     solver = RTISolver(ocp)
     x_hat = np.r_[HOME + np.r_[0.003, 0.0, -0.002, 0.0, 0.25, 0.0], np.zeros(6)]  # pitch near alpha_KP
@@ -449,7 +471,6 @@ def test_rti_rows_rescaled_at_each_linearisation(ocp):
     CasADi's virtual machine evaluates stage by stage. Infinite bounds are +-OSQP_INFTY. (The
     bounds differ in the last digits: the C code and numpy sum J z in other orders.)"""
     import osqp
-    import scipy.sparse as sp
 
     solver = RTISolver(ocp)
     pat = ocp.A_pattern
