@@ -390,7 +390,8 @@ class OCP:
         [stage k = 1..N's constraint rows: Jc entries, slack entries (scaled), E (25),
         E (lo + lin_c) (25), E (hi + lin_c) (25)], then the constants (input K: the scaled entries,
         row scales and bounds of the constant rows, computed here once). The units D and the
-        bounds are inputs, not constants of the code: other settings do not compile again.
+        bounds are inputs, not constants of the code: other weights, scales and stroke or eps
+        back-offs do not compile again (the horizon, dt and the alpha limit are in the code).
         """
         N = self.N
         nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
