@@ -572,8 +572,7 @@ class OCP:
 
         Unscaled, from :attr:`stage_linearisation` by CasADi's virtual machine, stage by stage:
         for diagnostics and tests, a path independent of the compiled call the RTI uses."""
-        Z = np.zeros((self.N + 1, NZ))
-        Z.reshape(-1)[self._z_dst] = w_bar.take(self._z_src)
+        Z = self._stage_points(w_bar)
         nnz_r, nnz_c = len(self._Jr_rows), len(self._Jc_rows)
         Jr_v, Jc_v = np.zeros((self.N + 1, nnz_r)), np.zeros((self.N + 1, nnz_c))
         lin_r, lin_c = np.zeros((self.N + 1, 6)), np.zeros((self.N + 1, NC))
@@ -599,11 +598,17 @@ class OCP:
         """The stage points z_k of w into the compiled call's input (absent entries stay 0)."""
         self._Z[self._z_dst] = w.take(self._z_src)
 
+    def _stage_points(self, w: np.ndarray) -> np.ndarray:
+        """The stage points z_k of w as a new (N + 1, NZ) array (absent entries 0), for the
+        diagnostic paths evaluated by CasADi's virtual machine."""
+        Z = np.zeros((self.N + 1, NZ))
+        Z.reshape(-1)[self._z_dst] = w.take(self._z_src)
+        return Z
+
     def stage_residuals(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(r (N+1, 6), c (N+1, 25)) evaluated at w (for diagnostics and tests; stage N's r is
         at a zero dq_next and Q)."""
-        Z = np.zeros((self.N + 1, NZ))
-        Z.reshape(-1)[self._z_dst] = w.take(self._z_src)
+        Z = self._stage_points(w)
         if self._stage_values_map is None:
             self._stage_values_map = self.stage_values.map(self.N + 1)
         r, c = self._stage_values_map(Z.T)
