@@ -27,7 +27,7 @@ from benchmarks.numpy_reference import NumpyManipulator  # noqa: E402
 
 
 def reference_poses(n: int, seed: int = 0) -> np.ndarray:
-    """Poses in the reference box (DESIGN.md section 3)."""
+    """Poses in the reference box (docs/conventions.md §6)."""
     rng = np.random.default_rng(seed)
     lo = np.array([-0.05, -0.05, 0.36, *np.radians([-8, -8, -8])])
     hi = np.array([0.05, 0.05, 0.44, *np.radians([8, 8, 8])])

@@ -1,4 +1,4 @@
-"""hexapod.controller: the NMPC and the closed loop around it (DESIGN.md sections 4-5).
+"""hexapod.controller: the NMPC and the closed loop around it (docs/conventions.md §7).
 
 - :mod:`.settings`  frozen settings dataclasses for the plant and the estimator, from TOML dicts
 - :mod:`.plant`     the simulated machine: RK4 of the pose-space Lagrangian dynamics at the

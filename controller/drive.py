@@ -1,6 +1,6 @@
 """The innermost loop: ruckig's online setpoint stream and a CSP position servo per drive.
 
-DESIGN.md section 4: the NMPC gives actuator setpoints (theta, dtheta) for the next interval;
+docs/conventions.md §7: the NMPC gives actuator setpoints (theta, dtheta) for the next interval;
 between NMPC updates, :class:`SetpointGenerator` turns them into a jerk-limited stream at the
 drive cycle (ruckig online, one ``update`` per cycle), and :class:`DriveServo` is what a drive
 in cyclic synchronous position mode does with it: a position/velocity servo plus the force

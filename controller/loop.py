@@ -1,4 +1,4 @@
-"""The controller side of the closed loop, one drive cycle at a time (DESIGN.md sections 4-5).
+"""The controller side of the closed loop, one drive cycle at a time (docs/conventions.md §7).
 
 >>> loop = ControlLoop(model, scenario, solver="rti", theta0=first_reading)
 >>> cmd = loop.step(t, theta_measured, Q_applied)    # every drive cycle (1 kHz)

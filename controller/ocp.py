@@ -20,7 +20,7 @@ Jacobian of the residual (13.6k instructions) rather than that of the forward dy
 
     stroke   theta_min + b <= IK(q)_i + (s_lo - s_hi) * scale <= theta_max - b
     eps      sigma det(E(q)) + s_eps * scale >= eps* + b_eps
-    alpha    |V_Ai|^2 cos^2(alpha_KP - b_alpha) - 1 - s_alpha * scale <= 0   (DESIGN.md section 2;
+    alpha    |V_Ai|^2 cos^2(alpha_KP - b_alpha) - 1 - s_alpha * scale <= 0   (docs/conventions.md §5;
              V_Ai = column i of E^-1, so the row is a quotient by det^2)
     speed    -v_max <= (J_theta(q) dq)_i + (s_lo - s_hi) * scale <= v_max
     reach    l^2 - g_i^2 + s_reach * scale >= (l e_z_min)^2

@@ -4,7 +4,7 @@
 Both are frozen dataclasses in SI units. In a settings file (a table of a scenario TOML) a value
 is a plain number in the unit named in the attribute's documentation, or a string with a unit
 (``encoder_resolution = "0.1 um"``) where the quantity has units in
-:mod:`hexapod.models.units`. Plain angles in a file are in degrees (DESIGN.md section 2), as in
+:mod:`hexapod.models.units`. Plain angles in a file are in degrees (docs/conventions.md §2), as in
 the machine file (rates in deg/s). ``from_dict(table, where)`` rejects unknown keys naming the key, and values of
 the wrong type or out of range naming the key, the value and the limit, with
 :class:`~hexapod.models.exceptions.InputError`::

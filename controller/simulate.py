@@ -1,4 +1,4 @@
-"""Closed-loop simulation without CAN: plant, drives, estimator, NMPC, ruckig (DESIGN.md section 4).
+"""Closed-loop simulation without CAN: plant, drives, estimator, NMPC, ruckig (docs/conventions.md §7).
 
 >>> result = simulate(load_scenario("figure8"), solver="rti")
 >>> result.summary["rms_position_error"], result.log.shape

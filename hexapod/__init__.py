@@ -1,6 +1,6 @@
 """hexapod-mpc: planning and model-predictive control for 6-PUS parallel manipulators.
 
-Sub-packages (one per role, DESIGN.md section 1):
+Sub-packages (one per role, docs/conventions.md §1):
 
 - :mod:`hexapod.models`     the symbolic CasADi model (kinematics, screws, dynamics)
 - :mod:`hexapod.design`     design sweeps (Section 3 of the paper)

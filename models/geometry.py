@@ -1,6 +1,6 @@
 """Geometry of the 6-PUS manipulator: design parameters H1..H4 and the joint layout (Fig. 2a).
 
-Conventions (DESIGN.md section 2): joint k = 0..5 (leg k+1 of the paper) lies at the angle
+Conventions (docs/conventions.md §3): joint k = 0..5 (leg k+1 of the paper) lies at the angle
 ``120 deg * (k // 2) - psi/2`` for even k and ``120 deg * (k // 2) + psi/2`` for odd k on a
 circle of radius R. The platform uses (R_p, psi_p), the base (R_b, psi_b). Rails are vertical
 through B_i = (x_Bi, y_Bi, 0); the slider C_i = (x_Bi, y_Bi, theta_i).

@@ -1,6 +1,6 @@
 """The machine description: geometry, stroke, dynamics and limits, loaded from TOML.
 
-The reference machine of DESIGN.md section 3 ships inside the package as
+The reference machine of docs/conventions.md §6 ships inside the package as
 ``machines/reference.toml``; :func:`load_machine` reads it by default and reads a user's file
 otherwise. Unknown keys, missing keys, values in the wrong unit and impossible geometry are
 rejected with :class:`~hexapod.models.exceptions.MachineFileError` naming the key, the value

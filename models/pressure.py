@@ -11,7 +11,7 @@ and the machine must keep alpha_i <= alpha_KP (Eq. 21). Eq. 20 does not change w
 is scaled, so it is evaluated on column i of adj(E) = det(E) E^-1: no division by det(E),
 alpha_i -> 90 deg as det(E) -> 0 (the paper's "pressure angle of the linearly dependent
 sub-chain is pi/2"). Since E Omega_i = ê_i, V_Ai . e_i = 1 and cos alpha_i = 1 / |V_Ai|;
-optimizers use the smooth form |V_Ai|^2 cos^2(alpha_KP) - 1 <= 0 (DESIGN.md section 2).
+optimizers use the smooth form |V_Ai|^2 cos^2(alpha_KP) - 1 <= 0 (docs/conventions.md §5).
 """
 
 from __future__ import annotations

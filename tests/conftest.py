@@ -1,11 +1,11 @@
 """Shared fixtures of the models test suite.
 
-- ``machine``: the shipped reference machine (DESIGN.md section 3);
+- ``machine``: the shipped reference machine (docs/conventions.md §6);
 - ``model_vm``: one session-wide ``Model(machine, backend="vm")`` (functions built on first use);
 - ``paper_model``: the Section 4 worked example of the paper as a ``Model`` whose pose q = 0
   reproduces the printed r_i, s_i (vm backend);
-- ``ref``: the reference machine as plain numpy arrays, rebuilt from the numbers of DESIGN.md
-  section 3 (not from the package), for the numpy re-derivation in ``reference_numpy``.
+- ``ref``: the reference machine as plain numpy arrays, rebuilt from the numbers of docs/conventions.md
+  §6 (not from the package), for the numpy re-derivation in ``reference_numpy``.
 
 A session-wide autouse fixture points ``HEXAPOD_CACHE_DIR`` at a fresh temporary folder, so
 the tests run against a cold cache and never read or write the user's cache.
@@ -44,7 +44,7 @@ PAPER_S = np.array(
 
 @dataclass(frozen=True)
 class RefMachine:
-    """The reference machine of DESIGN.md section 3 as plain numbers."""
+    """The reference machine of docs/conventions.md §6 as plain numbers."""
 
     a: np.ndarray
     b: np.ndarray

@@ -1,7 +1,7 @@
-"""Plain numpy re-derivation of the 6-PUS model, written from the paper and DESIGN.md section 2.
+"""Plain numpy re-derivation of the 6-PUS model, written from the paper and docs/conventions.md §3-5.
 
 Nothing here imports ``hexapod``: the tests compare the CasADi model against these functions,
-so they must not share code with it. Conventions (DESIGN.md section 2):
+so they must not share code with it. Conventions (docs/conventions.md §3-5):
 
 - pose q = (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), A_i = p + R a_i;
 - slider C_i = (x_Bi, y_Bi, theta_i) below its platform joint (Eqs. 1-4);

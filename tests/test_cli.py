@@ -27,7 +27,7 @@ def run(capsys, *argv):
 def test_table_at_home(capsys):
     code, out, err = run(capsys, "analyze", "--pose", "0", "0", "0.40", "0", "0", "0")
     assert code == 0 and err == ""
-    # DESIGN.md section 3: theta_i = 0.1106 m, det(E) = 0.01224 m^3, alpha_i = 32.3 deg
+    # docs/conventions.md §6: theta_i = 0.1106 m, det(E) = 0.01224 m^3, alpha_i = 32.3 deg
     assert out.count("0.1106") == 6 and "0.0122368" in out and out.count("32.315") >= 6
     assert "every limit holds" in out
 
@@ -46,7 +46,7 @@ def test_json_at_home(capsys):
 
 
 def test_near_singular_pose_reports_gradient_and_twists(capsys):
-    # pure roll of 56 deg: det(E) just below eps* = 0.004 (DESIGN.md section 3)
+    # pure roll of 56 deg: det(E) just below eps* = 0.004 (docs/conventions.md §6)
     code, out, _ = run(capsys, "analyze", "--pose", "0", "0", "0.40", "56", "0", "0", "--json")
     r = json.loads(out)
     assert code == 0 and r["singular"] is True

@@ -1,6 +1,6 @@
 """Kinematics, wrench matrix and pressure angles against an independent numpy re-derivation.
 
-Reference values: DESIGN.md section 3 (reference machine figures), the numpy module
+Reference values: docs/conventions.md §6 (reference machine figures), the numpy module
 ``reference_numpy`` (Eqs. 1-5, 18-20 re-derived), central finite differences for Jacobians,
 and closed-form properties (moment-origin invariance and length^3 scaling of det E).
 """
@@ -29,7 +29,7 @@ DEG = np.pi / 180.0
 
 # -- geometry data and the home pose ---------------------------------------------------------------
 def test_reference_geometry_matches_design_numbers(machine):
-    """Joint layout of Fig. 2a rebuilt from R_b, R_p, psi_b, psi_p of DESIGN.md section 3."""
+    """Joint layout of Fig. 2a rebuilt from R_b, R_p, psi_b, psi_p of docs/conventions.md §6."""
     np.testing.assert_allclose(machine.geometry.a, REF.a, atol=1e-15)
     np.testing.assert_allclose(machine.geometry.b, REF.b, atol=1e-15)
     np.testing.assert_allclose(machine.geometry.l, REF.l, atol=1e-15)
@@ -40,7 +40,7 @@ def test_reference_geometry_matches_design_numbers(machine):
 
 
 def test_home_pose_reference_figures(model_vm, machine):
-    """DESIGN.md section 3: theta_i ~ 0.1106 m, det(E) ~ 0.01224 m^3, alpha_i ~ 32.3 deg."""
+    """docs/conventions.md §6: theta_i ~ 0.1106 m, det(E) ~ 0.01224 m^3, alpha_i ~ 32.3 deg."""
     out = model_vm.num.analysis(machine.home)
     np.testing.assert_allclose(out["theta"], 0.1106, atol=5e-5)
     assert out["det_E"] == pytest.approx(0.01224, abs=5e-6)
@@ -83,7 +83,7 @@ def test_batch_against_numpy(model_vm, box_poses):
 
 
 def test_reference_box_inside_every_limit(model_vm, box_poses):
-    """DESIGN.md section 3: the +-50 mm / 0.36-0.44 m / +-8 deg box is inside stroke, alpha_KP, eps*."""
+    """docs/conventions.md §6: the +-50 mm / 0.36-0.44 m / +-8 deg box is inside stroke, alpha_KP, eps*."""
     out = model_vm.num.analysis(box_poses)
     assert np.all((out["theta"] >= 0.0) & (out["theta"] <= 0.30))
     assert np.all(out["alpha"] <= REF.alpha_kp)
@@ -211,7 +211,7 @@ def _roll(deg):
 
 
 def test_pure_roll_crossings(model_vm):
-    """DESIGN.md section 3: alpha_max reaches 45 deg near 32 deg of roll, det(E) = eps* near 55 deg."""
+    """docs/conventions.md §6: alpha_max reaches 45 deg near 32 deg of roll, det(E) = eps* near 55 deg."""
 
     def model_alpha(deg):
         return float(np.max(model_vm.num.analysis(_roll(deg))["alpha"]))

@@ -1,4 +1,4 @@
-"""The machine TOML: the reference file matches DESIGN.md section 3; bad files are rejected
+"""The machine TOML: the reference file matches docs/conventions.md §6; bad files are rejected
 with the key, the value and what was expected."""
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def test_reference_machine_is_design_section_3():
 
 
 def test_joint_layout_fig2():
-    """Joint k at 120 deg * (k // 2) -/+ psi/2 on the circle (DESIGN.md section 2)."""
+    """Joint k at 120 deg * (k // 2) -/+ psi/2 on the circle (docs/conventions.md §3)."""
     g = load_machine().geometry
     for k in range(6):
         expected = math.radians(120 * (k // 2) + (-10 if k % 2 == 0 else 10))

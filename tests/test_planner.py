@@ -19,7 +19,7 @@ from tests import reference_numpy as rn
 from tests.conftest import REF
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-V, A, J = 0.5, 10.0, 500.0  # DESIGN.md section 3
+V, A, J = 0.5, 10.0, 500.0  # docs/conventions.md §6
 
 
 @pytest.fixture(scope="module")

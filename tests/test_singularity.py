@@ -1,7 +1,7 @@
 """Twists inside singularity (Eqs. 6-10) and the paper's Section 4 worked example.
 
-Reference values: the matrix E printed in Section 4, the partial derivatives of DESIGN.md
-section 2 (locked sliders: the paper's numbers; sliders following IK), and central finite
+Reference values: the matrix E printed in Section 4, the partial derivatives of docs/conventions.md
+§4 (locked sliders: the paper's numbers; sliders following IK), and central finite
 differences of det(E) under the displacement of Eq. 6, computed in plain numpy.
 """
 
@@ -27,7 +27,7 @@ PAPER_E = np.array(
         [0.148, 0.148, 0.978, -1.572, 1.083, 0.074],
     ]
 )
-# DESIGN.md section 2, order (dr_x, dr_y, dr_z, dphi_x, dphi_y, dphi_z)
+# docs/conventions.md §4, order (dr_x, dr_y, dr_z, dphi_x, dphi_y, dphi_z)
 GRAD_LOCKED = np.array([0.0, 0.0024, 0.0, -0.0204, 0.0, 0.0])
 GRAD_IK = np.array([0.0, 0.0013, 0.0, -0.0088, 0.0, 0.0])
 
@@ -144,7 +144,7 @@ def equal_psi_model(machine):
 
 
 def test_equal_psi_design_singular_at_centred_unrotated_poses(equal_psi_model):
-    """DESIGN.md section 2: every leg in a vertical plane through z, e°_zi = 0, det(E) = 0."""
+    """docs/conventions.md §4: every leg in a vertical plane through z, e°_zi = 0, det(E) = 0."""
     zs = np.linspace(0.30, 0.45, 7)
     qs = np.column_stack([np.zeros(7), np.zeros(7), zs, np.zeros((7, 3))])
     out = equal_psi_model.num.wrench(qs)
