@@ -32,8 +32,9 @@ rho * s + s^2 on the slacks.
 
 :class:`OCP` holds the layout as index arrays: the constant part of the constraint matrix, the
 places of the stage Jacobians' nonzeros in it (filled each step from one compiled call that
-evaluates every stage), the cost, and the bounds. The real-time iteration (:mod:`.rti`) and
-IPOPT (:mod:`.ipopt`) both take their problem from here.
+evaluates every stage), the cost, and the bounds. The real-time iteration
+(:class:`~hexapod.controller.mpc.RTISolver`) and IPOPT (:class:`~hexapod.controller.mpc.IpoptSolver`)
+both take their problem from here.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ NZ = 24  # stage point z = (q_k, dq_k, dq_{k+1}, Q_k): the residual's arguments
 NC = 25  # c = (theta 6, sigma det 1, alpha excess 6, J_theta dq 6, reach margin 6)
 _CONST, _JR, _JC, _SLACK = range(4)
 
-#: -O1: the stage function compiles in ~10 s; -O2/-O3 run no faster (measured);
+#: -O1: -O2/-O3 run the stage function no faster and compile longer;
 #: -ftree-vectorize pairs independent operations; -fno-semantic-interposition
 #: -finline-small-functions: CasADi's helpers (casadi_fabs, casadi_fmax, casadi_sq) are inlined
 #: instead of called through the PLT, which made the row scaling's fabs and fmax the largest cost

@@ -24,8 +24,8 @@ chained directional derivatives (``casadi.jtimes``) of the model's IK:
 
 and θ⃛ = J_θ(q) q⃛ + r(q, q̇, q̈) is linear in q⃛, so one node evaluation serves both intervals.
 The interval midpoints are there because θ̈ is not linear between the nodes: without them the
-1 kHz samples of six test moves reached 1.02-1.06 times the acceleration limit mid-interval
-with the nodes at 0.97 (measured); with them, at most 0.98.
+densely sampled trajectory exceeded the acceleration limit between nodes that kept it
+(docs/planner.md).
 
 σ·det(E) >= ε* is a hard constraint at every node, which also keeps the solver away from
 det(E) = 0. The pressure-angle constraint is the model's smooth form (``model.sym.pressure``'s
@@ -41,8 +41,8 @@ Derivatives: every constraint block (one interval's dynamics, one node, one midp
 small SX function whose Jacobian and Hessian are built once and evaluated at all nodes with
 ``Function.map`` (two threads), then scattered into the NLP's sparse Jacobian and Hessian,
 handed to IPOPT as ``jac_g`` and ``hess_lag``. CasADi's own AD of the whole problem (SX, or MX
-with ``expand=True``) took 6.5 s to build here (12.5 s with the adjugate form of alpha_excess),
-MX without expansion 5.5 s per solve; this builds in about 1.5 s and solves a segment in 1-2 s.
+with ``expand=True``) builds several times slower, and MX without expansion solves several times
+slower (docs/planner.md).
 A built problem is cached per (model, intervals).
 
 Initial guess: the straight line between the waypoints with the minimum-jerk timing law
@@ -96,8 +96,8 @@ inside each end of the stroke; ``reach``: lower bound on the reach margin l² - 
 JERK_REGULARISATION = 1e-3
 """Weight of the mean squared normalised jerk in the objective (T is normalised by its guess).
 
-Measured on four segments: 1e-3 needs 25-40 IPOPT iterations, 1e-5 45-65; the optimal
-duration changes by < 0.05 %."""
+A smaller weight needs more IPOPT iterations and barely changes the optimal duration
+(docs/planner.md)."""
 
 IPOPT_OPTIONS = {
     "print_level": 0,
@@ -117,8 +117,8 @@ PARALLEL = min(2, os.cpu_count() or 1)
 """Threads for the per-node evaluations (``Function.map``); 1 = serial."""
 
 CSE = True
-"""Common-subexpression elimination (``casadi.cse``) of every block and its derivatives: about 1 s
-more to build, about 40 % less time per IPOPT iteration."""
+"""Common-subexpression elimination (``casadi.cse``) of every block and its derivatives: a longer
+build, less time per IPOPT iteration (docs/planner.md)."""
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
