@@ -1,15 +1,29 @@
-"""File handling shared by every package: TOML input and atomic output.
+"""File handling shared by every package: TOML input, and the output toolkit.
 
-Output files are written to a temporary name in the same folder and renamed into place, so a
-failure never leaves half a file and never destroys the previous one.
+Output (see docs/outputs.md for the files and the units of their columns):
+
+- :func:`write_csv` / :func:`csv_text`: a header line, then one line per row; floats as
+  ``repr`` (the shortest text that reads back to the same float), NaN and infinities as empty
+  cells, the columns named in ``int_columns`` as integers, strings as given.
+- :func:`write_json` / :func:`json_text`: indent 2, a trailing newline; numpy scalars and
+  arrays as numbers and lists, NaN and infinities as ``null``.
+- :func:`atomic_write`: one file, written under a temporary name in its folder, fsynced and
+  renamed into place; created with the process umask (``0o666 & ~umask``, 0644 typically).
+- :class:`ResultSet`: the files of one run, staged and renamed into the output folder together
+  once every one of them is written, or none of them on error.
 """
 
 from __future__ import annotations
 
+import csv
+import io
+import json
+import math
 import os
-import tempfile
+import secrets
+import shutil
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,19 +41,209 @@ def read_toml(path: str | Path, what: str, error: type[InputError]) -> dict[str,
         raise error(f"{what} {str(path)!r}: not valid TOML ({err})") from err
 
 
+def _temporary_file(folder: Path, name: str) -> Path:
+    """A new empty file ``.NAME.TOKEN.partial.SUFFIX`` in ``folder`` (the suffix kept for writers
+    that choose the format by it), mode 0o666 less the umask."""
+    while True:
+        tmp = folder / f".{name}.{secrets.token_hex(4)}.partial{Path(name).suffix}"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
+
+
+def _fsync(path: Path, directory: bool = False) -> None:
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp_path)`` and move the result to ``path`` atomically."""
+    """Call ``write(tmp_path)`` on a new file beside ``path``, fsync it and rename it to ``path``.
+
+    A failure removes the temporary file and leaves ``path`` as it was."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
+    tmp = _temporary_file(path.parent, path.name)
     try:
-        write(Path(tmp))
+        write(tmp)
+        _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+    _fsync(path.parent, directory=True)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
+
+
+def _cell(v: Any) -> str:
+    if type(v) is float:
+        return repr(v) if v - v == 0.0 else ""
+    if v is None:
+        return ""
+    if isinstance(v, str):
+        return v
+    f = float(v)
+    return repr(f) if math.isfinite(f) else ""
+
+
+def _int_cell(v: Any) -> str:
+    if isinstance(v, float) and not math.isfinite(v):
+        return ""
+    return _cell(v) if v is None or isinstance(v, str) else str(int(v))
+
+
+def csv_text(columns: Sequence[str], rows: Iterable[Sequence[Any]], *, int_columns: Collection[str] = (),
+             header: bool = True) -> str:
+    """The CSV text of ``rows`` (sequences or a 2-D array) under ``columns`` (see the module)."""
+    ints = [i for i, c in enumerate(columns) if c in int_columns]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    if header:
+        w.writerow(columns)
+    for row in rows.tolist() if hasattr(rows, "tolist") else rows:
+        if len(row) != len(columns):
+            raise ValueError(f"a row of {len(row)} values for {len(columns)} columns")
+        cells = [_cell(v) for v in row]
+        for i in ints:
+            cells[i] = _int_cell(row[i])
+        w.writerow(cells)
+    return buf.getvalue()
+
+
+def write_csv(path: Path, columns: Sequence[str], rows: Iterable[Sequence[Any]], *, int_columns: Collection[str] = ()) -> None:
+    """Write :func:`csv_text` to ``path`` atomically."""
+    atomic_write_text(path, csv_text(columns, rows, int_columns=int_columns))
+
+
+def _plain(v: Any) -> Any:
+    """``v`` with numpy values as Python ones and NaN/inf as None (JSON null)."""
+    if isinstance(v, dict):
+        return {_plain(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if hasattr(v, "tolist") and not isinstance(v, (str, bytes)):  # numpy arrays and scalars
+        return _plain(v.tolist())
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def json_text(obj: Any) -> str:
+    """The JSON text of ``obj`` (see the module); a value JSON cannot hold raises TypeError."""
+    return json.dumps(_plain(obj), indent=2, allow_nan=False) + "\n"
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """Write :func:`json_text` to ``path`` atomically."""
+    atomic_write_text(path, json_text(obj))
+
+
+class ResultSet:
+    """The files of one run, replaced in ``out`` together, or not at all.
+
+    >>> with ResultSet(out) as rs:
+    ...     rs.write_csv("log.csv", columns, rows)
+    ...     fig.savefig(rs.path("tracking.png"))
+    ...     rs.write_json("summary.json", summary)
+
+    Every file is written into a staging folder ``out/.staging.TOKEN`` (inside ``out``, so on
+    its file system and writable wherever ``out`` is). On leaving the block without an error,
+    each staged file is fsynced, and only then is each renamed over its name in ``out``
+    (each rename atomic), ``out`` fsynced and the staging folder removed. On an error nothing
+    in ``out`` is replaced or removed, the staging folder is deleted, and ``out`` itself is
+    (and the folders above it) removed again if this result set created them and they are empty.
+
+    What this guarantees: a reader never sees a partly written file; after an error ``out``
+    holds exactly what it held before; after success it holds every file of this run. POSIX
+    has no rename of several files at once, so a crash of the machine or a kill during the
+    commit's renames (after every file is written and synced) can leave some files of this run
+    beside older ones, each whole; the files not yet moved are then left in the staging folder.
+    Files of ``out`` that this run does not write are never touched.
+    """
+
+    def __init__(self, out: str | Path):
+        self.out = Path(out)
+        self.names: list[str] = []
+        self.staging: Path | None = None
+        self._created: list[Path] = []
+
+    def __enter__(self) -> ResultSet:
+        self._created = [p for p in (self.out, *self.out.parents) if not p.exists()]
+        self.out.mkdir(parents=True, exist_ok=True)
+        while self.staging is None:
+            staging = self.out / f".staging.{secrets.token_hex(4)}"
+            try:
+                staging.mkdir()
+                self.staging = staging
+            except FileExistsError:
+                continue
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+    def path(self, name: str) -> Path:
+        """Where to write the file ``name`` of the run (in the staging folder)."""
+        if self.staging is None:
+            raise RuntimeError("ResultSet.path outside its with block")
+        if Path(name).name != name or name.startswith("."):
+            raise ValueError(f"result file name {name!r}: expected a plain file name")
+        if name not in self.names:
+            self.names.append(name)
+        return self.staging / name
+
+    def final(self, name: str) -> Path:
+        """Where the file ``name`` will be after the commit."""
+        return self.out / name
+
+    def write_text(self, name: str, text: str) -> Path:
+        self.path(name).write_text(text, encoding="utf-8")
+        return self.final(name)
+
+    def write_csv(self, name: str, columns: Sequence[str], rows: Iterable[Sequence[Any]], *,
+                  int_columns: Collection[str] = ()) -> Path:
+        return self.write_text(name, csv_text(columns, rows, int_columns=int_columns))
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        return self.write_text(name, json_text(obj))
+
+    def commit(self) -> list[Path]:
+        """Move every staged file into ``out``; returns their final paths in the order written."""
+        if self.staging is None:
+            raise RuntimeError("ResultSet.commit outside its with block")
+        try:
+            missing = [n for n in self.names if not (self.staging / n).is_file()]
+            if missing:
+                raise FileNotFoundError(f"result files asked for but not written: {', '.join(missing)}")
+            for name in self.names:
+                _fsync(self.staging / name)
+        except BaseException:
+            self.abort()
+            raise
+        for name in self.names:
+            os.replace(self.staging / name, self.out / name)
+        _fsync(self.out, directory=True)
+        shutil.rmtree(self.staging, ignore_errors=True)
+        self.staging = None
+        return [self.out / n for n in self.names]
+
+    def abort(self) -> None:
+        """Delete the staged files; ``out`` is left as it was before the run."""
+        if self.staging is not None:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self.staging = None
+        for folder in self._created:  # the folders this result set created, innermost first, if empty
+            try:
+                folder.rmdir()
+            except OSError:
+                break
