@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
-import io
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -14,10 +11,9 @@ import numpy as np
 
 from hexapod.models import Model, load_machine
 from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import ResultSet
 from hexapod.models.report import analyze_poses
 from hexapod.models.workspace import LIMIT_CODES, WorkspaceMap, workspace_map
-
-from hexapod.models.fileio import atomic_write, atomic_write_text
 
 
 def add_parser(sub: Any) -> None:
@@ -55,11 +51,12 @@ def run(args: argparse.Namespace) -> int:
     home = analyze_poses(model, machine.home[None, :])[0]
 
     out = Path(args.out)
-    atomic_write_text(out / "workspace.csv", _csv(wmap))
-    atomic_write_text(out / "home.json", json.dumps(home, indent=1) + "\n")
     from .plots import plot_workspace
 
-    atomic_write(out / "workspace.png", lambda p: plot_workspace(wmap, machine, p))
+    with ResultSet(out) as rs:
+        rs.write_csv("workspace.csv", COLUMNS, _rows(wmap), int_columns=("reachable", "feasible"))
+        rs.write_json("home.json", home)
+        plot_workspace(wmap, machine, rs.path("workspace.png"))
     frac = float(np.mean(wmap.feasible))
     print(
         f"workspace of machine {machine.name} at z = {z:.3f} m, orientation {tuple(args.orientation)} deg: "
@@ -70,15 +67,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _csv(w: WorkspaceMap) -> str:
-    buf = io.StringIO()
-    wr = csv.writer(buf, lineterminator="\n")
-    wr.writerow(["x", "y", "z", "roll", "pitch", "yaw", "reachable", "feasible", "limit", "sigma_det_E", "alpha_max", "theta_min", "theta_max"])
-    for j, y in enumerate(w.y):
-        for i, x in enumerate(w.x):
-            wr.writerow(
-                [repr(float(x)), repr(float(y)), repr(w.z), *(repr(float(a)) for a in w.orientation),
-                 int(w.reachable[j, i]), int(w.feasible[j, i]), LIMIT_CODES[w.limit[j, i]],
-                 *(repr(float(v)) if np.isfinite(v) else "" for v in (w.sigma_det_E[j, i], w.alpha_max[j, i], w.theta_min[j, i], w.theta_max[j, i]))]
-            )
-    return buf.getvalue()
+COLUMNS = ["x", "y", "z", "roll", "pitch", "yaw", "reachable", "feasible", "limit", "sigma_det_E", "alpha_max", "theta_min", "theta_max"]
+
+
+def _rows(w: WorkspaceMap) -> list[list[Any]]:
+    """One row per grid point, x fastest."""
+    return [[x, y, w.z, *w.orientation, w.reachable[j, i], w.feasible[j, i], LIMIT_CODES[w.limit[j, i]],
+             w.sigma_det_E[j, i], w.alpha_max[j, i], w.theta_min[j, i], w.theta_max[j, i]]
+            for j, y in enumerate(w.y.tolist()) for i, x in enumerate(w.x.tolist())]

@@ -4,9 +4,9 @@ Data flow: the study's design grid is cut into chunks of designs; each chunk is 
 that evaluates its designs with the compiled kernel (:mod:`.kernel`) and returns their
 criteria for every ε. The driver appends each finished chunk to ``DIR/progress.csv`` (one
 write, flushed and fsynced) and, when every design is done, writes the final files
-(``designs.csv``, ``pareto.csv``, ``pareto.png``, ``summary.json``) atomically from that
-journal. An interrupted sweep (Ctrl-C, a killed worker process, a lost Dask worker) loses at
-most the chunks in flight; ``resume=True`` reads the journal and runs only what is missing,
+(``designs.csv``, ``pareto.csv``, ``pareto.png``, ``summary.json``) from that journal as one
+:class:`~hexapod.models.fileio.ResultSet` (all four replaced, or none). An interrupted sweep
+(Ctrl-C, a killed worker process, a lost Dask worker) loses at most the chunks in flight; ``resume=True`` reads the journal and runs only what is missing,
 and the final CSV files are the same as those of an uninterrupted run.
 
 Clusters: ``scheduler=None`` or ``"local"`` starts a Dask ``LocalCluster`` of ``workers``
@@ -16,8 +16,6 @@ scheduler. The same code path runs either way.
 
 from __future__ import annotations
 
-import csv
-import io
 import itertools
 import json
 import logging
@@ -35,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from hexapod.models.exceptions import HexapodError, InputError
-from hexapod.models.fileio import atomic_write
+from hexapod.models.fileio import ResultSet, atomic_write_text, csv_text, write_json
 
 from .kernel import PoseGrid, compiled_kernel, evaluate_design
 from .pareto import pareto_mask
@@ -45,6 +43,7 @@ COLUMNS = ["l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e", "
 JOURNAL = "progress.csv"
 JOURNAL_COLUMNS = ["design", "l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e"]
 STUDY_STAMP = "study.json"
+_INTS = ("design", "N_p", "pareto")
 SCHEDULER_PREFIXES = ("tcp://", "tls://", "inproc://", "ws://", "wss://")
 
 
@@ -97,11 +96,6 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _row_values(study: Study, index: int) -> list[str]:
-    l, psi_p, psi_b, ratio = study.design_values(index)
-    return [repr(l), repr(math.degrees(psi_p)), repr(math.degrees(psi_b)), repr(ratio)]
-
-
 class Journal:
     """``DIR/progress.csv``: the finished designs, appended as they complete."""
 
@@ -136,28 +130,23 @@ class Journal:
             self.done.setdefault(index, {})[eps] = values
             good.append(line)
         if len(good) != len(lines):
-            self._rewrite("".join(good))
-
-    def _rewrite(self, text: str) -> None:
-        tmp = self.path.with_suffix(".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, self.path)
+            atomic_write_text(self.path, "".join(good))
 
     def finished(self) -> set[int]:
         return {i for i, per_eps in self.done.items() if len(per_eps) == len(self.study.eps)}
 
     def append(self, results: list[tuple[int, list[tuple[int, float, float]]]]) -> None:
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
+        rows = []
         for index, per_eps in results:
+            l, psi_p, psi_b, ratio = self.study.design_values(index)
             for e, (n_p, n_c, d_e) in zip(self.study.eps, per_eps):
-                w.writerow([index, *_row_values(self.study, index), repr(e), n_p, repr(n_c), repr(d_e)])
+                rows.append([index, l, math.degrees(psi_p), math.degrees(psi_b), ratio, e, n_p, n_c, d_e])
                 self.done.setdefault(index, {})[e] = (n_p, n_c, d_e)
         new = not self.path.exists()
         with open(self.path, "a", encoding="utf-8") as f:
             if new:
                 f.write(",".join(JOURNAL_COLUMNS) + "\n")
-            f.write(buf.getvalue())
+            f.write(csv_text(JOURNAL_COLUMNS, rows, int_columns=_INTS, header=False))
             f.flush()
             os.fsync(f.fileno())
 
@@ -224,9 +213,7 @@ def run_sweep(
             raise InputError(f"{out} holds a sweep of another study (digest {stamp.get('digest')} != {study.digest}); cannot resume")
     out.mkdir(parents=True, exist_ok=True)
     if not stamp_path.exists():
-        tmp = stamp_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"digest": study.digest, "designs": study.n_designs, "eps": list(study.eps)}) + "\n")
-        os.replace(tmp, stamp_path)
+        write_json(stamp_path, {"digest": study.digest, "designs": study.n_designs, "eps": list(study.eps)})
     journal = Journal(journal_path, study)
     journal.load()
     todo = [i for i in range(study.n_designs) if i not in journal.finished()]
@@ -303,16 +290,6 @@ def final_rows(study: Study, journal: Journal) -> list[dict[str, Any]]:
     return rows
 
 
-def _csv(rows: list[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
-    for r in rows:
-        w.writerow([repr(float(r["l"])), repr(float(r["psi_p_deg"])), repr(float(r["psi_b_deg"])), repr(float(r["ratio"])),
-                    repr(float(r["eps"])), int(r["N_p"]), repr(float(r["N_c"])), repr(float(r["D_e"])), int(r["pareto"])])
-    return buf.getvalue()
-
-
 def finish(study: Study, out: Path, journal: Journal, wall: float, designs_run: int, workers: int, worker_rss: list[float]) -> dict[str, Any]:
     rows = final_rows(study, journal)
     pareto = [r for r in rows if r["pareto"]]
@@ -340,10 +317,11 @@ def finish(study: Study, out: Path, journal: Journal, wall: float, designs_run: 
         "peak_rss_mb": {"driver": _peak_rss_mb(), "workers_max": max(worker_rss) if worker_rss else None},
         "study_digest": study.digest,
     }
-    atomic_write(out / "designs.csv", lambda p: p.write_text(_csv(rows)))
-    atomic_write(out / "pareto.csv", lambda p: p.write_text(_csv(pareto)))
     from .plots import plot_pareto
 
-    atomic_write(out / "pareto.png", lambda p: plot_pareto(rows, study.eps, p))
-    atomic_write(out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=1) + "\n"))
+    with ResultSet(out) as rs:
+        for name, part in (("designs.csv", rows), ("pareto.csv", pareto)):
+            rs.write_csv(name, COLUMNS, [[r[c] for c in COLUMNS] for r in part], int_columns=_INTS)
+        plot_pareto(rows, study.eps, rs.path("pareto.png"))
+        rs.write_json("summary.json", summary)
     return summary

@@ -1,16 +1,14 @@
-"""Writing a plan: profile.csv, report.json and profile.png, each atomically."""
+"""Writing a plan: profile.csv, report.json and profile.png, as one result set (all or none)."""
 
 from __future__ import annotations
 
-import io
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hexapod.models.fileio import atomic_write
+from hexapod.models.fileio import ResultSet, csv_text
 
 from .plan import Plan
 
@@ -22,19 +20,15 @@ PROFILE_COLUMNS = (
 
 def profile_csv(plan: Plan) -> str:
     p = plan.profile
-    table = np.column_stack([p.t, p.theta, p.dtheta, p.ddtheta, p.q])
-    buf = io.StringIO()
-    np.savetxt(buf, table, delimiter=",", fmt="%.15g", header=",".join(PROFILE_COLUMNS), comments="")
-    return buf.getvalue()
+    return csv_text(PROFILE_COLUMNS, np.column_stack([p.t, p.theta, p.dtheta, p.ddtheta, p.q]))
 
 
 def write_plan(plan: Plan, report: dict[str, Any], out: Path, model) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "profile.csv", out / "report.json", out / "profile.png"]
-    atomic_write(paths[0], lambda p: p.write_text(profile_csv(plan)))
-    atomic_write(paths[1], lambda p: p.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n"))
-    atomic_write(paths[2], lambda p: plot_profile(plan, model, p))
-    return paths
+    with ResultSet(out) as rs:
+        rs.write_text("profile.csv", profile_csv(plan))
+        rs.write_json("report.json", report)
+        plot_profile(plan, model, rs.path("profile.png"))
+    return [rs.final(n) for n in rs.names]
 
 
 def plot_profile(plan: Plan, model, path: Path) -> None:
