@@ -321,7 +321,10 @@ def scenario_from_dict(data: dict, name: str = "scenario", base: Path | None = N
 
 
 def examples_dir() -> Path:
-    return Path(__file__).resolve().parent.parent / "examples"
+    """The folder of the shipped scenarios: the package data ``hexapod.examples`` (``examples/``)."""
+    from importlib import resources
+
+    return Path(str(resources.files("hexapod.examples")))
 
 
 def load_scenario(source: str | Path, machine: str | Path | None = None) -> Scenario:
