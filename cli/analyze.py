@@ -18,7 +18,6 @@ from hexapod.models.report import analyze_poses
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "analyze",
-        help="inverse kinematics, det(E), pressure angles and every limit at given poses",
         description="Analyse poses: IK, wrench matrix E, det(E), pressure angles, e_z, limits. "
         "Poses are x y z in metres and roll pitch yaw in degrees; JSON output is SI (m, rad).",
     )

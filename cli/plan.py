@@ -19,8 +19,8 @@ from .analyze import parse_pose
 EXIT_INFEASIBLE = 1
 
 
-def add_parsers(sub: Any) -> None:
-    p = sub.add_parser("plan", help="validate a platform motion and produce the actuator profiles")
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("plan")
     p.add_argument("trajectory", nargs="?", metavar="TRAJ.toml", help="waypoint file (see examples/plan_*.toml)")
     p.add_argument("--poses", metavar="FILE.csv", help="timed platform samples t,x,y,z,roll,pitch,yaw (s, m, deg) instead of waypoints")
     p.add_argument("--sample-rate", type=float, default=None, help="Hz (default: the trajectory file's, else 1000)")
@@ -30,7 +30,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(run=run_plan)
 
-    m = sub.add_parser("move", help="virtual move: can the machine go to TARGET from the current pose, and how")
+    m = sub.add_parser("move")
     m.add_argument("target", nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"), help="target pose (m, deg)")
     m.add_argument("--from", dest="current", nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"), default=None,
                    help="current pose (m, deg; default: the machine's home)")

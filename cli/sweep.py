@@ -12,7 +12,7 @@ EXIT_INTERRUPTED = 130
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("sweep", help="design sweep over H1..H4 and its Pareto-optimal designs (Section 3)")
+    p = sub.add_parser("sweep")
     p.add_argument("study", metavar="STUDY.toml", help="study file (see examples/sweep_small.toml)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all local cores)")

@@ -17,10 +17,7 @@ from hexapod.models.workspace import LIMIT_CODES, WorkspaceMap, workspace_map
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser(
-        "workspace",
-        help="map of the (x, y) positions where every limit holds, at a height and orientation",
-    )
+    p = sub.add_parser("workspace")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (default: reference)")
     p.add_argument("--z", type=float, default=None, help="height in m (default: the home height)")

@@ -51,16 +51,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cache
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
 
 from .settings import EstimatorSettings
+
+if TYPE_CHECKING:
+    from filterpy.kalman import ExtendedKalmanFilter
 
 __all__ = ["Estimator", "EstimatorStatus", "REJECT_GATED", "REJECT_NOT_FINITE", "PREDICTION_NOT_FINITE"]
 
@@ -92,16 +96,22 @@ class EstimatorStatus:
     """Normalised innovation squared d^2 = y^T S^-1 y (NaN when it could not be computed)."""
 
 
-class _PropagatedEKF(ExtendedKalmanFilter):
+@cache
+def _propagated_ekf() -> type[ExtendedKalmanFilter]:
     """filterpy's EKF whose mean prediction is a given state: ``predict(u=x_next)``.
 
     filterpy's own ``predict_x`` is linear (x = F x + B u); here the nonlinear propagation is
     computed outside (compiled RK4) and handed in as ``u``; the covariance step
-    P = F P F^T + Q and the bookkeeping (x_prior, P_prior) are filterpy's.
+    P = F P F^T + Q and the bookkeeping (x_prior, P_prior) are filterpy's. Defined on first use:
+    filterpy imports scipy.stats, which only this engine needs.
     """
+    from filterpy.kalman import ExtendedKalmanFilter
 
-    def predict_x(self, u=0):
-        self.x = u.copy()
+    class _PropagatedEKF(ExtendedKalmanFilter):
+        def predict_x(self, u=0):
+            self.x = u.copy()
+
+    return _PropagatedEKF
 
 
 def measurement_function(model: Model) -> ca.Function:
@@ -274,7 +284,7 @@ class Estimator:
             self._theta_col = self._theta.reshape(6, 1)
             self._J = self._H[:, 0:6]
             self._R6 = r * np.eye(6)
-            self.filter = _PropagatedEKF(dim_x=12, dim_z=6)
+            self.filter = _propagated_ekf()(dim_x=12, dim_z=6)
             self.filter.R = self._R6.copy()
             self._meas = FastFunction.cached("ekf_meas", lambda: measurement_function(model), (model.machine,), ESTIMATOR_FLAGS,
                                              backend)
