@@ -64,8 +64,7 @@ def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentPars
     parser = _Parser(prog="hexapod", description="Planning and model-predictive control for 6-PUS manipulators.")
     parser.add_argument("--version", action="version", version=f"hexapod-mpc {__version__}")
     sub = _Commands(parser.add_subparsers(dest="command", required=True, parser_class=_Parser))
-    full = set(COMMANDS) if commands is None else set(commands)
-    modules = {COMMANDS[c][0] for c in full if c in COMMANDS}
+    modules = {COMMANDS[c][0] for c in (COMMANDS if commands is None else commands) if c in COMMANDS}
     for name, (module, _) in COMMANDS.items():
         if module in modules:
             importlib.import_module(f"{__package__}.{module}").add_parser(sub)

@@ -94,9 +94,8 @@ def _cell(v: Any) -> str:
 
 
 def _int_cell(v: Any) -> str:
-    if isinstance(v, float) and not math.isfinite(v):
-        return ""
-    return _cell(v) if v is None or isinstance(v, str) else str(int(v))
+    cell = _cell(v)
+    return str(int(v)) if cell and not isinstance(v, str) else cell
 
 
 def csv_text(columns: Sequence[str], rows: Iterable[Sequence[Any]], *, int_columns: Collection[str] = (),
