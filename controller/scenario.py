@@ -35,22 +35,17 @@ from typing import Any
 import numpy as np
 
 from hexapod.models import Machine, load_machine
-from hexapod.models.exceptions import HexapodError, InputError
-from hexapod.models.fileio import read_toml
+from hexapod.models.exceptions import InputError
+from hexapod.models.machine import LIMIT_KEYS, REFERENCE, machine_path
+from hexapod.models.schema import Key, Table, load_file, read_table
 
 from .drive import ServoGains
 from .settings import EstimatorSettings, MPCSettings, PlantSettings
 
-__all__ = ["Scenario", "Reference", "TabulatedReference", "ScenarioFileError", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]
+__all__ = ["Scenario", "Reference", "TabulatedReference", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]
 
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 SHIPPED = ("figure8", "constraints", "singularity", "stroke", "disturbance", "mismatch")
-_DEG = math.pi / 180.0
-_SCALE = np.r_[1.0, 1.0, 1.0, _DEG, _DEG, _DEG]  # file units (m, deg) -> SI
-
-
-class ScenarioFileError(InputError):
-    """A scenario file that cannot be used (the message names the key and the value)."""
 
 
 def _smoothstep(u):
@@ -207,117 +202,73 @@ class Scenario:
     servo: ServoGains = field(default_factory=ServoGains)
 
 
-_TOP = ("name", "machine", "duration", "seed", "reference", "limits", "mpc", "plant", "estimator", "servo")
-_REF_KEYS = {"figure8": ("kind", "centre", "amplitude", "period", "ramp_in"),
-             "ramp": ("kind", "centre", "axis", "target", "start", "rate"),
-             "hold": ("kind", "centre")}
-_LIMIT_KEYS = {"velocity": 1.0, "acceleration": 1.0, "jerk": 1.0, "force": 1.0, "eps_star": 1.0,
-               "alpha_kp": _DEG, "e_z_min": 1.0}
+_REF_KINDS = {"figure8": ("kind", "centre", "amplitude", "period", "ramp_in"),
+              "ramp": ("kind", "centre", "axis", "target", "start", "rate"),
+              "hold": ("kind", "centre")}
+REFERENCE_KEYS: dict[str, Key | Table] = {
+    "kind": Key("choice", choices=tuple(_REF_KINDS)),
+    "centre": Key("pose", length=6),
+    "amplitude": Key("pose", length=6),
+    "period": Key("time", "s", lo=0.0, lo_open=True),
+    "ramp_in": Key("time", "s", lo=0.0),
+    "axis": Key("choice", choices=AXES),
+    "target": Key("length", "m", required=True),
+    "start": Key("time", "s", lo=0.0),
+    "rate": Key("velocity", "m/s", lo=0.0, lo_open=True),
+}
+"""The [reference] keys; ``target`` and ``rate`` of a ramp of roll, pitch or yaw are in deg and deg/s."""
+_ANGULAR_RAMP = {"target": Key("angle", "deg", required=True), "rate": Key("angular_rate", "deg/s", lo=0.0, lo_open=True)}
+_REF_DEFAULTS = {"amplitude": [0.04, 0.03, 0.0, 4.0, 4.0, 0.0], "period": 5.0, "ramp_in": 1.0, "axis": "roll",
+                 "start": 0.0, "rate": 20.0}
+SERVO_KEYS: dict[str, Key | Table] = {"kp": Key("stiffness", "N/m", lo=0.0), "kd": Key("damping", "N*s/m", lo=0.0)}
+SCENARIO_KEYS: dict[str, Key | Table] = {
+    "name": Key("str"), "machine": Key("str"), "duration": Key("time", "s", lo=0.0, lo_open=True), "seed": Key("int", lo=0),
+    "reference": Table(REFERENCE_KEYS), "limits": Table(LIMIT_KEYS), "mpc": Table(MPCSettings.KEYS),
+    "plant": Table(PlantSettings.KEYS), "estimator": Table(EstimatorSettings.KEYS), "servo": Table(SERVO_KEYS),
+}
+"""Every key of a scenario file (``docs/files.md``)."""
 
 
-def _number(key: str, value: Any, lo: float | None = None, lo_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioFileError(f"{key} = {value!r}: expected a finite number")
-    if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ScenarioFileError(f"{key} = {value!r}: expected {'>' if lo_open else '>='} {lo:g}")
-    return float(value)
-
-
-def _pose(key: str, value: Any) -> np.ndarray:
-    if not isinstance(value, list) or len(value) != 6:
-        raise ScenarioFileError(f"{key} = {value!r}: expected 6 numbers (x y z in m, roll pitch yaw in deg)")
-    return np.array([_number(f"{key}[{i}]", v) for i, v in enumerate(value)]) * _SCALE
-
-
-def _reference(table: Any, machine: Machine) -> Reference:
-    if not isinstance(table, dict):
-        raise ScenarioFileError(f"reference = {table!r}: expected a table [reference]")
-    kind = table.get("kind", "hold")
-    if kind not in _REF_KEYS:
-        raise ScenarioFileError(f"reference.kind = {kind!r}: expected one of {', '.join(_REF_KEYS)}")
+def _reference(table: dict[str, Any], machine: Machine) -> Reference:
+    kind = REFERENCE_KEYS["kind"].read("reference.kind", table.get("kind", "hold"))
     for key in table:
-        if key not in _REF_KEYS[kind]:
-            raise ScenarioFileError(f"unknown key reference.{key} for kind {kind!r}: expected one of {', '.join(_REF_KEYS[kind])}")
-    centre = _pose("reference.centre", table["centre"]) if "centre" in table else np.asarray(machine.home, dtype=float)
+        if key not in _REF_KINDS[kind]:
+            raise InputError(f"reference.{key} = {table[key]!r}: unknown key for kind {kind!r}; "
+                             f"expected one of {', '.join(_REF_KINDS[kind])}")
+    keys = {k: REFERENCE_KEYS[k] for k in _REF_KINDS[kind]}
+    if kind == "ramp" and table.get("axis", "roll") in AXES[3:]:
+        keys.update(_ANGULAR_RAMP)
+    defaults = {k: v for k, v in _REF_DEFAULTS.items() if k in keys}
+    v = read_table({**defaults, **table}, keys, "reference")
+    centre = np.array(v["centre"]) if "centre" in v else np.asarray(machine.home, dtype=float)
     if kind == "figure8":
-        amp = _pose("reference.amplitude", table.get("amplitude", [0.04, 0.03, 0.0, 4.0, 4.0, 0.0]))
-        period = _number("reference.period", table.get("period", 5.0), 0.0, True)
-        ramp_in = _number("reference.ramp_in", table.get("ramp_in", 1.0), 0.0)
-        return Reference("figure8", centre, amp, period, ramp_in)
+        return Reference("figure8", centre, np.array(v["amplitude"]), v["period"], v["ramp_in"])
     if kind == "ramp":
-        axis_name = table.get("axis", "roll")
-        if axis_name not in AXES:
-            raise ScenarioFileError(f"reference.axis = {axis_name!r}: expected one of {', '.join(AXES)}")
-        axis = AXES.index(axis_name)
-        scale = _SCALE[axis]
-        if "target" not in table:
-            raise ScenarioFileError("reference.target: missing (the ramp's end value, m or deg)")
-        target = _number("reference.target", table["target"]) * scale
-        start = _number("reference.start", table.get("start", 0.0), 0.0)
-        rate = _number("reference.rate", table.get("rate", 20.0), 0.0, True) * scale
-        return Reference("ramp", centre, axis=axis, target=target, start=start, rate=rate)
+        return Reference("ramp", centre, axis=AXES.index(v["axis"]), target=v["target"], start=v["start"], rate=v["rate"])
     return Reference("hold", centre)
 
 
-def _machine(data: dict, base: Path | None) -> Machine:
-    source = data.get("machine", "reference")
-    if not isinstance(source, str):
-        raise ScenarioFileError(f"machine = {source!r}: expected \"reference\" or a path to a machine file")
-    if source != "reference" and base is not None and not Path(source).is_absolute():
-        source = str(base / source)
-    machine = load_machine(source)
-    limits = data.get("limits", {})
-    if not isinstance(limits, dict):
-        raise ScenarioFileError(f"limits = {limits!r}: expected a table [limits]")
-    changes = {}
-    for key, value in limits.items():
-        if key not in _LIMIT_KEYS:
-            raise ScenarioFileError(f"unknown key limits.{key}: expected one of {', '.join(_LIMIT_KEYS)}")
-        changes[key] = _number(f"limits.{key}", value, 0.0, key != "eps_star" and key != "e_z_min") * _LIMIT_KEYS[key]
-    if "alpha_kp" in changes and not 0 < changes["alpha_kp"] < math.pi / 2:
-        raise ScenarioFileError(f"limits.alpha_kp = {limits['alpha_kp']!r}: expected 0 < alpha_kp < 90 deg")
-    if "e_z_min" in changes and not changes["e_z_min"] < 1:
-        raise ScenarioFileError(f"limits.e_z_min = {limits['e_z_min']!r}: expected < 1")
-    if changes:
-        machine = dataclasses.replace(machine, limits=dataclasses.replace(machine.limits, **changes))
-    return machine
-
-
 def scenario_from_dict(data: dict, name: str = "scenario", base: Path | None = None) -> Scenario:
-    """Validate a parsed scenario document (errors name the key and the value)."""
-    if not isinstance(data, dict):
-        raise ScenarioFileError(f"scenario {name!r}: expected a TOML document")
-    for key in data:
-        if key not in _TOP:
-            raise ScenarioFileError(f"unknown key {key!r}: expected one of {', '.join(_TOP)}")
-    try:
-        machine = _machine(data, base)
-        reference = _reference(data.get("reference", {"kind": "hold"}), machine)
-        duration = _number("duration", data.get("duration", 10.0), 0.0, True)
-        seed = data.get("seed", 1)
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ScenarioFileError(f"seed = {seed!r}: expected a whole number >= 0")
-        mpc = MPCSettings.from_dict(data.get("mpc", {}), "mpc")
-        plant = PlantSettings.from_dict(data.get("plant", {}), "plant")
-        estimator = EstimatorSettings.from_dict(data.get("estimator", {}), "estimator")
-        servo_t = data.get("servo", {})
-        if not isinstance(servo_t, dict):
-            raise ScenarioFileError(f"servo = {servo_t!r}: expected a table [servo]")
-        for key in servo_t:
-            if key not in ("kp", "kd"):
-                raise ScenarioFileError(f"unknown key servo.{key}: expected one of kp, kd")
-        servo = ServoGains(**{k: _number(f"servo.{k}", v, 0.0) for k, v in servo_t.items()})
-    except ScenarioFileError:
-        raise
-    except HexapodError as err:  # settings and machine errors: the same message, one type
-        raise ScenarioFileError(str(err)) from err
-    cycles = machine.drive_cycle * mpc.rate
-    ratio = 1.0 / cycles
+    """Validate a parsed scenario document (errors name the key and the value); a relative
+    machine path is relative to ``base``."""
+    top = read_table(data, SCENARIO_KEYS)
+    source = machine_path(top.get("machine", REFERENCE), base)
+    machine = load_machine(source)
+    limits = read_table(top.get("limits", {}), LIMIT_KEYS, "limits")
+    if limits:
+        machine = dataclasses.replace(machine, limits=dataclasses.replace(machine.limits, **limits))
+    reference = _reference(top.get("reference", {"kind": "hold"}), machine)
+    mpc = MPCSettings.from_dict(top.get("mpc", {}), "mpc")
+    plant = PlantSettings.from_dict(top.get("plant", {}), "plant")
+    estimator = EstimatorSettings.from_dict(top.get("estimator", {}), "estimator")
+    servo = ServoGains(**read_table(top.get("servo", {}), SERVO_KEYS, "servo"))
+    ratio = 1.0 / (machine.drive_cycle * mpc.rate)
     if abs(ratio - round(ratio)) > 1e-9:
-        raise ScenarioFileError(
+        raise InputError(
             f"mpc.rate = {mpc.rate:g} Hz: expected a whole number of drive cycles "
             f"({machine.drive_cycle * 1e3:g} ms) per NMPC step")
-    return Scenario(str(data.get("name", name)), machine, reference, duration, seed, mpc, plant, estimator, servo)
+    return Scenario(top.get("name", name), machine, reference, top.get("duration", 10.0), top.get("seed", 1),
+                    mpc, plant, estimator, servo)
 
 
 def examples_dir() -> Path:
@@ -330,7 +281,10 @@ def load_scenario(source: str | Path, machine: str | Path | None = None) -> Scen
     path = Path(source)
     if not path.exists() and str(source) in SHIPPED:
         path = examples_dir() / f"{source}.toml"
-    data = read_toml(path, "scenario file", ScenarioFileError)
-    if machine is not None:
-        data["machine"] = str(Path(machine).resolve())
-    return scenario_from_dict(data, name=path.stem, base=path.parent)
+
+    def build(data: dict[str, Any], base: Path) -> Scenario:
+        if machine is not None:
+            data["machine"] = str(Path(machine).resolve())
+        return scenario_from_dict(data, name=path.stem, base=base)
+
+    return load_file(path, build)

@@ -1,13 +1,13 @@
 """Settings of the simulated machine (:class:`PlantSettings`) and of the state estimator
 (:class:`EstimatorSettings`).
 
-Both are frozen dataclasses in SI units. In a settings file (a table of a scenario TOML) a value
-is a plain number in the unit named in the attribute's documentation, or a string with a unit
-(``encoder_resolution = "0.1 um"``) where the quantity has units in
-:mod:`hexapod.models.units`. Plain angles in a file are in degrees (DESIGN.md section 2), as in
-the machine file (rates in deg/s). ``from_dict(table, where)`` rejects unknown keys naming the key, and values of
-the wrong type or out of range naming the key, the value and the limit, with
-:class:`~hexapod.models.exceptions.InputError`::
+Both are frozen dataclasses in SI units, read and checked by :mod:`hexapod.models.schema`
+(their keys: ``KEYS``; every key in ``docs/files.md``). In a file (a table of a scenario TOML)
+a value is a plain number in the unit named in the attribute's documentation, or a string with
+a unit (``encoder_resolution = "0.1 um"``). Plain angles in a file are in degrees (DESIGN.md
+section 2), as in the machine file (rates in deg/s). ``from_dict(table, where)`` rejects
+unknown keys, and values of the wrong type or out of range naming the key, the value and the
+limit, with :class:`~hexapod.models.exceptions.InputError`::
 
     >>> PlantSettings.from_dict({"encoder_noise": -1}, where="plant")
     InputError: plant.encoder_noise = -1: expected >= 0 m
@@ -19,159 +19,16 @@ class's default prefix, ``plant`` or ``estimator``, and values are shown in SI).
 from __future__ import annotations
 
 import math
-import numbers
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Self
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from hexapod.models.exceptions import InputError
-from hexapod.models.units import to_si
+from hexapod.models.schema import Key, Settings
 
 __all__ = ["EstimatorSettings", "MPCSettings", "PlantSettings"]
 
-_DEG = math.pi / 180.0
-
-
 @dataclass(frozen=True)
-class _Spec:
-    """How one settings key is read and checked."""
-
-    kind: str | None
-    """A kind of :mod:`hexapod.models.units` (strings with units accepted), None (plain numbers
-    only), "bool" or "int"."""
-    unit: str
-    """Unit of a plain number in a file, shown in messages about file values."""
-    si_unit: str
-    """SI unit, shown in messages about values given in Python."""
-    factor: float = 1.0
-    """SI value of one ``unit`` for kinds without a units table (deg/s, N*m)."""
-    lo: float | None = None
-    lo_open: bool = False
-    hi: float | None = None
-    hi_open: bool = False
-    length: int | None = None
-    """None: a scalar; n: a list of n numbers."""
-    optional: bool = False
-    """The default is None (meaning: taken from the machine)."""
-    allow_inf: bool = False
-    """+inf is a valid value in Python (never in a file: TOML users give a finite time)."""
-
-
-def _expected(spec: _Spec, factor: float, unit: str) -> str:
-    """Text of the bounds (given in SI), shown as multiples of ``factor`` in ``unit``."""
-    unit = f" {unit}" if unit else ""
-    parts = []
-    if spec.lo is not None:
-        parts.append((">" if spec.lo_open else ">=") + f" {spec.lo / factor:g}{unit}")
-    if spec.hi is not None:
-        parts.append(("<" if spec.hi_open else "<=") + f" {spec.hi / factor:g}{unit}")
-    return " and ".join(parts) if parts else "a finite number"
-
-
-def _in_range(value: float, spec: _Spec) -> bool:
-    if math.isnan(value):
-        return False
-    if spec.lo is not None and (value <= spec.lo if spec.lo_open else value < spec.lo):
-        return False
-    if spec.hi is not None and (value >= spec.hi if spec.hi_open else value > spec.hi):
-        return False
-    return True
-
-
-def _scalar_from_file(key: str, value: Any, spec: _Spec) -> float:
-    """A file value in SI; the range is checked against the number as written."""
-    if spec.kind == "bool":
-        if not isinstance(value, bool):
-            raise InputError(f"{key} = {value!r}: expected true or false")
-        return value
-    if spec.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(f"{key} = {value!r}: expected a whole number")
-        if not _in_range(float(value), spec):
-            raise InputError(f"{key} = {value!r}: expected {_expected(spec, 1.0, '')}")
-        return value
-    if spec.kind is not None:
-        si = to_si(key, value, spec.kind, spec.unit, InputError)
-    else:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise InputError(f"{key} = {value!r}: expected a finite number in {spec.unit or 'no unit'}")
-        si = float(value) * spec.factor
-    if not _in_range(si, spec):
-        factor = spec.factor if spec.kind is None else to_si(key, 1.0, spec.kind, spec.unit, InputError)
-        raise InputError(f"{key} = {value!r}: expected {_expected(spec, factor, spec.unit)}")
-    return si
-
-
-def _check_si(key: str, value: Any, spec: _Spec) -> Any:
-    """Check an attribute given in Python (SI); returns it as float or tuple of floats."""
-    if spec.optional and value is None:
-        return None
-    if spec.length is not None and (isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != spec.length):
-        raise InputError(f"{key} = {value!r}: expected {spec.length} numbers in {spec.si_unit}")
-    if spec.kind == "bool":
-        if not isinstance(value, bool):
-            raise InputError(f"{key} = {value!r}: expected True or False")
-        return value
-    if spec.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not _in_range(float(value), spec):
-            raise InputError(f"{key} = {value!r}: expected a whole number {_expected(spec, 1.0, '')}")
-        return int(value)
-    values = tuple(value) if spec.length is not None else (value,)
-    for i, v in enumerate(values):
-        name = f"{key}[{i}]" if spec.length is not None else key
-        if isinstance(v, bool) or not isinstance(v, numbers.Real):
-            raise InputError(f"{name} = {v!r}: expected a number in {spec.si_unit or 'no unit'}")
-        if not math.isfinite(v) and not (spec.allow_inf and v == math.inf):
-            raise InputError(f"{name} = {v!r}: expected a finite number in {spec.si_unit or 'no unit'}")
-        if not _in_range(float(v), spec):
-            raise InputError(f"{name} = {v!r}: expected {_expected(spec, 1.0, spec.si_unit)}")
-    floats = tuple(float(v) for v in values)
-    return floats if spec.length is not None else floats[0]
-
-
-class _SettingsMixin:
-    """``from_dict`` and the range checks, driven by the class's ``_SPECS``."""
-
-    _WHERE: ClassVar[str]
-    _SPECS: ClassVar[dict[str, _Spec]]
-
-    def __post_init__(self) -> None:
-        values = {}
-        for f in fields(self):  # type: ignore[arg-type]
-            values[f.name] = _check_si(f"{self._WHERE}.{f.name}", getattr(self, f.name), self._SPECS[f.name])
-            object.__setattr__(self, f.name, values[f.name])  # numpy scalars, lists -> float, tuple
-        self._check_combination(values, self._WHERE)
-
-    @classmethod
-    def _check_combination(cls, values: dict[str, Any], where: str) -> None:
-        """Checks that involve more than one key (none by default)."""
-
-    @classmethod
-    def from_dict(cls, table: dict[str, Any], where: str | None = None) -> Self:
-        """Settings from a parsed TOML table; ``where`` (e.g. ``"plant"``) prefixes every key in
-        messages. Missing keys keep their defaults."""
-        where = cls._WHERE if where is None else where
-        if not isinstance(table, dict):
-            raise InputError(f"{where} = {table!r}: expected a table [{where}]")
-        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-        for key in table:
-            if key not in cls._SPECS:
-                raise InputError(f"unknown key {where}.{key}: expected one of {', '.join(names)}")
-        values: dict[str, Any] = {}
-        for key, raw in table.items():
-            spec, name = cls._SPECS[key], f"{where}.{key}"
-            if spec.length is None:
-                values[key] = _scalar_from_file(name, raw, spec)
-            else:
-                if not isinstance(raw, list) or len(raw) != spec.length:
-                    raise InputError(f"{name} = {raw!r}: expected a list of {spec.length} numbers in {spec.unit}")
-                values[key] = tuple(_scalar_from_file(f"{name}[{i}]", v, spec) for i, v in enumerate(raw))
-        defaults = {f.name: f.default for f in fields(cls)}  # type: ignore[arg-type]
-        cls._check_combination({**defaults, **values}, where)
-        return cls(**values)
-
-
-@dataclass(frozen=True)
-class PlantSettings(_SettingsMixin):
+class PlantSettings(Settings):
     """The simulated machine: encoders, force ripple, model mismatch, external disturbance."""
 
     encoder_resolution: float = 1e-7
@@ -199,17 +56,17 @@ class PlantSettings(_SettingsMixin):
     """Longest RK4 step, s; None: the machine's drive cycle. A longer ``Plant.step`` is split."""
 
     _WHERE: ClassVar[str] = "plant"
-    _SPECS: ClassVar[dict[str, _Spec]] = {
-        "encoder_resolution": _Spec("length", "m", "m", lo=0.0),
-        "encoder_noise": _Spec("length", "m", "m", lo=0.0),
-        "force_noise": _Spec("force", "N", "N", lo=0.0),
-        "mass_scale": _Spec("ratio", "", "", lo=0.0, lo_open=True),
-        "inertia_scale": _Spec("ratio", "", "", lo=0.0, lo_open=True),
-        "disturbance_start": _Spec("time", "s", "s", lo=0.0),
-        "disturbance_duration": _Spec("time", "s", "s", lo=0.0, lo_open=True, allow_inf=True),
-        "disturbance_force": _Spec("force", "N", "N", length=3),
-        "disturbance_moment": _Spec(None, "N*m", "N*m", length=3),
-        "integration_step": _Spec("time", "s", "s", lo=0.0, lo_open=True, optional=True),
+    KEYS: ClassVar[dict[str, Key]] = {
+        "encoder_resolution": Key("length", "m", lo=0.0),
+        "encoder_noise": Key("length", "m", lo=0.0),
+        "force_noise": Key("force", "N", lo=0.0),
+        "mass_scale": Key("ratio", lo=0.0, lo_open=True),
+        "inertia_scale": Key("ratio", lo=0.0, lo_open=True),
+        "disturbance_start": Key("time", "s", lo=0.0),
+        "disturbance_duration": Key("time", "s", lo=0.0, lo_open=True, allow_inf=True),
+        "disturbance_force": Key("force", "N", length=3),
+        "disturbance_moment": Key("moment", "N*m", length=3),
+        "integration_step": Key("time", "s", lo=0.0, lo_open=True, optional=True),
     }
 
     @property
@@ -225,7 +82,7 @@ class PlantSettings(_SettingsMixin):
 
 
 @dataclass(frozen=True)
-class EstimatorSettings(_SettingsMixin):
+class EstimatorSettings(Settings):
     """The extended Kalman filter: what it assumes about the encoders and the unknown forces."""
 
     encoder_noise: float = 1e-6
@@ -252,16 +109,16 @@ class EstimatorSettings(_SettingsMixin):
     second order in the pose error, so a start a few mm off converges; false: the plain EKF."""
 
     _WHERE: ClassVar[str] = "estimator"
-    _SPECS: ClassVar[dict[str, _Spec]] = {
-        "encoder_noise": _Spec("length", "m", "m", lo=0.0),
-        "encoder_resolution": _Spec("length", "m", "m", lo=0.0),
-        "force_noise": _Spec("force", "N", "N", lo=0.0, lo_open=True),
-        "initial_position_std": _Spec("length", "m", "m", lo=0.0, lo_open=True),
-        "initial_angle_std": _Spec("angle", "deg", "rad", lo=0.0, lo_open=True),
-        "initial_velocity_std": _Spec("velocity", "m/s", "m/s", lo=0.0, lo_open=True),
-        "initial_rate_std": _Spec(None, "deg/s", "rad/s", factor=_DEG, lo=0.0, lo_open=True),
-        "gate_probability": _Spec("ratio", "", "", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
-        "iterated_update": _Spec("bool", "", ""),
+    KEYS: ClassVar[dict[str, Key]] = {
+        "encoder_noise": Key("length", "m", lo=0.0),
+        "encoder_resolution": Key("length", "m", lo=0.0),
+        "force_noise": Key("force", "N", lo=0.0, lo_open=True),
+        "initial_position_std": Key("length", "m", lo=0.0, lo_open=True),
+        "initial_angle_std": Key("angle", "deg", lo=0.0, lo_open=True),
+        "initial_velocity_std": Key("velocity", "m/s", lo=0.0, lo_open=True),
+        "initial_rate_std": Key("angular_rate", "deg/s", lo=0.0, lo_open=True),
+        "gate_probability": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+        "iterated_update": Key("bool"),
     }
 
     @classmethod
@@ -286,7 +143,7 @@ class EstimatorSettings(_SettingsMixin):
 
 
 @dataclass(frozen=True)
-class MPCSettings(_SettingsMixin):
+class MPCSettings(Settings):
     """The NMPC: horizon, rate, cost scales, slack penalty, OSQP options, failure handling.
 
     The tracking cost of one stage is sum((e_j / scale_j)^2) over the pose error, the rate error
@@ -356,33 +213,33 @@ class MPCSettings(_SettingsMixin):
     """IPOPT iteration limit per NMPC step."""
 
     _WHERE: ClassVar[str] = "mpc"
-    _SPECS: ClassVar[dict[str, _Spec]] = {
-        "horizon": _Spec("int", "", "", lo=2, hi=200),
-        "rate": _Spec(None, "Hz", "Hz", lo=1.0, hi=1000.0),
-        "position_scale": _Spec("length", "m", "m", lo=0.0, lo_open=True),
-        "angle_scale": _Spec("angle", "deg", "rad", lo=0.0, lo_open=True),
-        "velocity_scale": _Spec("velocity", "m/s", "m/s", lo=0.0, lo_open=True),
-        "rate_scale": _Spec(None, "deg/s", "rad/s", factor=_DEG, lo=0.0, lo_open=True),
-        "force_scale": _Spec("force", "N", "N", lo=0.0, lo_open=True),
-        "acceleration_scale": _Spec(None, "m/s^2", "m/s^2", lo=0.0, lo_open=True),
-        "axis_weights": _Spec("ratio", "", "", lo=0.0, length=6),
-        "terminal_factor": _Spec("ratio", "", "", lo=0.0, lo_open=True),
-        "slack_penalty": _Spec(None, "", "", lo=0.0, lo_open=True),
-        "slack_quadratic": _Spec(None, "", "", lo=0.0, lo_open=True),
-        "stroke_slack_scale": _Spec("length", "m", "m", lo=0.0, lo_open=True),
-        "eps_slack_scale": _Spec("volume", "m^3", "m^3", lo=0.0, lo_open=True),
-        "alpha_slack_scale": _Spec(None, "", "", lo=0.0, lo_open=True),
-        "speed_slack_scale": _Spec("velocity", "m/s", "m/s", lo=0.0, lo_open=True),
-        "reach_slack_scale": _Spec(None, "m^2", "m^2", lo=0.0, lo_open=True),
-        "stroke_backoff": _Spec("length", "m", "m", lo=0.0),
-        "eps_backoff": _Spec("volume", "m^3", "m^3", lo=0.0),
-        "alpha_backoff": _Spec("angle", "deg", "rad", lo=0.0),
-        "max_iter": _Spec("int", "", "", lo=1),
-        "eps_abs": _Spec(None, "", "", lo=0.0, lo_open=True),
-        "eps_rel": _Spec(None, "", "", lo=0.0),
-        "failure_limit": _Spec("int", "", "", lo=1),
-        "ipopt_tol": _Spec(None, "", "", lo=0.0, lo_open=True),
-        "ipopt_max_iter": _Spec("int", "", "", lo=1),
+    KEYS: ClassVar[dict[str, Key]] = {
+        "horizon": Key("int", lo=2, hi=200),
+        "rate": Key("frequency", "Hz", lo=1.0, hi=1000.0),
+        "position_scale": Key("length", "m", lo=0.0, lo_open=True),
+        "angle_scale": Key("angle", "deg", lo=0.0, lo_open=True),
+        "velocity_scale": Key("velocity", "m/s", lo=0.0, lo_open=True),
+        "rate_scale": Key("angular_rate", "deg/s", lo=0.0, lo_open=True),
+        "force_scale": Key("force", "N", lo=0.0, lo_open=True),
+        "acceleration_scale": Key("acceleration", "m/s^2", lo=0.0, lo_open=True),
+        "axis_weights": Key("ratio", lo=0.0, length=6),
+        "terminal_factor": Key("ratio", lo=0.0, lo_open=True),
+        "slack_penalty": Key("ratio", lo=0.0, lo_open=True),
+        "slack_quadratic": Key("ratio", lo=0.0, lo_open=True),
+        "stroke_slack_scale": Key("length", "m", lo=0.0, lo_open=True),
+        "eps_slack_scale": Key("volume", "m^3", lo=0.0, lo_open=True),
+        "alpha_slack_scale": Key("ratio", lo=0.0, lo_open=True),
+        "speed_slack_scale": Key("velocity", "m/s", lo=0.0, lo_open=True),
+        "reach_slack_scale": Key("area", "m^2", lo=0.0, lo_open=True),
+        "stroke_backoff": Key("length", "m", lo=0.0),
+        "eps_backoff": Key("volume", "m^3", lo=0.0),
+        "alpha_backoff": Key("angle", "deg", lo=0.0),
+        "max_iter": Key("int", lo=1),
+        "eps_abs": Key("ratio", lo=0.0, lo_open=True),
+        "eps_rel": Key("ratio", lo=0.0),
+        "failure_limit": Key("int", lo=1),
+        "ipopt_tol": Key("ratio", lo=0.0, lo_open=True),
+        "ipopt_max_iter": Key("int", lo=1),
     }
 
     @property

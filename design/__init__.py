@@ -8,8 +8,8 @@
 
 from .kernel import Criteria, PoseGrid, evaluate_design
 from .pareto import pareto_mask
-from .study import Study, StudyFileError, load_study, study_from_dict
+from .study import Study, load_study, study_from_dict
 from .sweep import SweepInterrupted, run_sweep
 
-__all__ = ["Criteria", "PoseGrid", "Study", "StudyFileError", "SweepInterrupted", "evaluate_design",
+__all__ = ["Criteria", "PoseGrid", "Study", "SweepInterrupted", "evaluate_design",
            "load_study", "pareto_mask", "run_sweep", "study_from_dict"]

@@ -25,6 +25,7 @@ Every axis is ``linspace(min, max, count)`` inclusive; count = 1 means the singl
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -37,16 +38,14 @@ import numpy as np
 
 from hexapod.models import Design, Machine, load_machine
 from hexapod.models.exceptions import InputError
-from hexapod.models.fileio import read_toml
-
-
-class StudyFileError(InputError):
-    """A study file that cannot describe a sweep."""
+from hexapod.models.machine import REFERENCE, machine_path
+from hexapod.models.schema import Key, Table, load_file, read_table
 
 
 DESIGN_AXES = ("l", "psi_p", "psi_b", "ratio")
 POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 _ANGLES = {"psi_p", "psi_b", "roll", "pitch", "yaw"}
+_DEG = math.pi / 180.0
 
 
 @dataclass(frozen=True)
@@ -104,95 +103,59 @@ class Study:
         return Design.from_H(l, psi_p, psi_b, ratio, self.machine.design.R_b)
 
 
-def _number(key: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise StudyFileError(f"{key} = {v!r}: expected a finite number")
-    return float(v)
+_AXIS_KEYS = {"l": Key("length", "m", lo=0.0, lo_open=True), "psi_p": Key("angle", "deg", lo=0.0, hi=120 * _DEG, hi_open=True),
+              "psi_b": Key("angle", "deg", lo=0.0, hi=120 * _DEG, hi_open=True), "ratio": Key("ratio", lo=0.0, lo_open=True),
+              "x": Key("length", "m"), "y": Key("length", "m"), "z": Key("length", "m"),
+              "roll": Key("angle", "deg"), "pitch": Key("angle", "deg"), "yaw": Key("angle", "deg")}
+_COUNT = Key("int", lo=1)
+STUDY_KEYS: dict[str, Key | Table] = {
+    "machine": Key("str"),
+    "design": Table({a: dataclasses.replace(_AXIS_KEYS[a], required=True) for a in DESIGN_AXES}, required=True),
+    "poses": Table({a: dataclasses.replace(_AXIS_KEYS[a], required=True) for a in POSE_AXES}, required=True),
+    "criteria": Table({"eps": Key("volume", "m^3", lo=0.0),
+                       "alpha_max": Key("angle", "deg", lo=0.0, lo_open=True, hi=90 * _DEG, hi_open=True)}),
+}
+"""Every key of a study file (``docs/files.md``); an axis is [min, max, count] of values of its key."""
 
 
-def _axis(section: str, name: str, v: Any) -> Axis:
-    key = f"{section}.{name}"
+def _axis(name: str, key: Key, v: Any) -> Axis:
+    """[min, max, count]; min and max stay in the key's file unit (as written: the study's digest
+    and grids are computed from these numbers)."""
     if not isinstance(v, list) or len(v) != 3:
-        raise StudyFileError(f"{key} = {v!r}: expected [min, max, count]")
-    lo, hi = _number(f"{key}[0] (min)", v[0]), _number(f"{key}[1] (max)", v[1])
-    count = v[2]
-    if isinstance(count, bool) or not isinstance(count, int):
-        raise StudyFileError(f"{key}[2] (count) = {count!r}: expected an integer >= 1")
-    if count < 1:
-        raise StudyFileError(f"{key}[2] (count) = {count}: expected an integer >= 1")
+        raise InputError(f"{name} = {v!r}: expected [min, max, count]")
+    lo, hi = key.read(f"{name}[0] (min)", v[0], si=False), key.read(f"{name}[1] (max)", v[1], si=False)
+    count = _COUNT.read(f"{name}[2] (count)", v[2])
     if lo > hi:
-        raise StudyFileError(f"{key} = {v!r}: min {lo!r} > max {hi!r}")
+        raise InputError(f"{name} = {v!r}: min {lo!r} > max {hi!r}")
     if count == 1 and lo != hi:
-        raise StudyFileError(f"{key} = {v!r}: count = 1 needs min = max")
-    return Axis(name, lo, hi, count)
+        raise InputError(f"{name} = {v!r}: count = 1 needs min = max")
+    return Axis(name.rpartition(".")[2], lo, hi, count)
 
 
 def load_study(path: str | Path) -> Study:
-    path = Path(path)
-    data = read_toml(path, "study file", StudyFileError)
-    try:
-        return study_from_dict(data, base=path.parent)
-    except StudyFileError as err:
-        raise StudyFileError(f"study file {str(path)!r}: {err}") from err
+    return load_file(path, lambda data, base: study_from_dict(data, base=base))
 
 
 def study_from_dict(data: dict[str, Any], base: Path = Path(".")) -> Study:
-    allowed = {"machine", "design", "poses", "criteria"}
-    for key in data:
-        if key not in allowed:
-            raise StudyFileError(f"unknown key {key!r}: expected one of {', '.join(sorted(allowed))}")
-    machine_source = data.get("machine", "reference")
-    if not isinstance(machine_source, str):
-        raise StudyFileError(f"machine = {machine_source!r}: expected \"reference\" or a path")
-    axes: dict[str, dict[str, Axis]] = {}
-    for section, names in (("design", DESIGN_AXES), ("poses", POSE_AXES)):
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise StudyFileError(f"missing table [{section}] with keys {', '.join(names)}")
-        for key in table:
-            if key not in names:
-                raise StudyFileError(f"unknown key {section}.{key}: expected one of {', '.join(names)}")
-        for name in names:
-            if name not in table:
-                raise StudyFileError(f"missing key {section}.{name} = [min, max, count]")
-        axes[section] = {n: _axis(section, n, table[n]) for n in names}
-    d = axes["design"]
-    if d["l"].lo <= 0:
-        raise StudyFileError(f"design.l min = {d['l'].lo!r} m: expected a length > 0 m")
-    if d["ratio"].lo <= 0:
-        raise StudyFileError(f"design.ratio min = {d['ratio'].lo!r}: expected R_p / R_b > 0")
-    for name in ("psi_p", "psi_b"):
-        if d[name].lo < 0 or d[name].hi >= 120:
-            raise StudyFileError(f"design.{name} = [{d[name].lo!r}, {d[name].hi!r}] deg: expected 0 <= {name} < 120 deg")
-    criteria = data.get("criteria", {})
-    if not isinstance(criteria, dict):
-        raise StudyFileError(f"criteria = {criteria!r}: expected a table [criteria]")
-    for key in criteria:
-        if key not in ("eps", "alpha_max"):
-            raise StudyFileError(f"unknown key criteria.{key}: expected eps or alpha_max")
-    eps_raw = criteria.get("eps", 0.0)
+    top = read_table(data, STUDY_KEYS)
+    machine_source = top.get("machine", REFERENCE)
+    mpath = machine_path(machine_source, base)
+    axes = {s: read_table(top[s], STUDY_KEYS[s].keys, s, read=_axis) for s in ("design", "poses")}  # type: ignore[union-attr]
+    criteria_table = top.get("criteria", {})
+    eps_raw = criteria_table.get("eps", 0.0)
     eps_list = eps_raw if isinstance(eps_raw, list) else [eps_raw]
     if not eps_list:
-        raise StudyFileError("criteria.eps = []: expected a number or a non-empty list")
-    eps = tuple(_number(f"criteria.eps[{i}]" if isinstance(eps_raw, list) else "criteria.eps", e) for i, e in enumerate(eps_list))
-    for i, e in enumerate(eps):
-        if e < 0:
-            raise StudyFileError(f"criteria.eps[{i}] = {e!r} m^3: expected >= 0")
+        raise InputError("criteria.eps = []: expected a number or a non-empty list")
+    criteria = read_table({k: v for k, v in criteria_table.items() if k != "eps"}, STUDY_KEYS["criteria"].keys, "criteria")  # type: ignore[union-attr]
+    eps_key = STUDY_KEYS["criteria"].keys["eps"]  # type: ignore[union-attr]
+    eps = tuple(eps_key.read(f"criteria.eps[{i}]" if isinstance(eps_raw, list) else "criteria.eps", e)
+                for i, e in enumerate(eps_list))
     if len(set(eps)) != len(eps):
-        raise StudyFileError(f"criteria.eps = {list(eps)!r}: values repeat")
-    alpha_max = None
-    if "alpha_max" in criteria:
-        a = _number("criteria.alpha_max", criteria["alpha_max"])
-        if not 0 < a < 90:
-            raise StudyFileError(f"criteria.alpha_max = {a!r} deg: expected 0 < alpha_max < 90 deg")
-        alpha_max = math.radians(a)
-    if machine_source == "reference":
-        machine = load_machine()
-    else:
-        mpath = Path(machine_source)
-        machine = load_machine(mpath if mpath.is_absolute() else base / mpath)
+        raise InputError(f"criteria.eps = {list(eps)!r}: values repeat")
+    alpha_max = criteria.get("alpha_max")
+    machine = load_machine(mpath)
     normal = {
-        "machine": machine_source if machine_source == "reference" else str((base / machine_source).resolve()),
+        "machine": REFERENCE if mpath is None else str(mpath.resolve()),
         "design": {n: [a.lo, a.hi, a.count] for n, a in axes["design"].items()},
         "poses": {n: [a.lo, a.hi, a.count] for n, a in axes["poses"].items()},
         "eps": list(eps),

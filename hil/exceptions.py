@@ -3,8 +3,8 @@
 They extend the project's hierarchy (:mod:`hexapod.models.exceptions`)::
 
     HexapodError
-     +-- InputError (also a ValueError)
-     |    +-- HilInputError                 bad HIL settings, fault spec, node ids, interface, ...
+     +-- InputError (also a ValueError)      bad HIL settings, fault spec, node ids, interface, ...
+     |                                       (HilInputError is another name of InputError)
      +-- HilError (also a RuntimeError)      the HIL run could not go on
           +-- BusError                       the CAN interface could not be opened or failed
           +-- ConfigurationError             a drive refused or answered wrongly during set-up
@@ -24,8 +24,9 @@ from hexapod.models.exceptions import HexapodError, InputError
 __all__ = ["BusError", "ConfigurationError", "HilError", "HilInputError"]
 
 
-class HilInputError(InputError):
-    """Bad input to the HIL package: settings, fault specs, bus configuration."""
+HilInputError = InputError
+"""Bad input to the HIL package: the project's one class of bad input (no caller needs to tell
+HIL input apart)."""
 
 
 class HilError(HexapodError, RuntimeError):

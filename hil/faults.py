@@ -25,6 +25,7 @@ reports, not what its servo sees; ``bus-off`` acts on the master's bus handle
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,23 +33,29 @@ from typing import Any
 import can
 import numpy as np
 
-from .exceptions import HilInputError
+from hexapod.models.exceptions import InputError
+from hexapod.models.schema import Key, Table, read_table
 
-__all__ = ["FAULT_KINDS", "Fault", "FaultInjector", "BusOffBus", "parse_fault", "faults_from_config"]
+__all__ = ["FAULT_KEYS", "FAULT_KINDS", "Fault", "FaultInjector", "BusOffBus", "parse_fault", "faults_from_config"]
 
-# kind -> (required keys, optional keys with defaults)
-_KEYS: dict[str, tuple[tuple[str, ...], dict[str, Any]]] = {
-    "loss": (("rate",), {"node": None, "at": 0.0, "duration": math.inf}),
-    "burst": (("at", "cycles"), {}),
-    "delay": (("cycles",), {"node": None, "at": 0.0, "duration": math.inf}),
-    "heartbeat": (("node", "at"), {}),
-    "drive-fault": (("node", "at"), {"code": 0x2310}),
-    "spike": (("node", "at", "counts"), {}),
-    "stale": (("node", "at"), {"duration": math.inf}),
-    "bus-off": (("at",), {}),
+_INT32 = 2**31 - 1
+_AT = Key("time", "s", lo=0.0)
+_NODE = Key("int")  # one of the drives' node ids (checked in parse_fault)
+_DURATION = Key("time", "s", lo=0.0, lo_open=True)
+_CYCLES = Key("int", "cycles", lo=1, hi=1_000_000, required=True)
+_REQUIRED_AT, _REQUIRED_NODE = dataclasses.replace(_AT, required=True), dataclasses.replace(_NODE, required=True)
+FAULT_KEYS: dict[str, dict[str, Key | Table]] = {
+    "loss": {"rate": Key("ratio", lo=0.0, lo_open=True, hi=1.0, required=True), "node": _NODE, "at": _AT, "duration": _DURATION},
+    "burst": {"at": _REQUIRED_AT, "cycles": _CYCLES},
+    "delay": {"cycles": _CYCLES, "node": _NODE, "at": _AT, "duration": _DURATION},
+    "heartbeat": {"node": _REQUIRED_NODE, "at": _REQUIRED_AT},
+    "drive-fault": {"node": _REQUIRED_NODE, "at": _REQUIRED_AT, "code": Key("int", lo=0x1000, hi=0xFFFF)},
+    "spike": {"node": _REQUIRED_NODE, "at": _REQUIRED_AT, "counts": Key("int", lo=-_INT32, hi=_INT32, required=True)},
+    "stale": {"node": _REQUIRED_NODE, "at": _REQUIRED_AT, "duration": _DURATION},
+    "bus-off": {"at": _REQUIRED_AT},
 }
-FAULT_KINDS = tuple(_KEYS)
-_INT_KEYS = {"node", "cycles", "counts", "code"}
+"""The keys of each kind of fault spec (``docs/files.md``); a missing key has the default of :class:`Fault`."""
+FAULT_KINDS = tuple(FAULT_KEYS)
 
 
 @dataclass(frozen=True)
@@ -79,72 +86,51 @@ class Fault:
 
 
 def parse_fault(spec: str, node_ids: tuple[int, ...] = (1, 2, 3, 4, 5, 6), where: str = "--fault") -> Fault:
-    """Parse ``KIND:key=value,...``; raises HilInputError naming the key, the value and the limit."""
+    """Parse ``KIND:key=value,...``; raises InputError naming the spec, the key, the value and
+    the limit. Values are numbers in the key's unit or carry a unit (``at=1500 ms``)."""
+    where = f"{where} {spec!r}" if where.startswith("--") else f"{where} = {spec!r}"
     if not isinstance(spec, str) or not spec.strip():
-        raise HilInputError(f"{where} {spec!r}: expected KIND:key=value,... with KIND one of {', '.join(FAULT_KINDS)}")
+        raise InputError(f"{where}: expected KIND:key=value,... with KIND one of {', '.join(FAULT_KINDS)}")
     text = spec.strip()
     kind, _, rest = text.partition(":")
     kind = kind.strip()
-    if kind not in _KEYS:
-        raise HilInputError(f"{where} {spec!r}: unknown fault kind {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
-    required, optional = _KEYS[kind]
-    values: dict[str, Any] = dict(optional)
-    given: set[str] = set()
+    if kind not in FAULT_KEYS:
+        raise InputError(f"{where}: unknown fault kind {kind!r}; expected one of {', '.join(FAULT_KINDS)}")
+    keys = FAULT_KEYS[kind]
+    given: dict[str, Any] = {}
     for item in filter(None, (p.strip() for p in rest.split(","))):
-        key, eq, raw = item.partition("=")
-        key, raw = key.strip(), raw.strip()
+        key, eq, raw = (t.strip() for t in item.partition("="))
         if not eq or not raw:
-            raise HilInputError(f"{where} {spec!r}: {item!r} is not key=value")
-        if key not in required and key not in optional:
-            raise HilInputError(f"{where} {spec!r}: unknown key {key!r} for {kind}; expected {', '.join((*required, *optional))}")
+            raise InputError(f"{where}: {item!r} is not key=value")
         if key in given:
-            raise HilInputError(f"{where} {spec!r}: key {key!r} given twice")
-        given.add(key)
-        values[key] = _number(where, spec, key, raw)
-    missing = [k for k in required if k not in given]
-    if missing:
-        raise HilInputError(f"{where} {spec!r}: {kind} needs {', '.join(missing)}")
-    _check(where, spec, kind, values, node_ids)
+            raise InputError(f"{where}: key {key!r} given twice")
+        given[key] = _number(keys.get(key), raw)
+    try:
+        values = read_table(given, keys)
+    except InputError as err:
+        raise InputError(f"{where}: {err}") from None
+    if values.get("node") is not None and values["node"] not in node_ids:
+        raise InputError(f"{where}: node = {values['node']!r}: expected one of the drives' node ids {', '.join(map(str, node_ids))}")
+    if values.get("counts") == 0:
+        raise InputError(f"{where}: counts = 0: expected a non-zero count within int32")
     return Fault(kind=kind, spec=text, **values)
 
 
-def _number(where: str, spec: str, key: str, raw: str) -> float | int:
+def _number(key: Key | Table | None, raw: str) -> Any:
+    """The text of a value as the number it spells (hexadecimal for whole numbers too), else as
+    written (a value with a unit, or a bad one that the key's check names)."""
+    if not isinstance(key, Key):
+        return raw
     try:
-        if key in _INT_KEYS:
-            return int(raw, 0)
-        value = float(raw)
+        return int(raw, 0) if key.kind == "int" else float(raw)
     except ValueError:
-        what = "a whole number" if key in _INT_KEYS else "a number"
-        raise HilInputError(f"{where} {spec!r}: {key} = {raw!r}: expected {what}") from None
-    if not math.isfinite(value):
-        raise HilInputError(f"{where} {spec!r}: {key} = {raw!r}: expected a finite number")
-    return value
-
-
-def _check(where: str, spec: str, kind: str, v: dict[str, Any], node_ids: tuple[int, ...]) -> None:
-    def bad(key: str, limit: str) -> HilInputError:
-        return HilInputError(f"{where} {spec!r}: {key} = {v[key]!r}: expected {limit}")
-
-    if "at" in v and v["at"] < 0:
-        raise bad("at", ">= 0 s")
-    if v.get("node") is not None and v["node"] not in node_ids:
-        raise bad("node", f"one of the drives' node ids {', '.join(map(str, node_ids))}")
-    if kind == "loss" and not 0.0 < v["rate"] <= 1.0:
-        raise bad("rate", "0 < rate <= 1")
-    if kind in ("burst", "delay") and not 1 <= v["cycles"] <= 1_000_000:
-        raise bad("cycles", "1 <= cycles <= 1000000")
-    if "duration" in v and not v["duration"] > 0:
-        raise bad("duration", "> 0 s")
-    if kind == "spike" and not (v["counts"] != 0 and abs(v["counts"]) < 2**31):
-        raise bad("counts", "a non-zero count within int32")
-    if kind == "drive-fault" and not 0x1000 <= v["code"] <= 0xFFFF:
-        raise bad("code", "an EMCY error code 0x1000..0xFFFF")
+        return raw
 
 
 def faults_from_config(items: list[Any], node_ids: tuple[int, ...], where: str = "faults") -> list[Fault]:
-    """Faults from a config list of spec strings (a scenario's ``faults = [...]``)."""
+    """Faults from a config list of spec strings (a HIL config's ``faults = [...]``)."""
     if not isinstance(items, list):
-        raise HilInputError(f"{where} = {items!r}: expected a list of fault specs")
+        raise InputError(f"{where} = {items!r}: expected a list of fault specs")
     return [parse_fault(s, node_ids, f"{where}[{i}]") for i, s in enumerate(items)]
 
 

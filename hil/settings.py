@@ -1,13 +1,15 @@
 """Settings of a HIL run: the bus, the CANopen protocol parameters, the supervision limits.
 
-:class:`HilSettings` is a frozen dataclass in SI units. In a file (the ``[hil]`` table of a
-scenario TOML, or ``--hil FILE``) a value is a plain number in the unit named in the attribute's
-documentation or a string with a unit (``heartbeat_timeout = "50 ms"``). Unknown keys, values of
-the wrong type and out-of-range values raise :class:`~hexapod.hil.exceptions.HilInputError`
-naming the key, the index, the value and the limit::
+:class:`HilSettings` is a frozen dataclass in SI units, read and checked by
+:mod:`hexapod.models.schema` (its keys: ``KEYS``). In a file (the ``[hil]`` table of a HIL
+config file, ``hexapod hil --config FILE``, read by :func:`read_hil_config`) a value is a plain
+number in the unit named in the attribute's documentation or a string with a unit
+(``heartbeat_timeout = "50 ms"``). Unknown keys, values of the wrong type and out-of-range
+values raise :class:`~hexapod.models.exceptions.InputError` naming the key, the index, the
+value and the limit::
 
     >>> HilSettings.from_dict({"node_ids": [1, 2, 3, 4, 5, 5]})
-    HilInputError: hil.node_ids[5] = 5: node id used twice (also hil.node_ids[4]); expected 6 distinct ids
+    InputError: hil.node_ids[5] = 5: node id used twice (also hil.node_ids[4]); expected 6 distinct ids
 
 The bus is chosen by configuration only (``interface``, ``channel``, ``bitrate``): ``virtual``
 for tests and simulation, ``socketcan`` (or any python-can interface) on a real machine.
@@ -15,17 +17,20 @@ for tests and simulation, ``socketcan`` (or any python-can interface) on a real 
 
 from __future__ import annotations
 
-import math
-import os
 import itertools
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
-from hexapod.models.units import to_si
+from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import read_toml
+from hexapod.models.schema import Key, Settings, Table, in_file, read_table
 
-from .exceptions import HilInputError
+if TYPE_CHECKING:
+    from .faults import Fault
 
-__all__ = ["DRIVES", "HilSettings", "known_interfaces"]
+__all__ = ["DRIVES", "HIL_CONFIG_KEYS", "HilSettings", "known_interfaces", "read_hil_config"]
 
 DRIVES = ("simulated", "external")
 """``simulated``: this process runs six simulated CiA 402 drives and the plant on the same bus;
@@ -34,6 +39,8 @@ DRIVES = ("simulated", "external")
 _INT32 = 2**31 - 1
 _UINT32 = 2**32 - 1
 _channel_counter = itertools.count()
+_MS = Key("time", "s", lo=0.001, hi=65.535)
+"""A time that the protocol holds in whole milliseconds."""
 
 
 def known_interfaces() -> tuple[str, ...]:
@@ -44,7 +51,7 @@ def known_interfaces() -> tuple[str, ...]:
 
 
 @dataclass(frozen=True)
-class HilSettings:
+class HilSettings(Settings):
     """Bus, protocol and supervision parameters of a HIL run (SI units)."""
 
     interface: str = "virtual"
@@ -93,52 +100,46 @@ class HilSettings:
     """Seed of the fault injector's random numbers (frame loss)."""
 
     _WHERE: ClassVar[str] = "hil"
+    KEYS: ClassVar[dict[str, Key]] = {
+        "interface": Key("str"), "channel": Key("str", optional=True), "bitrate": Key("int", "bit/s", lo=10_000, hi=8_000_000),
+        "drives": Key("choice", choices=DRIVES), "node_ids": Key("int", lo=1, hi=127, length=6),
+        "master_node_id": Key("int", lo=1, hi=127), "count_scale": Key("length", "m", lo=1e-12, hi=1e-3),
+        "rated_force": Key("force", "N", lo=1e-3, lo_open=True, hi=4e6),
+        "heartbeat_period": _MS, "heartbeat_timeout": _MS, "max_gap": Key("int", "cycles", lo=1, hi=100_000),
+        "following_error_window": Key("length", "m", lo=0.0, lo_open=True, hi=1.0), "following_error_timeout": _MS,
+        "sync_overflow": Key("int", lo=2, hi=240), "sdo_timeout": Key("time", "s", lo=0.0, lo_open=True, hi=60.0),
+        "receive_window": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+        "stop_tail": Key("time", "s", lo=0.0, hi=3600.0), "seed": Key("int", lo=0, hi=2**63 - 1),
+    }
 
-    # -- checks --------------------------------------------------------------------------------
-    def __post_init__(self) -> None:
-        w = self._WHERE
+    @classmethod
+    def _check_combination(cls, v: dict[str, Any], w: str) -> None:
         names = known_interfaces()
-        if not isinstance(self.interface, str) or self.interface not in names:
-            raise HilInputError(f"{w}.interface = {self.interface!r}: unknown python-can interface; expected one of {', '.join(names)}")
-        if self.channel is not None and (not isinstance(self.channel, str) or not self.channel.strip()):
-            raise HilInputError(f"{w}.channel = {self.channel!r}: expected a non-empty channel name")
-        if self.channel is None and self.interface != "virtual":
-            raise HilInputError(f"{w}.channel: required with interface {self.interface!r} (e.g. can0 for socketcan)")
-        _int_in(f"{w}.bitrate", self.bitrate, 10_000, 8_000_000, "bit/s")
-        if self.drives not in DRIVES:
-            raise HilInputError(f"{w}.drives = {self.drives!r}: expected one of {', '.join(DRIVES)}")
-        ids = self.node_ids
-        if isinstance(ids, (str, bytes)) or not hasattr(ids, "__len__") or len(ids) != 6:
-            raise HilInputError(f"{w}.node_ids = {ids!r}: expected 6 node ids, one per leg")
+        if v["interface"] not in names:
+            raise InputError(f"{w}.interface = {v['interface']!r}: unknown python-can interface; expected one of {', '.join(names)}")
+        if v["channel"] is not None and not v["channel"].strip():
+            raise InputError(f"{w}.channel = {v['channel']!r}: expected a non-empty channel name")
+        if v["channel"] is None and v["interface"] != "virtual":
+            raise InputError(f"{w}.channel: required with interface {v['interface']!r} (e.g. can0 for socketcan)")
         seen: dict[int, int] = {}
-        for i, n in enumerate(ids):
-            _int_in(f"{w}.node_ids[{i}]", n, 1, 127, "")
+        for i, n in enumerate(v["node_ids"]):
             if n in seen:
-                raise HilInputError(f"{w}.node_ids[{i}] = {n}: node id used twice (also {w}.node_ids[{seen[n]}]); expected 6 distinct ids")
+                raise InputError(f"{w}.node_ids[{i}] = {n}: node id used twice (also {w}.node_ids[{seen[n]}]); expected 6 distinct ids")
             seen[n] = i
-        object.__setattr__(self, "node_ids", tuple(int(n) for n in ids))
-        _int_in(f"{w}.master_node_id", self.master_node_id, 1, 127, "")
-        if self.master_node_id in seen:
-            raise HilInputError(f"{w}.master_node_id = {self.master_node_id}: also the node id of leg {seen[self.master_node_id] + 1}")
-        _float_in(f"{w}.count_scale", self.count_scale, 1e-12, 1e-3, "m", lo_open=False)
-        pm = self.count_scale / 1e-12
+        if v["master_node_id"] in seen:
+            raise InputError(f"{w}.master_node_id = {v['master_node_id']}: also the node id of leg {seen[v['master_node_id']] + 1}")
+        pm = v["count_scale"] / 1e-12
         if abs(pm - round(pm)) > 1e-6 * pm:
-            raise HilInputError(f"{w}.count_scale = {self.count_scale!r} m: expected a whole number of picometres per count")
-        _float_in(f"{w}.rated_force", self.rated_force, 1e-3, 4e6, "N")
+            raise InputError(f"{w}.count_scale = {v['count_scale']!r} m: expected a whole number of picometres per count")
         for name in ("heartbeat_period", "heartbeat_timeout", "following_error_timeout"):
-            _whole_ms(f"{w}.{name}", getattr(self, name), 0.001, 65.535)
-        if self.heartbeat_timeout <= self.heartbeat_period:
-            raise HilInputError(f"{w}.heartbeat_timeout = {self.heartbeat_timeout:g} s: expected > heartbeat_period = {self.heartbeat_period:g} s")
-        _int_in(f"{w}.max_gap", self.max_gap, 1, 100_000, "cycles")
-        _float_in(f"{w}.following_error_window", self.following_error_window, 0.0, 1.0, "m")
-        _int_in(f"{w}.sync_overflow", self.sync_overflow, 2, 240, "")
-        _float_in(f"{w}.sdo_timeout", self.sdo_timeout, 0.0, 60.0, "s")
-        _float_in(f"{w}.receive_window", self.receive_window, 0.0, 1.0, "", hi_open=True)
-        _float_in(f"{w}.stop_tail", self.stop_tail, 0.0, 3600.0, "s", lo_open=False)
-        _int_in(f"{w}.seed", self.seed, 0, 2**63 - 1, "")
+            ms = v[name] * 1000.0
+            if abs(ms - round(ms)) > 1e-6:
+                raise InputError(f"{w}.{name} = {v[name]!r} s: expected a whole number of milliseconds")
+        if v["heartbeat_timeout"] <= v["heartbeat_period"]:
+            raise InputError(f"{w}.heartbeat_timeout = {v['heartbeat_timeout']:g} s: expected > heartbeat_period = {v['heartbeat_period']:g} s")
 
     def check_machine(self, limits: Any, cycle: float) -> None:
-        """The integer fields of the protocol hold this machine's values (raises HilInputError).
+        """The integer fields of the protocol hold this machine's values (raises InputError).
 
         limits: :class:`hexapod.models.Limits`; cycle: the drive cycle, s.
         """
@@ -149,19 +150,19 @@ class HilSettings:
                                  ("acceleration", limits.acceleration, _UINT32),
                                  ("following_error_window", self.following_error_window, _UINT32)):
             if value / s > top:
-                raise HilInputError(
+                raise InputError(
                     f"{w}.count_scale = {s:g} m: {name} {value:g} is {value / s:.4g} counts, more than the "
                     f"{'int32' if top == _INT32 else 'uint32'} limit {top}; use a coarser scale")
         units = limits.force / self.rated_force * 1000.0
         if units > 32767:
-            raise HilInputError(
+            raise InputError(
                 f"{w}.rated_force = {self.rated_force:g} N: the force limit {limits.force:g} N is {units:.0f} "
                 "thousandths of it, more than the int16 limit 32767; use a larger rated force")
         if round(cycle * 1e6) < 1 or abs(cycle * 1e6 - round(cycle * 1e6)) > 1e-6:
-            raise HilInputError(f"drive cycle = {cycle!r} s: expected a whole number of microseconds (0x1006)")
+            raise InputError(f"drive cycle = {cycle!r} s: expected a whole number of microseconds (0x1006)")
         hb_cycles = self.heartbeat_period / cycle
         if abs(hb_cycles - round(hb_cycles)) > 1e-9:
-            raise HilInputError(f"{w}.heartbeat_period = {self.heartbeat_period:g} s: expected a whole number of drive cycles ({cycle:g} s)")
+            raise InputError(f"{w}.heartbeat_period = {self.heartbeat_period:g} s: expected a whole number of drive cycles ({cycle:g} s)")
 
     # -- derived -------------------------------------------------------------------------------
     @property
@@ -177,72 +178,22 @@ class HilSettings:
             channel = f"hexapod-hil-{os.getpid()}-{next(_channel_counter)}"
         return {"interface": self.interface, "channel": channel, "bitrate": self.bitrate}
 
-    # -- from a file ---------------------------------------------------------------------------
-    _KINDS: ClassVar[dict[str, tuple[str, str]]] = {
-        "interface": ("str", ""), "channel": ("str", ""), "drives": ("str", ""),
-        "bitrate": ("int", "bit/s"), "node_ids": ("ints", ""), "master_node_id": ("int", ""),
-        "count_scale": ("length", "m"), "rated_force": ("force", "N"),
-        "heartbeat_period": ("time", "s"), "heartbeat_timeout": ("time", "s"), "max_gap": ("int", "cycles"),
-        "following_error_window": ("length", "m"), "following_error_timeout": ("time", "s"),
-        "sync_overflow": ("int", ""), "sdo_timeout": ("time", "s"), "receive_window": ("ratio", ""),
-        "stop_tail": ("time", "s"), "seed": ("int", ""),
-    }
 
-    @classmethod
-    def from_dict(cls, table: dict[str, Any], where: str = "hil", **overrides: Any) -> "HilSettings":
-        """Settings from a parsed TOML table (missing keys keep their defaults); ``overrides``
-        (e.g. from command-line flags, already in SI) replace table values."""
-        if not isinstance(table, dict):
-            raise HilInputError(f"{where} = {table!r}: expected a table [{where}]")
-        names = [f.name for f in fields(cls)]
-        values: dict[str, Any] = {}
-        for key, raw in table.items():
-            if key not in cls._KINDS:
-                raise HilInputError(f"unknown key {where}.{key}: expected one of {', '.join(names)}")
-            kind, unit = cls._KINDS[key]
-            name = f"{where}.{key}"
-            if kind == "str":
-                if not isinstance(raw, str):
-                    raise HilInputError(f"{name} = {raw!r}: expected a string")
-                values[key] = raw
-            elif kind == "int":
-                values[key] = _as_int(name, raw)
-            elif kind == "ints":
-                if not isinstance(raw, list):
-                    raise HilInputError(f"{name} = {raw!r}: expected a list of 6 node ids")
-                values[key] = tuple(_as_int(f"{name}[{i}]", v) for i, v in enumerate(raw))
-            else:
-                values[key] = to_si(name, raw, kind, unit, HilInputError)
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        return cls(**values)
+HIL_CONFIG_KEYS: dict[str, Key | Table] = {"hil": Table(HilSettings.KEYS), "faults": Key("str")}
+"""Every key of a HIL config file (``docs/files.md``); ``faults`` is a list of fault spec strings."""
 
 
-def _as_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise HilInputError(f"{name} = {value!r}: expected a whole number")
-    return value
+def read_hil_config(path: str | Path | None, **overrides: Any) -> tuple[HilSettings, list[Fault]]:
+    """The settings and faults of a HIL config file (``--config``: a ``[hil]`` table of
+    :class:`HilSettings` keys and ``faults = ["SPEC", ...]``), None: the defaults and no faults.
+    ``overrides`` that are not None (command-line flags, SI) replace the file's values; the
+    faults are checked against the resulting node ids. Errors name the file."""
+    from .faults import faults_from_config
 
-
-def _int_in(name: str, value: Any, lo: int, hi: int, unit: str) -> None:
-    u = f" {unit}" if unit else ""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise HilInputError(f"{name} = {value!r}: expected a whole number{u}")
-    if not lo <= value <= hi:
-        raise HilInputError(f"{name} = {value}: expected {lo} <= value <= {hi}{u}")
-
-
-def _float_in(name: str, value: Any, lo: float, hi: float, unit: str, lo_open: bool = True, hi_open: bool = False) -> None:
-    u = f" {unit}" if unit else ""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise HilInputError(f"{name} = {value!r}: expected a finite number{u}")
-    bad_lo = value <= lo if lo_open else value < lo
-    bad_hi = value >= hi if hi_open else value > hi
-    if bad_lo or bad_hi:
-        raise HilInputError(f"{name} = {value!r}: expected {'>' if lo_open else '>='} {lo:g}{u} and {'<' if hi_open else '<='} {hi:g}{u}")
-
-
-def _whole_ms(name: str, value: Any, lo: float, hi: float) -> None:
-    _float_in(name, value, lo, hi, "s", lo_open=False)
-    ms = value * 1000.0
-    if abs(ms - round(ms)) > 1e-6:
-        raise HilInputError(f"{name} = {value!r} s: expected a whole number of milliseconds")
+    if path is None:
+        return HilSettings.from_dict({}, **overrides), []
+    data = read_toml(path)
+    with in_file(path):
+        top = read_table(data, HIL_CONFIG_KEYS, read=lambda name, key, raw: raw)  # faults: parsed below
+        settings = HilSettings.from_dict(top.get("hil", {}), **overrides)
+        return settings, faults_from_config(top.get("faults", []), settings.node_ids)

@@ -19,11 +19,10 @@ from .exceptions import (
     ForwardKinematicsError,
     HexapodError,
     InputError,
-    MachineFileError,
     PoseInputError,
 )
 from .geometry import N_LEGS, Design, Geometry, joint_layout
-from .machine import Limits, Machine, MassProperties, load_machine, machine_from_dict, reference_machine_path
+from .machine import Limits, Machine, MassProperties, load_machine, machine_from_dict, machine_path, reference_machine_path
 from .model import POSE_NAMES, FKResult, Model, NumericFunction, SymbolicModel, decoupling_from_wrenches
 
 __all__ = [
@@ -36,7 +35,6 @@ __all__ = [
     "InputError",
     "Limits",
     "Machine",
-    "MachineFileError",
     "MassProperties",
     "Model",
     "N_LEGS",
@@ -48,5 +46,6 @@ __all__ = [
     "joint_layout",
     "load_machine",
     "machine_from_dict",
+    "machine_path",
     "reference_machine_path",
 ]

@@ -3,16 +3,22 @@
 Every error that the project raises on purpose derives from :class:`HexapodError`::
 
     HexapodError
-     +-- InputError (also a ValueError)      bad input at a boundary: file, CLI, public API
-     |    +-- MachineFileError               a machine TOML file that cannot describe a machine
+     +-- InputError (also a ValueError)      bad input at a boundary: an input file (machine,
+     |    |                                  scenario, study, plan, HIL config), a fault spec,
+     |    |                                  a command-line value, a public API argument
      |    +-- PoseInputError                 a pose array or pose file with the wrong shape or values
      +-- ForwardKinematicsError (also a RuntimeError)
      |                                       Newton's method did not converge to the actuator positions
      +-- CompilerUnavailable (also a RuntimeError)
-                                             no C compiler: the CasADi virtual machine is used instead
+     |                                       no C compiler: the CasADi virtual machine is used instead
+     +-- HilError (also a RuntimeError)      in :mod:`hexapod.hil.exceptions`: the HIL run could not go on
 
-Messages name the quantity, the index, the value and the limit where there is one.
-The command line turns an :class:`InputError` into exit status 2 and one line on stderr.
+Every input file is read by :mod:`hexapod.models.schema`; its errors are one line
+``file: key = value: why`` (``examples/figure8.toml: limits.alpha_kp = '45 dg': unknown angle
+unit 'dg'; expected rad or deg``), the file part only when the value came from a file
+(:attr:`InputError.file`). Messages name the quantity, the index, the value and the limit
+where there is one. The command line turns an :class:`InputError` into exit status 2 and one
+line on stderr.
 """
 
 from __future__ import annotations
@@ -25,9 +31,10 @@ class HexapodError(Exception):
 class InputError(HexapodError, ValueError):
     """Bad input at a boundary (file, command line, public API)."""
 
-
-class MachineFileError(InputError):
-    """A machine description that is malformed or physically impossible."""
+    def __init__(self, message: str, file: str | None = None):
+        super().__init__(message)
+        self.file = file
+        """The input file the message starts with, None when it names none."""
 
 
 class PoseInputError(InputError):

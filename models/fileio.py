@@ -1,4 +1,4 @@
-"""File handling shared by every package: TOML input and atomic output.
+"""File handling shared by every package: TOML input (:func:`read_toml`, the one reader) and atomic output.
 
 Output files are written to a temporary name in the same folder and renamed into place, so a
 failure never leaves half a file and never destroys the previous one.
@@ -16,15 +16,26 @@ from typing import Any
 from .exceptions import InputError
 
 
-def read_toml(path: str | Path, what: str, error: type[InputError]) -> dict[str, Any]:
-    """Parse a TOML file; ``error`` names ``what`` and the file when it cannot be read or parsed."""
-    path = Path(path)
+def read_toml(path: str | Path, *_old: object) -> dict[str, Any]:
+    """The one reader of input files: a TOML document in UTF-8 (a byte-order mark is accepted).
+
+    A file that is missing, a folder, not UTF-8 or not TOML raises :class:`InputError` with one
+    line ``file: why``. (Extra positional arguments, the description and error class of the
+    former signature, are ignored.)
+    """
+    name = str(path)
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        raw = Path(path).read_bytes()
     except OSError as err:
-        raise error(f"{what} {str(path)!r}: cannot be read ({err.strerror})") from err
+        raise InputError(f"{name}: cannot be read ({err.strerror or err})", file=name) from err
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise InputError(f"{name}: not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})", file=name) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise error(f"{what} {str(path)!r}: not valid TOML ({err})") from err
+        raise InputError(f"{name}: not valid TOML ({err})", file=name) from None
 
 
 def atomic_write(path: Path, write: Callable[[Path], None]) -> None:

@@ -2,13 +2,15 @@
 
 The reference machine of DESIGN.md section 3 ships inside the package as
 ``machines/reference.toml``; :func:`load_machine` reads it by default and reads a user's file
-otherwise. Unknown keys, missing keys, values in the wrong unit and impossible geometry are
-rejected with :class:`~hexapod.models.exceptions.MachineFileError` naming the key, the value
-and what was expected.
+otherwise, through :mod:`hexapod.models.schema` (its keys: :data:`MACHINE_KEYS`). Unknown
+keys, missing keys, values in the wrong unit and impossible geometry are rejected with
+:class:`~hexapod.models.exceptions.InputError` naming the file, the key, the value and what
+was expected.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -17,10 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from .exceptions import MachineFileError
-from .fileio import read_toml
+from .exceptions import InputError
 from .geometry import N_LEGS, Design, Geometry
-from .units import to_si
+from .schema import Key, Table, load_file, read_table
 
 REFERENCE = "reference"
 
@@ -94,36 +95,37 @@ class Machine:
         )
 
 
-# schema: section -> key -> (kind, default unit, shape) ; shape None = scalar, int = vector length
-_SCHEMA: dict[str, dict[str, tuple[str, str, int | None]]] = {
-    "geometry": {
-        "R_b": ("length", "m", None),
-        "R_p": ("length", "m", None),
-        "psi_b": ("angle", "deg", None),
-        "psi_p": ("angle", "deg", None),
-        "l": ("length", "m", None),
-        "com": ("length", "m", 3),
-    },
-    "stroke": {"min": ("length", "m", None), "max": ("length", "m", None)},
-    "dynamics": {
-        "m": ("mass", "kg", None),
-        "J": ("inertia", "kg*m^2", 3),
-        "m_s": ("mass", "kg", None),
-        "gravity": ("acceleration", "m/s^2", 3),
-    },
-    "limits": {
-        "velocity": ("velocity", "m/s", None),
-        "acceleration": ("acceleration", "m/s^2", None),
-        "jerk": ("jerk", "m/s^3", None),
-        "force": ("force", "N", None),
-        "eps_star": ("volume", "m^3", None),
-        "alpha_kp": ("angle", "deg", None),
-        "e_z_min": ("ratio", "", None),
-    },
-    "home": {"pose": ("pose", "", 6)},
-    "drive": {"cycle": ("time", "s", None)},
+_DEG = math.pi / 180.0
+_POSITIVE = {"lo": 0.0, "lo_open": True, "required": True}
+LIMIT_KEYS: dict[str, Key | Table] = {
+    "velocity": Key("velocity", "m/s", lo=0.0, lo_open=True),
+    "acceleration": Key("acceleration", "m/s^2", lo=0.0, lo_open=True),
+    "jerk": Key("jerk", "m/s^3", lo=0.0, lo_open=True),
+    "force": Key("force", "N", lo=0.0, lo_open=True),
+    "eps_star": Key("volume", "m^3", lo=0.0),
+    "alpha_kp": Key("angle", "deg", lo=0.0, lo_open=True, hi=90 * _DEG, hi_open=True),
+    "e_z_min": Key("ratio", lo=0.0, hi=1.0, hi_open=True),
 }
-_OPTIONAL = {("geometry", "com"), ("dynamics", "gravity"), ("drive", "cycle")}
+"""The [limits] keys: required in a machine file, overrides in a scenario's [limits]."""
+_PSI = Key("angle", "deg", lo=0.0, hi=120 * _DEG, hi_open=True, required=True)
+MACHINE_KEYS: dict[str, Key | Table] = {
+    "name": Key("str"),
+    "geometry": Table({
+        "R_b": Key("length", "m", **_POSITIVE), "R_p": Key("length", "m", **_POSITIVE),
+        "psi_b": _PSI, "psi_p": _PSI, "l": Key("length", "m", **_POSITIVE),
+        "com": Key("length", "m", length=3),
+    }, required=True),
+    "stroke": Table({"min": Key("length", "m", lo=0.0, required=True), "max": Key("length", "m", required=True)},
+                    required=True),
+    "dynamics": Table({
+        "m": Key("mass", "kg", **_POSITIVE), "J": Key("inertia", "kg*m^2", length=3, **_POSITIVE),
+        "m_s": Key("mass", "kg", lo=0.0, required=True), "gravity": Key("acceleration", "m/s^2", length=3),
+    }, required=True),
+    "limits": Table({k: dataclasses.replace(v, required=True) for k, v in LIMIT_KEYS.items()}, required=True),
+    "home": Table({"pose": Key("pose", length=6, required=True)}, required=True),
+    "drive": Table({"cycle": Key("time", "s", lo=0.0, lo_open=True)}),
+}
+"""Every key of a machine file (``docs/files.md``)."""
 
 
 def reference_machine_path() -> Path:
@@ -133,129 +135,47 @@ def reference_machine_path() -> Path:
 
 def load_machine(source: str | Path | None = None) -> Machine:
     """Load a machine: ``None`` or ``"reference"`` gives the shipped reference machine."""
-    if source is None or str(source) == REFERENCE:
-        path = reference_machine_path()
-    else:
-        path = Path(source)
-    data = read_toml(path, "machine file", MachineFileError)
-    try:
-        return machine_from_dict(data)
-    except MachineFileError as err:
-        raise MachineFileError(f"machine file {str(path)!r}: {err}") from err
+    path = reference_machine_path() if source is None or str(source) == REFERENCE else Path(source)
+    return load_file(path, lambda data, _: machine_from_dict(data))
 
 
-def _convert(key: str, value: Any, kind: str, unit: str, shape: int | None) -> Any:
-    if shape is None:
-        return to_si(key, value, kind, unit, MachineFileError)
-    if not isinstance(value, list) or len(value) != shape:
-        raise MachineFileError(f"{key} = {value!r}: expected a list of {shape} numbers")
-    if kind == "pose":  # x y z in m, angles in deg
-        return [
-            to_si(f"{key}[{i}]", v, "length" if i < 3 else "angle", "m" if i < 3 else "deg", MachineFileError)
-            for i, v in enumerate(value)
-        ]
-    return [to_si(f"{key}[{i}]", v, kind, unit, MachineFileError) for i, v in enumerate(value)]
+def machine_path(value: Any, base: Path | None, key: str = "machine") -> Path | None:
+    """The machine a file names with ``machine = "reference"`` or a path (the one place this
+    is resolved): None for the reference machine, else the path, relative to the naming file's
+    folder ``base`` (None: the working directory) unless it is absolute."""
+    if not isinstance(value, str):
+        raise InputError(f'{key} = {value!r}: expected "reference" or a path to a machine file')
+    if value == REFERENCE:
+        return None
+    path = Path(value)
+    return path if base is None or path.is_absolute() else base / path
 
 
 def machine_from_dict(data: dict[str, Any]) -> Machine:
     """Validate a parsed machine TOML document and build the :class:`Machine`."""
-    unknown = sorted(set(data) - set(_SCHEMA) - {"name"})
-    if unknown:
-        raise MachineFileError(
-            f"unknown key {unknown[0]!r}: expected one of name, {', '.join(_SCHEMA)}"
-        )
-    name = data.get("name", "custom")
-    if not isinstance(name, str):
-        raise MachineFileError(f"name = {name!r}: expected a string")
-    values: dict[str, dict[str, Any]] = {}
-    for section, keys in _SCHEMA.items():
-        table = data.get(section)
-        if table is None:
-            if all((section, k) in _OPTIONAL for k in keys):
-                table = {}
-            else:
-                raise MachineFileError(f"missing section [{section}]")
-        if not isinstance(table, dict):
-            raise MachineFileError(f"{section} = {table!r}: expected a table [{section}]")
-        extra = sorted(set(table) - set(keys))
-        if extra:
-            raise MachineFileError(
-                f"unknown key {section}.{extra[0]}: expected one of {', '.join(keys)}"
-            )
-        values[section] = {}
-        for key, (kind, unit, shape) in keys.items():
-            if key not in table:
-                if (section, key) in _OPTIONAL:
-                    continue
-                raise MachineFileError(f"missing key {section}.{key} ({kind}, {unit or 'no unit'})")
-            values[section][key] = _convert(f"{section}.{key}", table[key], kind, unit, shape)
-
-    g, s, d, lim = values["geometry"], values["stroke"], values["dynamics"], values["limits"]
-    for key in ("R_b", "R_p", "l"):
-        if g[key] <= 0:
-            raise MachineFileError(f"geometry.{key} = {g[key]!r} m: expected a length > 0 m")
-    for key in ("psi_b", "psi_p"):
-        if not 0 <= g[key] < math.radians(120):
-            raise MachineFileError(
-                f"geometry.{key} = {math.degrees(g[key]):g} deg: expected 0 <= {key} < 120 deg"
-            )
+    top = read_table(data, MACHINE_KEYS)
+    g, s, d, lim = (read_table(top[k], MACHINE_KEYS[k].keys, k) for k in ("geometry", "stroke", "dynamics", "limits"))
+    home = read_table(top["home"], MACHINE_KEYS["home"].keys, "home")
+    cycle = read_table(top.get("drive", {}), MACHINE_KEYS["drive"].keys, "drive").get("cycle", 0.001)
     if s["min"] >= s["max"]:
-        raise MachineFileError(
-            f"stroke.min = {s['min']!r} m, stroke.max = {s['max']!r} m: expected min < max"
-        )
-    if s["min"] < 0:
-        raise MachineFileError(f"stroke.min = {s['min']!r} m: expected >= 0 m (slider above the rail foot)")
-    if d["m"] <= 0:
-        raise MachineFileError(f"dynamics.m = {d['m']!r} kg: expected > 0 kg")
-    if d["m_s"] < 0:
-        raise MachineFileError(f"dynamics.m_s = {d['m_s']!r} kg: expected >= 0 kg")
-    for i, Ji in enumerate(d["J"]):
-        if Ji <= 0:
-            raise MachineFileError(f"dynamics.J[{i}] = {Ji!r} kg*m^2: expected > 0 kg*m^2")
+        raise InputError(f"stroke.min = {s['min']!r} m, stroke.max = {s['max']!r} m: expected min < max")
     J = d["J"]
     for i in range(3):  # triangle inequality of principal moments
         if J[i] > J[(i + 1) % 3] + J[(i + 2) % 3] + 1e-15:
-            raise MachineFileError(
+            raise InputError(
                 f"dynamics.J[{i}] = {J[i]!r} kg*m^2: exceeds the sum of the other two "
                 f"({J[(i + 1) % 3] + J[(i + 2) % 3]!r}); no rigid body has these moments"
             )
-    for key in ("velocity", "acceleration", "jerk", "force"):
-        if lim[key] <= 0:
-            raise MachineFileError(f"limits.{key} = {lim[key]!r}: expected > 0")
-    if lim["eps_star"] < 0:
-        raise MachineFileError(f"limits.eps_star = {lim['eps_star']!r} m^3: expected >= 0 m^3")
-    if not 0 < lim["alpha_kp"] < math.pi / 2:
-        raise MachineFileError(
-            f"limits.alpha_kp = {math.degrees(lim['alpha_kp']):g} deg: expected 0 < alpha_kp < 90 deg"
-        )
-    if not 0 <= lim["e_z_min"] < 1:
-        raise MachineFileError(f"limits.e_z_min = {lim['e_z_min']!r}: expected 0 <= e_z_min < 1")
-    cycle = values["drive"].get("cycle", 0.001)
-    if cycle <= 0:
-        raise MachineFileError(f"drive.cycle = {cycle!r} s: expected > 0 s")
-
     design = Design(l=g["l"], psi_p=g["psi_p"], psi_b=g["psi_b"], R_p=g["R_p"], R_b=g["R_b"])
     geometry = design.geometry()
     geometry = Geometry(a=geometry.a, b=geometry.b, l=geometry.l, com=np.array(g.get("com", [0.0] * 3)))
     machine = Machine(
-        name=name,
+        name=top.get("name", "custom"),
         design=design,
         geometry=geometry,
-        mass=MassProperties(
-            m=d["m"], J=tuple(J), m_s=d["m_s"], gravity=tuple(d.get("gravity", (0.0, 0.0, -9.81)))
-        ),
-        limits=Limits(
-            stroke_min=s["min"],
-            stroke_max=s["max"],
-            velocity=lim["velocity"],
-            acceleration=lim["acceleration"],
-            jerk=lim["jerk"],
-            force=lim["force"],
-            eps_star=lim["eps_star"],
-            alpha_kp=lim["alpha_kp"],
-            e_z_min=lim["e_z_min"],
-        ),
-        home=np.array(values["home"]["pose"], dtype=float),
+        mass=MassProperties(m=d["m"], J=J, m_s=d["m_s"], gravity=d.get("gravity", (0.0, 0.0, -9.81))),
+        limits=Limits(stroke_min=s["min"], stroke_max=s["max"], **lim),
+        home=np.array(home["pose"], dtype=float),
         drive_cycle=cycle,
     )
     _check_home(machine)
@@ -273,12 +193,12 @@ def _check_home(machine: Machine) -> None:
     lim = machine.limits
     for i in range(N_LEGS):
         if margin[i] <= 0:
-            raise MachineFileError(
+            raise InputError(
                 f"home.pose: leg {i + 1} cannot reach (l^2 - g^2 = {margin[i]:.6g} m^2, expected > 0)"
             )
         theta = A[i, 2] - np.sqrt(margin[i])
         if not lim.stroke_min <= theta <= lim.stroke_max:
-            raise MachineFileError(
+            raise InputError(
                 f"home.pose: leg {i + 1} at theta = {theta:.6g} m, outside the stroke "
                 f"[{lim.stroke_min:g}, {lim.stroke_max:g}] m"
             )

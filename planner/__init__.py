@@ -11,7 +11,7 @@
 
 from .plan import Plan, plan_samples, plan_waypoints, virtual_move
 from .profile import Profile
-from .trajectory import PLANNERS, TimedSamples, TrajectoryFileError, Waypoints, load_timed_samples, load_trajectory, trajectory_from_dict
+from .trajectory import PLANNERS, TimedSamples, Waypoints, load_timed_samples, load_trajectory, trajectory_from_dict
 
-__all__ = ["PLANNERS", "Plan", "Profile", "TimedSamples", "TrajectoryFileError", "Waypoints", "load_timed_samples",
+__all__ = ["PLANNERS", "Plan", "Profile", "TimedSamples", "Waypoints", "load_timed_samples",
            "load_trajectory", "plan_samples", "plan_waypoints", "trajectory_from_dict", "virtual_move"]

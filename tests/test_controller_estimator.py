@@ -368,9 +368,9 @@ def test_estimator_settings_from_dict():
         ({"gate_probability": 1}, r"^est.gate_probability = 1: expected > 0 and < 1$"),
         ({"force_noise": 0}, r"^est.force_noise = 0: expected > 0 N$"),
         ({"initial_angle_std": -1}, r"^est.initial_angle_std = -1: expected > 0 deg$"),
-        ({"initial_rate_std": "1 rad/s"}, r"^est.initial_rate_std = '1 rad/s': expected a finite number in deg/s$"),
+        ({"initial_rate_std": "1 m/s"}, r"^est.initial_rate_std = '1 m/s': unknown angular_rate unit 'm/s'; expected rad/s or deg/s$"),
         ({"iterated_update": 1}, r"^est.iterated_update = 1: expected true or false$"),
-        ({"gate": 0.9}, r"^unknown key est.gate: expected one of encoder_noise, "),
+        ({"gate": 0.9}, r"^est.gate = 0.9: unknown key; expected one of encoder_noise, "),
         ({"encoder_noise": 0, "encoder_resolution": 0}, r"^est.encoder_noise = 0 and est.encoder_resolution = 0"),
     ],
 )

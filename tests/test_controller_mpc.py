@@ -18,7 +18,8 @@ from hexapod.cli.main import main
 from hexapod.controller.loop import LOG_COLUMNS
 from hexapod.controller.mpc import NMPC, IpoptSolver, RTISolver, SolveOutcome
 from hexapod.controller.ocp import OCP, SLACK_SLOTS
-from hexapod.controller.scenario import ScenarioFileError, load_scenario, scenario_from_dict
+from hexapod.controller.scenario import load_scenario, scenario_from_dict
+from hexapod.models.exceptions import InputError
 from hexapod.controller.settings import MPCSettings
 from hexapod.controller.simulate import simulate
 from hexapod.models import Model, load_machine
@@ -313,7 +314,7 @@ def test_singularity_scenario_eps_is_the_active_limit(runs, model):
 
 # -- files and the command line ---------------------------------------------------------------------
 @pytest.mark.parametrize("change, fragment", [
-    ({"bogus": 1}, "unknown key 'bogus'"),
+    ({"bogus": 1}, "bogus = 1: unknown key; expected one of name, machine"),
     ({"reference": {"kind": "spiral"}}, "reference.kind = 'spiral'"),
     ({"reference": {"kind": "ramp", "axis": "w", "target": 1}}, "reference.axis = 'w'"),
     ({"mpc": {"horizon": 1}}, "mpc.horizon = 1"),
@@ -326,7 +327,7 @@ def test_singularity_scenario_eps_is_the_active_limit(runs, model):
 def test_bad_scenarios_rejected(change, fragment):
     base = {"name": "x", "reference": {"kind": "hold"}}
     base.update(change)
-    with pytest.raises(ScenarioFileError, match=fragment.replace("(", r"\(").replace(".", r"\.")):
+    with pytest.raises(InputError, match=fragment.replace("(", r"\(").replace(".", r"\.")):
         scenario_from_dict(base)
 
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from hexapod.cli.main import main
-from hexapod.design import StudyFileError, load_study, study_from_dict
+from hexapod.design import load_study, study_from_dict
+from hexapod.models.exceptions import InputError
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -49,27 +50,27 @@ def test_examples_are_valid():
 @pytest.mark.parametrize(
     "section, key, value, words",
     [
-        ("design", "l", [0.30, 0.45, 0], ["design.l[2] (count)", "0", ">= 1"]),
+        ("design", "l", [0.30, 0.45, 0], ["design.l[2] (count) = 0", ">= 1"]),
         ("design", "l", [0.45, 0.30, 4], ["design.l", "min 0.45 > max 0.3"]),
         ("design", "l", [0.30, 0.45, 1], ["design.l", "count = 1 needs min = max"]),
         ("design", "l", [-0.1, 0.45, 4], ["design.l", "-0.1", "> 0"]),
         ("design", "l", [0.0, 0.45, 4], ["design.l", "0.0", "> 0"]),
         ("design", "ratio", [0.0, 0.7, 4], ["design.ratio", "0.0", "> 0"]),
         ("design", "psi_b", ["a", 110, 4], ["design.psi_b[0] (min)", "'a'", "number"]),
-        ("design", "psi_p", [10, 40, 2.5], ["design.psi_p[2] (count)", "2.5", "integer"]),
+        ("design", "psi_p", [10, 40, 2.5], ["design.psi_p[2] (count) = 2.5", "whole number"]),
         ("design", "psi_p", [10, 40], ["design.psi_p", "[min, max, count]"]),
-        ("design", "H5", [1, 2, 3], ["unknown key design.H5"]),
+        ("design", "H5", [1, 2, 3], ["design.H5 = [1, 2, 3]: unknown key; expected one of l, psi_p, psi_b, ratio"]),
         ("poses", "z", [0.5, 0.3, 5], ["poses.z", "min 0.5 > max 0.3"]),
         ("criteria", "eps", [0.0, -0.004], ["criteria.eps[1]", "-0.004", ">= 0"]),
         ("criteria", "eps", "small", ["criteria.eps", "'small'", "number"]),
         ("criteria", "alpha_max", 95, ["criteria.alpha_max", "95", "90 deg"]),
-        ("criteria", "weights", 1, ["unknown key criteria.weights"]),
+        ("criteria", "weights", 1, ["criteria.weights = 1: unknown key; expected one of eps, alpha_max"]),
     ],
 )
 def test_bad_study_files(tmp_path, capsys, section, key, value, words):
     d = small()
     d[section][key] = value
-    with pytest.raises(StudyFileError) as info:
+    with pytest.raises(InputError) as info:
         study_from_dict(d)
     for w in words:
         assert w in str(info.value), (w, str(info.value))
@@ -86,11 +87,11 @@ def test_bad_study_files(tmp_path, capsys, section, key, value, words):
 def test_unknown_top_level_key_and_missing_table():
     d = small()
     d["optimizer"] = "ga"
-    with pytest.raises(StudyFileError, match="unknown key 'optimizer'"):
+    with pytest.raises(InputError, match=r"^optimizer = 'ga': unknown key; expected one of machine, design, poses, criteria"):
         study_from_dict(d)
     d = small()
     del d["poses"]
-    with pytest.raises(StudyFileError, match=r"missing table \[poses\]"):
+    with pytest.raises(InputError, match=r"^poses: missing; expected a table \[poses\]"):
         study_from_dict(d)
 
 

@@ -113,17 +113,17 @@ def test_settings_defaults_and_file_units():
 
 @pytest.mark.parametrize("table, message", [
     ({"node_ids": [1, 2, 3, 4, 5, 5]}, r"hil.node_ids\[5\] = 5: node id used twice \(also hil.node_ids\[4\]\)"),
-    ({"node_ids": [0, 2, 3, 4, 5, 6]}, r"hil.node_ids\[0\] = 0: expected 1 <= value <= 127"),
-    ({"node_ids": [1, 2, 3]}, r"hil.node_ids = \(1, 2, 3\): expected 6 node ids"),
-    ({"count_scale": 0}, r"hil.count_scale = 0.0: expected >= 1e-12 m and <= 0.001 m"),
+    ({"node_ids": [0, 2, 3, 4, 5, 6]}, r"hil.node_ids\[0\] = 0: expected >= 1 and <= 127"),
+    ({"node_ids": [1, 2, 3]}, r"hil.node_ids = \[1, 2, 3\]: expected a list of 6 whole numbers"),
+    ({"count_scale": 0}, r"hil.count_scale = 0: expected >= 1e-12 m and <= 0.001 m"),
     ({"count_scale": -1e-7}, r"hil.count_scale = -1e-07: expected >= 1e-12 m"),
     ({"interface": "nosuchbus"}, r"hil.interface = 'nosuchbus': unknown python-can interface; expected one of .*virtual"),
     ({"interface": "socketcan"}, r"hil.channel: required with interface 'socketcan'"),
     ({"heartbeat_timeout": 0.005}, r"hil.heartbeat_timeout = 0.005 s: expected > heartbeat_period = 0.01 s"),
     ({"heartbeat_period": 0.0105}, r"hil.heartbeat_period = 0.0105 s: expected a whole number of milliseconds"),
-    ({"max_gap": 0}, r"hil.max_gap = 0: expected 1 <= value <= 100000 cycles"),
+    ({"max_gap": 0}, r"hil.max_gap = 0: expected >= 1 cycles and <= 100000 cycles"),
     ({"master_node_id": 3}, r"hil.master_node_id = 3: also the node id of leg 3"),
-    ({"bogus": 1}, r"unknown key hil.bogus: expected one of interface, channel"),
+    ({"bogus": 1}, r"hil.bogus = 1: unknown key; expected one of interface, channel"),
 ])
 def test_bad_settings_name_key_value_and_limit(table, message):
     with pytest.raises(HilInputError, match=message):
@@ -148,13 +148,13 @@ def test_fault_specs():
 
 @pytest.mark.parametrize("spec, message", [
     ("nonsense:at=1", r"unknown fault kind 'nonsense'; expected one of loss, burst"),
-    ("loss:rate=1.5", r"'loss:rate=1.5': rate = 1.5: expected 0 < rate <= 1"),
-    ("loss", r"loss needs rate"),
+    ("loss:rate=1.5", r"^--fault 'loss:rate=1.5': rate = 1.5: expected > 0 and <= 1$"),
+    ("loss", r"'loss': rate: missing"),
     ("spike:node=9,at=1,counts=5", r"node = 9: expected one of the drives' node ids 1, 2, 3, 4, 5, 6"),
     ("spike:node=2,at=1,counts=0", r"counts = 0: expected a non-zero count"),
     ("burst:at=-1,cycles=2", r"at = -1.0: expected >= 0 s"),
     ("burst:at=1,cycles=x", r"cycles = 'x': expected a whole number"),
-    ("heartbeat:node=3,at=1,speed=2", r"unknown key 'speed' for heartbeat"),
+    ("heartbeat:node=3,at=1,speed=2", r"speed = '2': unknown key; expected one of node, at$"),
     ("delay:cycles=2,cycles=3", r"key 'cycles' given twice"),
 ])
 def test_bad_fault_specs(spec, message):

@@ -9,7 +9,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from hexapod.models import Design, MachineFileError, load_machine, machine_from_dict, reference_machine_path
+from hexapod.models import Design, InputError, load_machine, machine_from_dict, reference_machine_path
 
 
 def reference_dict() -> dict:
@@ -90,13 +90,13 @@ _DELETE = object()
         ("home.pose", [0, 0, 0.4, 0, 0], ["home.pose", "6 numbers"]),
         ("home.pose", [0.5, 0, 0.4, 0, 0, 0], ["home.pose", "leg 1", "cannot reach"]),
         ("home.pose", [0, 0, 1.5, 0, 0, 0], ["home.pose", "leg 1", "outside the stroke"]),
-        ("geometry.l", _DELETE, ["missing key geometry.l"]),
-        ("geometry.colour", "red", ["unknown key geometry.colour"]),
+        ("geometry.l", _DELETE, ["geometry.l: missing"]),
+        ("geometry.colour", "red", ["geometry.colour = 'red': unknown key; expected one of R_b"]),
     ],
 )
 def test_bad_machine_files_are_rejected_with_key_and_value(key, value, words):
     data = _set(reference_dict(), key, value)
-    with pytest.raises(MachineFileError) as info:
+    with pytest.raises(InputError) as info:
         machine_from_dict(data)
     msg = str(info.value)
     for w in words:
@@ -106,20 +106,20 @@ def test_bad_machine_files_are_rejected_with_key_and_value(key, value, words):
 def test_unknown_section_and_missing_section():
     data = reference_dict()
     data["control"] = {"horizon": 10}
-    with pytest.raises(MachineFileError, match="unknown key 'control'"):
+    with pytest.raises(InputError, match=r"^control = \{'horizon': 10\}: unknown key; expected one of name, geometry"):
         machine_from_dict(data)
     data = reference_dict()
     del data["stroke"]
-    with pytest.raises(MachineFileError, match=r"missing section \[stroke\]"):
+    with pytest.raises(InputError, match=r"^stroke: missing; expected a table \[stroke\]"):
         machine_from_dict(data)
 
 
 def test_file_errors_name_the_file(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 'x'\n[geometry\n")
-    with pytest.raises(MachineFileError, match="bad.toml.*not valid TOML"):
+    with pytest.raises(InputError, match=r"bad.toml: not valid TOML"):
         load_machine(bad)
-    with pytest.raises(MachineFileError, match="cannot be read"):
+    with pytest.raises(InputError, match="cannot be read"):
         load_machine(tmp_path / "missing.toml")
 
 
