@@ -66,7 +66,7 @@ class Key:
         return si_unit(self.kind) if self.kind in UNITS else self.unit
 
     def describe(self) -> str:
-        """What a file value must be, for messages and the documentation."""
+        """What a file value must be (for messages)."""
         if self.length is not None and self.kind != "pose":
             item = dataclasses.replace(self, length=None).describe()
             return f"a list of {self.length} " + item.replace("a number", "numbers").replace("a whole number", "whole numbers")
@@ -88,59 +88,45 @@ class Key:
             return _POSE_ITEMS[i]
         return dataclasses.replace(self, length=None)
 
-    # -- from a file ------------------------------------------------------------------------------
     def read(self, name: str, raw: Any, si: bool = True) -> Any:
         """A file value, converted (to SI, or with ``si=False`` to a number in ``unit``) and
         range-checked; raises :class:`InputError` ``name = raw: why``."""
+        return self._convert(name, raw, True, si)
+
+    def check(self, name: str, value: Any) -> Any:
+        """A value given in Python (SI), checked; returns it as float, int, str or tuple."""
+        return self._convert(name, value, False, True)
+
+    def _convert(self, name: str, raw: Any, file: bool, si: bool) -> Any:
+        if raw is None and self.optional and not file:
+            return None
         if self.length is not None:
-            if not isinstance(raw, list) or len(raw) != self.length:
-                raise InputError(f"{name} = {raw!r}: expected {self.describe()}")
-            return tuple(self.item(i).read(f"{name}[{i}]", v, si) for i, v in enumerate(raw))
+            is_list = isinstance(raw, list) if file else hasattr(raw, "__len__") and not isinstance(raw, (str, bytes))
+            if not is_list or len(raw) != self.length:
+                what = self.describe() if file else f"{self.length} values in {self.si or 'no unit'}"
+                raise InputError(f"{name} = {raw!r}: expected {what}")
+            return tuple(self.item(i)._convert(f"{name}[{i}]", v, file, si) for i, v in enumerate(raw))
         if self.kind == "bool":
             if not isinstance(raw, bool):
-                raise InputError(f"{name} = {raw!r}: expected true or false")
+                raise InputError(f"{name} = {raw!r}: expected {'true or false' if file else 'True or False'}")
             return raw
         if self.kind == "int":
-            if isinstance(raw, bool) or not isinstance(raw, int):
+            if isinstance(raw, bool) or not isinstance(raw, numbers.Integral):
                 raise InputError(f"{name} = {raw!r}: expected a whole number")
             self._range(name, raw, float(raw), 1.0, self.unit)
-            return raw
+            return int(raw)
         if self.kind in ("str", "choice"):
             if not isinstance(raw, str) or (self.choices and raw not in self.choices):
                 raise InputError(f"{name} = {raw!r}: expected {self.describe()}")
             return raw
-        value = to_si(name, raw, self.kind, self.unit)
-        self._range(name, raw, value, UNITS[self.kind][self.unit], self.unit)
+        if file:
+            value, factor, unit = to_si(name, raw, self.kind, self.unit), UNITS[self.kind][self.unit], self.unit
+        else:
+            if isinstance(raw, bool) or not isinstance(raw, numbers.Real) or not (math.isfinite(raw) or self.allow_inf and raw == math.inf):
+                raise InputError(f"{name} = {raw!r}: expected a finite number in {self.si or 'no unit'}")
+            value, factor, unit = float(raw), 1.0, self.si
+        self._range(name, raw, value, factor, unit)
         return value if si else in_unit(name, raw, self.kind, self.unit)
-
-    # -- in Python --------------------------------------------------------------------------------
-    def check(self, name: str, value: Any) -> Any:
-        """A value given in Python (SI), checked; returns it as float, int, str or tuple."""
-        if value is None and self.optional:
-            return None
-        if self.length is not None:
-            if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != self.length:
-                raise InputError(f"{name} = {value!r}: expected {self.length} values in {self.si or 'no unit'}")
-            return tuple(self.item(i).check(f"{name}[{i}]", v) for i, v in enumerate(value))
-        if self.kind == "bool":
-            if not isinstance(value, bool):
-                raise InputError(f"{name} = {value!r}: expected True or False")
-            return value
-        if self.kind == "int":
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                raise InputError(f"{name} = {value!r}: expected a whole number")
-            self._range(name, value, float(value), 1.0, self.unit)
-            return int(value)
-        if self.kind in ("str", "choice"):
-            if not isinstance(value, str) or (self.choices and value not in self.choices):
-                raise InputError(f"{name} = {value!r}: expected {self.describe()}")
-            return value
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise InputError(f"{name} = {value!r}: expected a number in {self.si or 'no unit'}")
-        if not math.isfinite(value) and not (self.allow_inf and value == math.inf):
-            raise InputError(f"{name} = {value!r}: expected a finite number in {self.si or 'no unit'}")
-        self._range(name, value, float(value), 1.0, self.si)
-        return float(value)
 
     def _range(self, name: str, shown: Any, value: float, factor: float, unit: str) -> None:
         """Raise unless lo <= value <= hi (SI); the bounds are shown in multiples of ``factor``."""
@@ -152,11 +138,8 @@ class Key:
         if bad:
             raise InputError(f"{name} = {shown!r}: expected {self.range_text(factor, unit)}")
 
-    def range_text(self, factor: float | None = None, unit: str | None = None) -> str:
-        """The bounds as text, in ``unit`` (by default the file unit)."""
-        if factor is None:
-            factor = UNITS[self.kind][self.unit] if self.kind in UNITS else 1.0
-        unit = self.unit if unit is None else unit
+    def range_text(self, factor: float, unit: str) -> str:
+        """The bounds as text, in multiples of ``factor`` (the SI value of one ``unit``)."""
         u = f" {unit}" if unit else ""
         parts = []
         if self.lo is not None:
@@ -194,7 +177,7 @@ def read_table(table: Any, keys: dict[str, Key | Table], where: str = "",
     keys in messages. A sub-table is returned as parsed, after checking its type: its owner reads
     it. ``read(name, key, raw)`` replaces ``key.read(name, raw)`` for values of another shape."""
     if not isinstance(table, dict):
-        raise InputError(f"{where} = {_show(table)}: expected a table [{where}]")
+        raise InputError(f"{where} = {_show(table)}: expected a table [{where}]" if where else f"{_show(table)}: expected a TOML document")
     for name, raw in table.items():
         if name not in keys:
             raise InputError(f"{_dotted(where, name)} = {_show(raw)}: unknown key; expected one of {', '.join(keys)}")
