@@ -103,7 +103,8 @@ class Key:
         if self.length is not None:
             is_list = isinstance(raw, list) if file else hasattr(raw, "__len__") and not isinstance(raw, (str, bytes))
             if not is_list or len(raw) != self.length:
-                what = self.describe() if file else f"{self.length} values in {self.si or 'no unit'}"
+                what = self.describe() if file else f"{self.length} {'whole numbers' if self.kind == 'int' else 'numbers'}" + (
+                    f" in {self.si}" if self.si else "")
                 raise InputError(f"{name} = {raw!r}: expected {what}")
             return tuple(self.item(i)._convert(f"{name}[{i}]", v, file, si) for i, v in enumerate(raw))
         if self.kind == "bool":

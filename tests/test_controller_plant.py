@@ -287,12 +287,12 @@ def test_plant_settings_from_dict():
     "table, message",
     [
         ({"encoder_noise": -1}, r"^plant.encoder_noise = -1: expected >= 0 m$"),
-        ({"encoder_nois": 1}, r"^unknown key plant.encoder_nois: expected one of encoder_resolution, "),
+        ({"encoder_nois": 1}, r"^plant.encoder_nois = 1: unknown key; expected one of encoder_resolution, "),
         ({"mass_scale": 0}, r"^plant.mass_scale = 0: expected > 0$"),
         ({"mass_scale": True}, r"^plant.mass_scale = True: expected a number"),
-        ({"encoder_resolution": "1 kg"}, r"^plant.encoder_resolution = '1 kg': unit 'kg' is not a length unit"),
+        ({"encoder_resolution": "1 kg"}, r"^plant.encoder_resolution = '1 kg': unknown length unit 'kg'; expected m, cm, mm or um$"),
         ({"disturbance_force": [0, 0]}, r"^plant.disturbance_force = \[0, 0\]: expected a list of 3 numbers in N$"),
-        ({"disturbance_moment": [0, "x", 0]}, r"^plant.disturbance_moment\[1\] = 'x': expected a finite number in N\*m$"),
+        ({"disturbance_moment": [0, "x", 0]}, r"^plant.disturbance_moment\[1\] = 'x': expected a number, optionally with a moment unit$"),
         ({"integration_step": -0.001}, r"^plant.integration_step = -0.001: expected > 0 s$"),
     ],
 )
