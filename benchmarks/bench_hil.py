@@ -44,7 +44,7 @@ import canopen
 import numpy as np
 
 from hexapod.hil.bus import frame
-from hexapod.hil.drive import eds_path
+from hexapod.hil.protocol import eds_path
 from hexapod.hil.protocol import RPDO1, TPDO1
 
 

@@ -20,7 +20,8 @@ The protocol is documented in docs/hil.md.
 from .exceptions import BusError, ConfigurationError, HilError, HilInputError
 from .faults import FAULT_KINDS, Fault, FaultInjector, parse_fault
 from .master import Cia402Master, FrameLog
-from .drive import DriveSimulator, eds_path
+from .drive import DriveSimulator
+from .protocol import eds_path
 from .runner import Event, HilResult, run_hil
 from .settings import HilSettings
 

@@ -1,5 +1,4 @@
-"""Fault injection: the fault specs of ``hexapod hil --fault`` and the injector the simulated
-drives consult on every frame.
+"""Fault injection: the fault specs of ``hexapod hil --fault`` (what they do: :mod:`.faultbus`).
 
 A spec is ``KIND:key=value,key=value`` (times in s from the first control cycle, node = CANopen
 node id)::
@@ -19,20 +18,18 @@ node id)::
 Where faults act: frame loss, bursts and delays are applied where the drives receive and
 transmit (a frame lost towards a drive was sent by the master and is in its CAN log; a frame
 lost from a drive never reached the master); ``spike`` and ``stale`` corrupt what a drive
-reports, not what its servo sees; ``bus-off`` acts on the master's bus handle
-(:class:`BusOffBus`). Faults never act before the first control cycle (set-up is clean).
+reports, not what its servo sees; ``bus-off`` acts on the master's bus handle. Faults never
+act before the first control cycle (set-up is clean).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-import can
-import numpy as np
-
 from .exceptions import HilInputError
+from .faultbus import BusOffBus, FaultInjector
 
 __all__ = ["FAULT_KINDS", "Fault", "FaultInjector", "BusOffBus", "parse_fault", "faults_from_config"]
 
@@ -146,155 +143,3 @@ def faults_from_config(items: list[Any], node_ids: tuple[int, ...], where: str =
     if not isinstance(items, list):
         raise HilInputError(f"{where} = {items!r}: expected a list of fault specs")
     return [parse_fault(s, node_ids, f"{where}[{i}]") for i, s in enumerate(items)]
-
-
-@dataclass
-class _Counters:
-    dropped_to: dict[int, int] = field(default_factory=dict)
-    dropped_from: dict[int, int] = field(default_factory=dict)
-    delayed: dict[int, int] = field(default_factory=dict)
-    corrupted: dict[int, int] = field(default_factory=dict)
-    repeated: dict[int, int] = field(default_factory=dict)
-
-
-class FaultInjector:
-    """Answers, for each frame a simulated drive receives or transmits, what the faults do to it.
-
-    Times are drive cycles k (k = 0 at the first control cycle; set-up frames have k < 0 and are
-    never touched). The random frame loss draws one number per frame from a seeded generator,
-    in the order the simulation handles frames: a lockstep run is reproducible.
-    """
-
-    def __init__(self, faults: list[Fault], cycle: float, seed: int = 0):
-        self.faults = list(faults)
-        self.cycle = float(cycle)
-        self.rng = np.random.default_rng(seed)
-        self.counters = _Counters()
-
-        def k(t: float) -> int:
-            return int(round(t / self.cycle))
-
-        def window(f: Fault) -> tuple[int, float]:
-            end = math.inf if math.isinf(f.duration) else k(f.at + f.duration)
-            return k(f.at), end
-
-        self._loss = [(f.node, f.rate, *window(f)) for f in faults if f.kind == "loss"]
-        self._burst = [(k(f.at), k(f.at) + f.cycles) for f in faults if f.kind == "burst"]
-        self._delay = [(f.node, f.cycles, *window(f)) for f in faults if f.kind == "delay"]
-        self._stale = [(f.node, *window(f)) for f in faults if f.kind == "stale"]
-        self._heartbeat = {f.node: k(f.at) for f in faults if f.kind == "heartbeat"}
-        self._drive_fault = [(f.node, k(f.at), f.code) for f in faults if f.kind == "drive-fault"]
-        self._spike = [(f.node, k(f.at), f.counts) for f in faults if f.kind == "spike"]
-
-    # -- the line ------------------------------------------------------------------------------
-    def _lost(self, node: int, k: int) -> bool:
-        if k < 0:
-            return False
-        for start, end in self._burst:
-            if start <= k < end:
-                return True
-        lost = False
-        for n, rate, start, end in self._loss:
-            if (n is None or n == node) and start <= k < end:
-                lost = self.rng.random() < rate or lost
-        return lost
-
-    def lost_to(self, node: int, k: int) -> bool:
-        """A frame towards drive ``node`` in cycle k is lost."""
-        if self._lost(node, k):
-            self.counters.dropped_to[node] = self.counters.dropped_to.get(node, 0) + 1
-            return True
-        return False
-
-    def lost_from(self, node: int, k: int) -> bool:
-        """A frame from drive ``node`` in cycle k is lost."""
-        if self._lost(node, k):
-            self.counters.dropped_from[node] = self.counters.dropped_from.get(node, 0) + 1
-            return True
-        return False
-
-    def delay(self, node: int, k: int) -> int:
-        """Cycles by which drive ``node``'s TPDOs of cycle k are held back (0: none)."""
-        if k < 0:
-            return 0
-        d = 0
-        for n, cycles, start, end in self._delay:
-            if (n is None or n == node) and start <= k < end:
-                d = max(d, cycles)
-        if d:
-            self.counters.delayed[node] = self.counters.delayed.get(node, 0) + 1
-        return d
-
-    # -- the drives ----------------------------------------------------------------------------
-    def stale(self, node: int, k: int) -> bool:
-        """Drive ``node`` repeats its previous TPDOs unchanged in cycle k."""
-        for n, start, end in self._stale:
-            if n == node and start <= k < end and k >= 0:
-                self.counters.repeated[node] = self.counters.repeated.get(node, 0) + 1
-                return True
-        return False
-
-    def spike(self, node: int, k: int) -> int:
-        """Offset in counts of drive ``node``'s reported position in cycle k."""
-        total = 0
-        for n, at, counts in self._spike:
-            if n == node and at == k:
-                total += counts
-        if total:
-            self.counters.corrupted[node] = self.counters.corrupted.get(node, 0) + 1
-        return total
-
-    def heartbeat_silent(self, node: int, k: int) -> bool:
-        at = self._heartbeat.get(node)
-        return at is not None and k >= at >= 0
-
-    def drive_fault(self, node: int, k: int) -> int | None:
-        """EMCY code of a fault that drive ``node`` suffers in cycle k, else None."""
-        for n, at, code in self._drive_fault:
-            if n == node and at == k:
-                return code
-        return None
-
-    def summary(self) -> dict[str, Any]:
-        c = self.counters
-        return {"dropped_to_drive": dict(sorted(c.dropped_to.items())), "dropped_from_drive": dict(sorted(c.dropped_from.items())),
-                "delayed": dict(sorted(c.delayed.items())), "corrupted": dict(sorted(c.corrupted.items())),
-                "repeated": dict(sorted(c.repeated.items()))}
-
-
-class BusOffBus(can.BusABC):
-    """A python-can bus in front of another that goes bus-off at a given time: from then on
-    ``send`` raises :class:`can.CanOperationError` and nothing is received, as a CAN controller
-    in bus-off state. ``now()`` gives the HIL time (s) against which ``at`` is compared.
-    """
-
-    def __init__(self, bus: can.BusABC, at: float, now: Any, **kwargs: Any):
-        self._inner = bus
-        self._at = float(at)
-        self._now = now
-        super().__init__(channel=getattr(bus, "channel_info", "bus-off"), **kwargs)
-        self.channel_info = f"bus-off injector in front of {bus.channel_info}"
-
-    @property
-    def is_off(self) -> bool:
-        return self._now() >= self._at - 1e-12
-
-    @property
-    def state(self) -> can.BusState:
-        return can.BusState.ERROR if self.is_off else self._inner.state
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self.is_off:
-            raise can.CanOperationError("bus-off (injected): the controller does not transmit")
-        self._inner.send(msg, timeout)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self.is_off:  # what arrives is not received: drain it
-            while self._inner.recv(0.0) is not None:
-                pass
-            return None, False
-        return self._inner.recv(timeout), False
-
-    def shutdown(self) -> None:
-        super().shutdown()
-        self._inner.shutdown()

@@ -43,10 +43,10 @@ import numpy as np
 from hexapod.models import Limits
 
 from .bus import frame
-from .drive import eds_path
 from .exceptions import BusError, ConfigurationError
-from .protocol import (COB_SYNC, DEVICE_TYPE, HEARTBEAT_BASE, MODE_CSP, RPDO1, RPDO1_BASE, TPDO1, TPDO1_BASE, TPDO2,
-                       TPDO2_BASE, Controlword, DriveState, NmtState, Scaling, frame_bits, state_from_statusword)
+from .protocol import (COB_NMT, COB_SYNC, DEVICE_TYPE, HEARTBEAT_BASE, MODE_CSP, OD, PDO_LAYOUTS, RPDO1, RPDO1_BASE,
+                       TPDO1_LAYOUT, TPDO2_LAYOUT, Controlword, DriveState, NmtState, Scaling, eds_path, frame_bits,
+                       state_from_statusword)
 from .settings import HilSettings
 
 __all__ = ["Cia402Master", "FrameLog"]
@@ -140,8 +140,7 @@ class FrameLog:
 
 
 _BITS = [frame_bits(n) for n in range(9)]
-_T1, _T2 = TPDO1.size, TPDO2.size
-_unpack1, _unpack2, _pack_rpdo = TPDO1.unpack, TPDO2.unpack, RPDO1.pack
+_pack_rpdo = RPDO1.pack
 
 
 class Cia402Master:
@@ -167,8 +166,6 @@ class Cia402Master:
             node.sdo.RESPONSE_TIMEOUT = settings.sdo_timeout
             node.emcy.add_callback(self._emcy_callback(leg))
             self.nodes.append(node)
-        self._tpdo1 = {TPDO1_BASE + nid: leg for leg, nid in enumerate(settings.node_ids)}
-        self._tpdo2 = {TPDO2_BASE + nid: leg for leg, nid in enumerate(settings.node_ids)}
         self._leg_of = {nid: leg for leg, nid in enumerate(settings.node_ids)}
         self._ids = tuple(settings.node_ids)
         n = 6
@@ -180,8 +177,13 @@ class Cia402Master:
         self.velocity = [0] * n
         self.torque = [0] * n
         self.counter2 = [-1] * n
-        self._prev1: list[bytes | None] = [None] * n
-        self._prev2: list[bytes | None] = [None] * n
+        # TPDO COB-ID -> (leg, size, unpack, the three lists its fields go to, the last frames, judged late)
+        self._tpdos: dict[int, tuple[int, int, Any, tuple[list[int], ...], list[bytes | None], bool]] = {}
+        for layout, fields, late in ((TPDO1_LAYOUT, (self.statusword, self.position, self.counter1), True),
+                                     (TPDO2_LAYOUT, (self.velocity, self.torque, self.counter2), False)):
+            prev: list[bytes | None] = [None] * n
+            for leg, nid in enumerate(self._ids):
+                self._tpdos[layout.cob_base + nid] = (leg, layout.struct.size, layout.struct.unpack, fields, prev, late)
         self.repeated = [False] * n
         """In the last collect, drive i sent a TPDO identical to its previous one (stale)."""
         self.late = [False] * n
@@ -210,39 +212,26 @@ class Cia402Master:
         if msg.is_error_frame or msg.is_remote_frame:
             return
         cob, data = msg.arbitration_id, msg.data
-        leg = self._tpdo1.get(cob)
-        if leg is not None:
+        tpdo = self._tpdos.get(cob)
+        if tpdo is not None:
+            leg, size, unpack, (a, b, counter), prev, judged_late = tpdo
             self.received[self._ids[leg]] += 1
-            if len(data) >= _T1:
-                raw = bytes(data) if len(data) == _T1 else bytes(data[:_T1])
-                sw, pos, ctr = _unpack1(raw)
-                if raw == self._prev1[leg]:
+            if len(data) >= size:
+                raw = bytes(data) if len(data) == size else bytes(data[:size])
+                a[leg], b[leg], ctr = unpack(raw)
+                counter[leg] = ctr
+                if raw == prev[leg]:
                     self.repeated[leg] = True
-                self._prev1[leg] = raw
-                self.statusword[leg], self.position[leg], self.counter1[leg] = sw, pos, ctr
-                if self._cyclic and ctr != self._expected:
+                prev[leg] = raw
+                if judged_late and self._cyclic and ctr != self._expected:
                     self.late[leg] = True
-            return
-        leg = self._tpdo2.get(cob)
-        if leg is not None:
-            self.received[self._ids[leg]] += 1
-            if len(data) >= _T2:
-                raw = bytes(data) if len(data) == _T2 else bytes(data[:_T2])
-                vel, tq, ctr = _unpack2(raw)
-                if raw == self._prev2[leg]:
-                    self.repeated[leg] = True
-                self._prev2[leg] = raw
-                self.velocity[leg], self.torque[leg], self.counter2[leg] = vel, tq, ctr
             return
         leg = self._leg_of.get(cob & 0x7F)
         if leg is not None:
-            self._count_rx(leg)
+            self.received[self._ids[leg]] += 1
         else:
             self.received_other += 1
         self.network.notify(cob, data, self.clock())
-
-    def _count_rx(self, leg: int) -> None:
-        self.received[self.settings.node_ids[leg]] += 1
 
     @contextlib.contextmanager
     def receiving(self) -> Iterator[None]:
@@ -291,7 +280,7 @@ class Cia402Master:
         theta0 = np.empty(6)
         for leg, node in enumerate(self.nodes):
             self._configure(node)
-            theta0[leg] = self.scaling.position(self._sdo_read(node, 0x6064, None))
+            theta0[leg] = self.scaling.position(self._sdo_read(node, OD.POSITION_ACTUAL))
         for node in self.nodes:
             self._enable(node)
         return theta0
@@ -301,64 +290,59 @@ class Cia402Master:
             var = node.sdo[index] if sub is None else node.sdo[index][sub]
             var.raw = value
         except canopen.SdoAbortedError as err:
-            raise ConfigurationError(f"node {node.id}: SDO write 0x{index:04X}{'' if sub is None else f':{sub}'} = {value!r} refused ({err})") from err
+            raise ConfigurationError(f"node {node.id}: SDO write {_name(index, sub)} = {value!r} refused ({err})") from err
         except canopen.SdoCommunicationError as err:
-            raise ConfigurationError(f"node {node.id}: SDO write 0x{index:04X}{'' if sub is None else f':{sub}'}: {err}") from err
+            raise ConfigurationError(f"node {node.id}: SDO write {_name(index, sub)}: {err}") from err
 
-    def _sdo_read(self, node: canopen.RemoteNode, index: int, sub: int | None) -> Any:
+    def _sdo_read(self, node: canopen.RemoteNode, index: int, sub: int | None = None) -> Any:
         try:
             var = node.sdo[index] if sub is None else node.sdo[index][sub]
             return var.raw
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
-            raise ConfigurationError(f"node {node.id}: SDO read 0x{index:04X}{'' if sub is None else f':{sub}'}: {err}") from err
+            raise ConfigurationError(f"node {node.id}: SDO read {_name(index, sub)}: {err}") from err
 
     def _configure(self, node: canopen.RemoteNode) -> None:
         s, lim, sc = self.settings, self.limits, self.scaling
-        device = self._sdo_read(node, 0x1000, None)
+        device = self._sdo_read(node, OD.DEVICE_TYPE)
         if device & 0xFFFF != DEVICE_TYPE & 0xFFFF:
             raise ConfigurationError(f"node {node.id}: device type 0x1000 = 0x{device:08X}, not a CiA 402 drive (expected 0x{DEVICE_TYPE:08X})")
         writes = [
-            (0x2100, None, s.scale_pm),
-            (0x6076, None, int(round(s.rated_force * 1000))),
-            (0x6060, None, MODE_CSP),
-            (0x1006, None, int(round(self.cycle * 1e6))),
-            (0x1019, None, s.sync_overflow),
-            (0x6065, None, int(round(s.following_error_window / s.count_scale))),
-            (0x6066, None, int(round(s.following_error_timeout * 1000))),
-            (0x607D, 1, sc.counts(lim.stroke_min)),
-            (0x607D, 2, sc.counts(lim.stroke_max)),
-            (0x6085, None, int(round(lim.acceleration / s.count_scale))),
-            (0x2102, None, float(lim.jerk)),
-            (0x2103, None, s.max_gap),   # setpoint time out, cycles: the drive's side of the gap limit
-            (0x605A, None, 6),   # quick stop: decelerate on the quick-stop ramp, stay in QUICK STOP ACTIVE
-            (0x605E, None, 2),   # fault reaction: decelerate on the quick-stop ramp
-            (0x6007, None, 1),   # communication lost (heartbeat): fault
-            (0x1017, None, int(round(s.heartbeat_period * 1000))),
-            (0x1016, 1, (s.master_node_id << 16) | int(round(s.heartbeat_timeout * 1000))),
+            (OD.POSITION_SCALE, None, s.scale_pm),
+            (OD.RATED_FORCE, None, int(round(s.rated_force * 1000))),
+            (OD.MODES_OF_OPERATION, None, MODE_CSP),
+            (OD.CYCLE_PERIOD, None, int(round(self.cycle * 1e6))),
+            (OD.SYNC_OVERFLOW, None, s.sync_overflow),
+            (OD.FOLLOWING_ERROR_WINDOW, None, int(round(s.following_error_window / s.count_scale))),
+            (OD.FOLLOWING_ERROR_TIMEOUT, None, int(round(s.following_error_timeout * 1000))),
+            (OD.SOFTWARE_LIMIT, 1, sc.counts(lim.stroke_min)),
+            (OD.SOFTWARE_LIMIT, 2, sc.counts(lim.stroke_max)),
+            (OD.QUICK_STOP_DECELERATION, None, int(round(lim.acceleration / s.count_scale))),
+            (OD.QUICK_STOP_JERK, None, float(lim.jerk)),
+            (OD.SETPOINT_TIMEOUT, None, s.max_gap),   # cycles: the drive's side of the gap limit
+            (OD.QUICK_STOP_OPTION, None, 6),   # decelerate on the quick-stop ramp, stay in QUICK STOP ACTIVE
+            (OD.FAULT_REACTION_OPTION, None, 2),   # decelerate on the quick-stop ramp
+            (OD.ABORT_CONNECTION, None, 1),   # communication lost (heartbeat): fault
+            (OD.PRODUCER_HEARTBEAT, None, int(round(s.heartbeat_period * 1000))),
+            (OD.CONSUMER_HEARTBEAT, 1, (s.master_node_id << 16) | int(round(s.heartbeat_timeout * 1000))),
         ]
         for index, sub, value in writes:
             self._sdo_write(node, index, sub, value)
-        mode = self._sdo_read(node, 0x6061, None)
+        mode = self._sdo_read(node, OD.MODES_DISPLAY)
         if mode != MODE_CSP:
             raise ConfigurationError(f"node {node.id}: modes of operation display 0x6061 = {mode}, expected {MODE_CSP} (cyclic synchronous position)")
         self._map(node)
 
     def _map(self, node: canopen.RemoteNode) -> None:
         """Write the PDO layouts of :mod:`.protocol` with canopen (disable, map, enable)."""
-        layouts = [
-            (node.rpdo, 1, RPDO1_BASE, ((0x6040, 0), (0x607A, 0), (0x60B2, 0))),
-            (node.tpdo, 1, TPDO1_BASE, ((0x6041, 0), (0x6064, 0), (0x2001, 0))),
-            (node.tpdo, 2, TPDO2_BASE, ((0x606C, 0), (0x6077, 0), (0x2001, 0))),
-        ]
         try:
             node.rpdo.read(from_od=True)
             node.tpdo.read(from_od=True)
-            for pdo, number, base, entries in layouts:
-                m = pdo[number]
+            for layout in PDO_LAYOUTS:
+                m = (node.rpdo if layout.receive else node.tpdo)[layout.number]
                 m.clear()
-                for index, sub in entries:
-                    m.add_variable(index, sub)
-                m.cob_id = base + node.id
+                for index in layout.objects:
+                    m.add_variable(index, 0)
+                m.cob_id = layout.cob_base + node.id
                 m.trans_type = 1  # synchronous, every SYNC
                 m.enabled = True
                 m.save()
@@ -366,18 +350,18 @@ class Cia402Master:
             raise ConfigurationError(f"node {node.id}: PDO mapping refused ({err})") from err
 
     def state_of(self, node: canopen.RemoteNode) -> DriveState | None:
-        return state_from_statusword(self._sdo_read(node, 0x6041, None))
+        return state_from_statusword(self._sdo_read(node, OD.STATUSWORD))
 
     def _enable(self, node: canopen.RemoteNode) -> None:
         """CiA 402 state machine to OPERATION ENABLED by SDO (fault reset first if in FAULT)."""
         state = self.state_of(node)
         if state == DriveState.FAULT:
-            self._sdo_write(node, 0x6040, None, Controlword.FAULT_RESET)
-            self._sdo_write(node, 0x6040, None, Controlword.DISABLE_VOLTAGE)
+            self._sdo_write(node, OD.CONTROLWORD, None, Controlword.FAULT_RESET)
+            self._sdo_write(node, OD.CONTROLWORD, None, Controlword.DISABLE_VOLTAGE)
         for cw, expected in ((Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON),
                              (Controlword.SWITCH_ON, DriveState.SWITCHED_ON),
                              (Controlword.ENABLE_OPERATION, DriveState.OPERATION_ENABLED)):
-            self._sdo_write(node, 0x6040, None, int(cw))
+            self._sdo_write(node, OD.CONTROLWORD, None, int(cw))
             state = self.state_of(node)
             if state != expected:
                 raise ConfigurationError(
@@ -387,7 +371,7 @@ class Cia402Master:
     def start(self) -> None:
         """NMT start (all nodes): the drives go OPERATIONAL, PDOs flow from the next SYNC."""
         self.log.start_cyclic()
-        self._send(frame(0x000, bytes([0x01, 0x00])), None)
+        self._send(frame(COB_NMT, bytes([0x01, 0x00])), None)  # start remote node
         for node in self.nodes:
             node.nmt.timestamp = 0.0  # supervised from the first SYNC on
         self._cyclic = True
@@ -479,14 +463,12 @@ class Cia402Master:
     def send_setpoints(self, controlword: int, theta: list[float], force: list[float]) -> None:
         """RPDO1 of every drive, leg by leg (what :meth:`send_setpoint` does for each)."""
         cw = int(controlword)
-        scale, rated = self.scaling.count_scale, self.scaling.rated_force
         if self.bus_failure is not None:
             return
         send, log, sent = self.bus.send, self.log.log, self.sent
+        counts, units = self.scaling.counts, self.scaling.force_units
         for leg, nid in enumerate(self._ids):
-            u = int(round(force[leg] * 1000.0 / rated))
-            u = -32768 if u < -32768 else 32767 if u > 32767 else u
-            msg = frame(RPDO1_BASE + nid, _pack_rpdo(cw, int(round(theta[leg] / scale)), u))
+            msg = frame(RPDO1_BASE + nid, _pack_rpdo(cw, counts(theta[leg]), units(force[leg])))
             try:
                 send(msg)
             except can.CanError as err:
@@ -512,8 +494,13 @@ class Cia402Master:
         if self._notifier is not None:
             self._notifier.stop(timeout=5.0)
             self._notifier = None
-        self._send(frame(0x000, bytes([0x80, 0x00])), None)
+        self._send(frame(COB_NMT, bytes([0x80, 0x00])), None)  # enter pre-operational
         self._cyclic = False
+
+
+def _name(index: int, sub: int | None) -> str:
+    """0x6041 (STATUSWORD), 0x607D:1 (SOFTWARE_LIMIT)."""
+    return f"0x{index:04X}{'' if sub is None else f':{sub}'} ({OD(index).name})"
 
 
 class _Listener(can.Listener):

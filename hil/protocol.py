@@ -32,14 +32,74 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+from canopen.nmt import NMT_STATES
+from canopen.profiles.p402 import State402
 
 __all__ = [
     "COB_NMT", "COB_SYNC", "EMCY_BASE", "TPDO1_BASE", "TPDO2_BASE", "RPDO1_BASE", "SDO_TX_BASE",
-    "SDO_RX_BASE", "HEARTBEAT_BASE", "TPDO1", "TPDO2", "RPDO1", "EMCY", "Controlword", "DriveState",
-    "EmcyCode", "NmtState", "Scaling", "state_from_statusword", "frame_bits", "MODE_CSP", "DEVICE_TYPE",
-    "SW_FOLLOWING_ERROR", "SW_INTERNAL_LIMIT", "SW_REMOTE", "SW_TARGET_REACHED", "SW_FOLLOWS_COMMAND",
+    "SDO_RX_BASE", "HEARTBEAT_BASE", "OD", "PdoLayout", "PDO_LAYOUTS", "RPDO1_LAYOUT", "TPDO1_LAYOUT", "TPDO2_LAYOUT", "TPDO1", "TPDO2", "RPDO1", "EMCY", "Controlword",
+    "DriveState", "EmcyCode", "NmtState", "Scaling", "state_from_statusword", "frame_bits", "eds_path", "MODE_CSP",
+    "DEVICE_TYPE", "SW_FOLLOWING_ERROR", "SW_INTERNAL_LIMIT", "SW_REMOTE", "SW_TARGET_REACHED", "SW_FOLLOWS_COMMAND",
     "SW_WARNING", "SW_FAULT",
 ]
+
+
+def eds_path() -> Path:
+    """The drive's object dictionary, shipped with the package."""
+    return Path(str(resources.files("hexapod.hil").joinpath("hexapod_drive.eds")))
+
+
+class OD(IntEnum):
+    """Object dictionary indices of ``hexapod_drive.eds`` (CiA 301 communication objects, CiA 402
+    device profile, and the 0x2xxx objects of this drive)."""
+
+    DEVICE_TYPE = 0x1000
+    ERROR_REGISTER = 0x1001
+    CYCLE_PERIOD = 0x1006
+    """Communication cycle period, us."""
+    CONSUMER_HEARTBEAT = 0x1016
+    """Sub 1: (producer node id << 16) | time in ms."""
+    PRODUCER_HEARTBEAT = 0x1017
+    """ms."""
+    SYNC_OVERFLOW = 0x1019
+    RPDO1_COMMUNICATION = 0x1400
+    RPDO1_MAPPING = 0x1600
+    TPDO1_COMMUNICATION = 0x1800
+    TPDO2_COMMUNICATION = 0x1801
+    TPDO1_MAPPING = 0x1A00
+    TPDO2_MAPPING = 0x1A01
+    SAMPLE_SYNC = 0x2001
+    """SYNC counter of the sample (u8, echoed in both TPDOs)."""
+    POSITION_SCALE = 0x2100
+    """pm per count."""
+    QUICK_STOP_JERK = 0x2102
+    """REAL32, m/s^3."""
+    SETPOINT_TIMEOUT = 0x2103
+    """Drive cycles without an RPDO before the drive faults."""
+    ABORT_CONNECTION = 0x6007
+    ERROR_CODE = 0x603F
+    CONTROLWORD = 0x6040
+    STATUSWORD = 0x6041
+    QUICK_STOP_OPTION = 0x605A
+    FAULT_REACTION_OPTION = 0x605E
+    MODES_OF_OPERATION = 0x6060
+    MODES_DISPLAY = 0x6061
+    POSITION_ACTUAL = 0x6064
+    FOLLOWING_ERROR_WINDOW = 0x6065
+    FOLLOWING_ERROR_TIMEOUT = 0x6066
+    VELOCITY_ACTUAL = 0x606C
+    RATED_FORCE = 0x6076
+    """'Motor rated torque' in CiA 402: here the actuator's rated force, mN."""
+    TORQUE_ACTUAL = 0x6077
+    TARGET_POSITION = 0x607A
+    SOFTWARE_LIMIT = 0x607D
+    """Sub 1 minimum, sub 2 maximum, counts."""
+    QUICK_STOP_DECELERATION = 0x6085
+    TORQUE_OFFSET = 0x60B2
 
 COB_NMT = 0x000
 COB_SYNC = 0x080
@@ -51,12 +111,30 @@ SDO_TX_BASE = 0x580
 SDO_RX_BASE = 0x600
 HEARTBEAT_BASE = 0x700
 
+# the cyclic PDOs: layout, and the objects the master maps into them (the EDS defaults)
 TPDO1 = struct.Struct("<HiB")
 """statusword, position actual (counts), SYNC counter of the sample."""
 TPDO2 = struct.Struct("<ihB")
 """velocity actual (counts/s), torque actual (thousandths of rated force), SYNC counter."""
 RPDO1 = struct.Struct("<Hih")
 """controlword, target position (counts), torque offset (thousandths of rated force)."""
+
+
+class PdoLayout(NamedTuple):
+    """One cyclic PDO: RPDO (to the drive) or TPDO, its number, COB-ID base, objects and struct."""
+
+    receive: bool
+    number: int
+    cob_base: int
+    objects: tuple[OD, ...]
+    struct: struct.Struct
+
+
+RPDO1_LAYOUT = PdoLayout(True, 1, RPDO1_BASE, (OD.CONTROLWORD, OD.TARGET_POSITION, OD.TORQUE_OFFSET), RPDO1)
+TPDO1_LAYOUT = PdoLayout(False, 1, TPDO1_BASE, (OD.STATUSWORD, OD.POSITION_ACTUAL, OD.SAMPLE_SYNC), TPDO1)
+TPDO2_LAYOUT = PdoLayout(False, 2, TPDO2_BASE, (OD.VELOCITY_ACTUAL, OD.TORQUE_ACTUAL, OD.SAMPLE_SYNC), TPDO2)
+PDO_LAYOUTS = (RPDO1_LAYOUT, TPDO1_LAYOUT, TPDO2_LAYOUT)
+"""What the master maps (the EDS defaults too)."""
 EMCY = struct.Struct("<HBIB")
 """error code, error register, time of the fault (ms since the first SYNC), 0."""
 
@@ -73,6 +151,14 @@ class NmtState(IntEnum):
     STOPPED = 0x04
     OPERATIONAL = 0x05
     PRE_OPERATIONAL = 0x7F
+
+    @classmethod
+    def of(cls, name: str) -> "NmtState":
+        """The state canopen calls ``name`` ('PRE-OPERATIONAL', 'INITIALISING' for boot-up, ...)."""
+        return cls(_NMT_CODE[name])
+
+
+_NMT_CODE = {name: code for code, name in NMT_STATES.items()}
 
 
 class Controlword(IntEnum):
@@ -100,17 +186,8 @@ class DriveState(IntEnum):
     FAULT = 7
 
 
-# statusword bits of the state (mask, value) per CiA 402, and the extra bits used here
-_STATE_BITS = {
-    DriveState.NOT_READY_TO_SWITCH_ON: (0x4F, 0x00),
-    DriveState.SWITCH_ON_DISABLED: (0x4F, 0x40),
-    DriveState.READY_TO_SWITCH_ON: (0x6F, 0x21),
-    DriveState.SWITCHED_ON: (0x6F, 0x23),
-    DriveState.OPERATION_ENABLED: (0x6F, 0x27),
-    DriveState.QUICK_STOP_ACTIVE: (0x6F, 0x07),
-    DriveState.FAULT_REACTION_ACTIVE: (0x4F, 0x0F),
-    DriveState.FAULT: (0x4F, 0x08),
-}
+# statusword bits of the state (mask, value) per CiA 402, as canopen's profile tabulates them
+_STATE_BITS = {DriveState[name.replace(" ", "_")]: bits for name, bits in State402.SW_MASK.items()}
 STATE_STATUSWORD = {state: value for state, (_, value) in _STATE_BITS.items()}
 """The state bits of the statusword of each state (bit 4 'voltage enabled' is added by the drive
 when its power stage is on)."""
@@ -188,15 +265,12 @@ class Scaling:
         return counts * self.count_scale
 
     def force_units(self, force: float) -> int:
+        """Thousandths of the rated force, saturated to int16."""
         u = int(round(force * 1000.0 / self.rated_force))
         return -32768 if u < -32768 else 32767 if u > 32767 else u
 
     def force(self, units: int) -> float:
         return units * self.rated_force / 1000.0
-
-
-def cob(base: int, node: int) -> int:
-    return base + node
 
 
 def frame_bits(dlc: int) -> tuple[int, int]:

@@ -10,7 +10,7 @@ import pytest
 
 from hexapod.hil import HilInputError, HilSettings, parse_fault
 from hexapod.hil.cia402 import StateMachine
-from hexapod.hil.drive import eds_path
+from hexapod.hil.protocol import eds_path
 from hexapod.hil.protocol import DriveState, frame_bits, state_from_statusword
 
 # docs/hil.md, "Object dictionary": index -> (CANopen data type, access, PDO mappable)

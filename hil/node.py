@@ -1,0 +1,356 @@
+"""One simulated CiA 402 linear-actuator drive: a canopen node with the drive's behaviour.
+
+Each drive is a canopen :class:`~canopen.LocalNode` with the object dictionary of
+``hexapod_drive.eds`` (its SDO server answers the master's configuration) plus what canopen's
+``LocalNode`` does not have and a drive needs:
+
+- the CiA 402 state machine (:mod:`.cia402`), driven by the controlword from SDO or RPDO;
+- cyclic synchronous position (0x6060 = 8): the RPDO received since the last SYNC is applied
+  at the SYNC (target clamped to the software position limits 0x607D, bit 11 of the statusword
+  while clamped); without a fresh RPDO the target is extrapolated, and after the setpoint time
+  out 0x2103 (cycles) the drive faults (EMCY 0x8250) and stops on its quick-stop ramp; the
+  target, encoder, servo and brake are the drive's :class:`~.servo.Axis`; the torque offset
+  0x60B2 is the servo's Q_ff;
+- the following error window 0x6065 / time out 0x6066 (fault 0x8611);
+- TPDO1 and TPDO2 on every SYNC (sampled at the SYNC: the encoder, quantised to counts of
+  0x2100 pm, its finite-difference velocity, the force applied over the cycle that ended);
+- heartbeat consumption of the master's heartbeat (0x1016); a lost master heartbeat is a fault
+  (EMCY 0x8130, abort connection option 0x6007 = 1);
+- EMCY on every fault, with the error register 0x1001 and error code 0x603F;
+- quick stop and fault reaction: the quick-stop ramp from the target's current velocity and
+  acceleration with the deceleration 0x6085 and jerk 0x2102, clamped to the software limits;
+  QUICK STOP ACTIVE then holds the position, FAULT engages the holding brake.
+
+The injected faults that act inside a drive (``drive-fault``, ``spike``, ``stale``) are asked of
+the simulator's injector here; the line faults act on the bus (:mod:`.faultbus`).
+"""
+
+from __future__ import annotations
+
+import operator
+import struct
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import canopen
+from canopen.nmt import NmtSlave
+from canopen.objectdictionary import SIGNED_TYPES, ODVariable
+
+from .cia402 import StateMachine
+from .protocol import (ERROR_REGISTER, HEARTBEAT_BASE, MODE_CSP, OD, RPDO1_LAYOUT, SW_FOLLOWING_ERROR, SW_INTERNAL_LIMIT,
+                       DriveState, EmcyCode, NmtState, Scaling)
+from .servo import Axis
+
+if TYPE_CHECKING:
+    from .drive import DriveSimulator
+
+__all__ = ["SimulatedDrive"]
+
+_ENABLED = DriveState.OPERATION_ENABLED
+_QUICK_STOP = DriveState.QUICK_STOP_ACTIVE
+_FAULT_REACTION = DriveState.FAULT_REACTION_ACTIVE
+_POSITION_ACTUAL = OD.POSITION_ACTUAL
+
+_FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h", (32, False): "I", (32, True): "i"}
+
+
+class _SimulatedNmt(NmtSlave):
+    """NMT slave whose heartbeat is produced on simulated time by the simulator (not by a
+    python-can periodic task), and which re-boots on a reset command (boot-up, PRE-OPERATIONAL)."""
+
+    def start_heartbeat(self, heartbeat_time_ms: int) -> None:
+        self._heartbeat_time_ms = heartbeat_time_ms
+
+    def stop_heartbeat(self) -> None:
+        self._heartbeat_time_ms = 0
+
+    def on_command(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        super().on_command(can_id, data, timestamp)
+        if self._state == NmtState.BOOT_UP:  # reset node / reset communication: boot again
+            self.network.send_message(HEARTBEAT_BASE + self.id, [NmtState.BOOT_UP])
+            self._state = NmtState.PRE_OPERATIONAL
+
+
+class _DriveNode(canopen.LocalNode):
+    """canopen's LocalNode with :class:`_SimulatedNmt` in place of its NmtSlave."""
+
+    def __init__(self, node_id: int, od: Any):
+        super().__init__(node_id, od)
+        # LocalNode registers its NmtSlave's 0x1017 hook, which starts a wall-clock periodic
+        # task; the simulated drive paces its heartbeat itself, so that hook is replaced.
+        self._write_callbacks.remove(self.nmt.on_write)
+        self.nmt = _SimulatedNmt(self.id, self)
+        self.add_write_callback(self.nmt.on_write)
+
+    def value(self, index: int, sub: int = 0) -> Any:
+        """An object's value, decoded with its type in the dictionary."""
+        obj = self.object_dictionary[index]
+        if not isinstance(obj, ODVariable):
+            obj = obj[sub]
+        return obj.decode_raw(self.get_data(index, sub))
+
+
+class _Pdo:
+    """A PDO layout read from the mapping object of the drive's own dictionary."""
+
+    def __init__(self, node: _DriveNode, comm: int, mapping: int):
+        cob = node.value(comm, 1)
+        self.enabled = not cob & (1 << 31)
+        self.cob_id = cob & 0x7FF
+        self.indices: tuple[int, ...] = ()
+        """The mapped objects' indices, in order (the cyclic path packs from these)."""
+        fmt = "<"
+        for sub in range(1, node.value(mapping, 0) + 1):
+            entry = node.value(mapping, sub)
+            index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+            obj = node.object_dictionary[index]
+            if not isinstance(obj, ODVariable):
+                obj = obj[subindex]
+            fmt += _FORMATS[(bits, obj.data_type in SIGNED_TYPES)]
+            self.indices += (index,)
+        self.struct = struct.Struct(fmt)
+        self.getter: Any = None
+        """``operator.itemgetter`` of the indices from the drive's live values (set by the drive)."""
+
+
+@dataclass
+class _Config:
+    """What the drive reads from its dictionary when it goes OPERATIONAL (SI)."""
+
+    scaling: Scaling
+    mode: int
+    fe_window: float
+    fe_timeout: float
+    heartbeat_ms: int
+    consumer_node: int
+    consumer_ms: int
+    sync_overflow: int
+    setpoint_timeout: int
+
+
+class SimulatedDrive:
+    """One CiA 402 drive: object dictionary, state machine glue, CSP cycle, reports."""
+
+    LIVE = (OD.STATUSWORD, OD.MODES_DISPLAY, OD.POSITION_ACTUAL, OD.VELOCITY_ACTUAL, OD.TORQUE_ACTUAL, OD.ERROR_CODE,
+            OD.ERROR_REGISTER, OD.SAMPLE_SYNC)
+
+    def __init__(self, node_id: int, leg: int, od: Any, sim: DriveSimulator, axis: Axis):
+        self.node_id = node_id
+        self.leg = leg
+        self.sim = sim
+        self.axis = axis
+        self.node = _DriveNode(node_id, od)
+        self.sm = StateMachine()
+        self.node.add_read_callback(self._on_read)
+        self.node.add_write_callback(self._on_write)
+        self.config: _Config | None = None
+        self.rpdo: _Pdo | None = None
+        self.tpdos: list[_Pdo] = []
+        self.live: dict[int, int] = {i: 0 for i in self.LIVE}
+        self.pending: bytes | None = None
+        """The RPDO received since the last cycle."""
+        self.internal_limit = False
+        self.following_error = False
+        self._fe_cycles = 0
+        self.master_heartbeat: float | None = None
+        self.last_reports: dict[int, bytes] = {}
+        self.rpdo_missing = 0
+        """Cycles in OPERATION ENABLED without a fresh RPDO."""
+        self._missing = 0
+        self._cw_noop: tuple[int, DriveState] | None = None
+        """(controlword, state) whose repetition is known to change nothing."""
+        self._rpdo_pos = (-1, -1, -1)
+        self.heartbeat_every = 0
+        """Drive cycles between heartbeats (0: none)."""
+
+    # -- dictionary hooks ----------------------------------------------------------------------
+    def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
+        if index in self.live:
+            if index == OD.STATUSWORD:
+                return self.statusword()
+            if index == OD.POSITION_ACTUAL and self.config is None:  # before the first cycle: the encoder now
+                return int(round(self.axis.encoder / (self.node.value(OD.POSITION_SCALE) * 1e-12)))
+            return self.live[index]
+        return None
+
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        if index == OD.CONTROLWORD:
+            self.controlword(od.decode_raw(bytes(data)), self.sim.t)
+        elif index == OD.MODES_OF_OPERATION:
+            mode = od.decode_raw(bytes(data))
+            self.live[OD.MODES_DISPLAY] = mode if mode == MODE_CSP else self.live[OD.MODES_DISPLAY]
+
+    def load_configuration(self) -> None:
+        """Read the configuration the master wrote (or the EDS defaults)."""
+        v = self.node.value
+        scale = v(OD.POSITION_SCALE) * 1e-12
+        consumer = v(OD.CONSUMER_HEARTBEAT, 1)
+        self.config = _Config(
+            scaling=Scaling(scale, v(OD.RATED_FORCE) * 1e-3), mode=v(OD.MODES_OF_OPERATION),
+            fe_window=v(OD.FOLLOWING_ERROR_WINDOW) * scale, fe_timeout=v(OD.FOLLOWING_ERROR_TIMEOUT) * 1e-3,
+            heartbeat_ms=v(OD.PRODUCER_HEARTBEAT), consumer_node=(consumer >> 16) & 0x7F, consumer_ms=consumer & 0xFFFF,
+            sync_overflow=v(OD.SYNC_OVERFLOW), setpoint_timeout=v(OD.SETPOINT_TIMEOUT))
+        self.axis.configure(v(OD.SOFTWARE_LIMIT, 1) * scale, v(OD.SOFTWARE_LIMIT, 2) * scale,
+                            v(OD.QUICK_STOP_DECELERATION) * scale, v(OD.QUICK_STOP_JERK))
+        self.rpdo = _Pdo(self.node, OD.RPDO1_COMMUNICATION, OD.RPDO1_MAPPING)
+        self.tpdos = [_Pdo(self.node, OD.TPDO1_COMMUNICATION, OD.TPDO1_MAPPING),
+                      _Pdo(self.node, OD.TPDO2_COMMUNICATION, OD.TPDO2_MAPPING)]
+        self._enabled_tpdos = [pdo for pdo in self.tpdos if pdo.enabled]
+        idx = self.rpdo.indices
+        self._rpdo_pos = tuple(idx.index(i) if i in idx else -1 for i in RPDO1_LAYOUT.objects)
+        for pdo in self.tpdos:
+            # every mapped object is a live value: read them in one call (else one get each)
+            pdo.getter = (operator.itemgetter(*pdo.indices) if len(pdo.indices) > 1
+                          and all(i in self.live for i in pdo.indices) else None)
+        hb = self.config.heartbeat_ms
+        self.heartbeat_every = max(1, int(round(hb * 1e-3 / self.sim.cycle))) if hb > 0 else 0
+
+    # -- state machine -------------------------------------------------------------------------
+    def statusword(self) -> int:
+        extra = (SW_FOLLOWING_ERROR if self.following_error else 0) | (SW_INTERNAL_LIMIT if self.internal_limit else 0)
+        return self.sm.statusword(extra)
+
+    def controlword(self, cw: int, t: float) -> None:
+        self._cw_noop = None
+        before, after = self.sm.controlword(cw)
+        if before == after:
+            self._cw_noop = (cw, after)
+            return
+        if after == DriveState.OPERATION_ENABLED and before != DriveState.QUICK_STOP_ACTIVE:
+            if self.live[OD.MODES_DISPLAY] != MODE_CSP:  # only CSP is implemented: refuse to enable
+                self.sm.state = before
+                return
+            self.axis.start_at_rest()
+        # the same controlword again in the state it led to changes nothing (every command's
+        # target state is a fixed point of that command; a fault reset acts on a rising edge
+        # only): the cyclic path skips it
+        self._cw_noop = (cw, after)
+        if before == DriveState.FAULT and after == DriveState.SWITCH_ON_DISABLED:
+            self.live[OD.ERROR_CODE] = 0
+            self.live[OD.ERROR_REGISTER] = 0
+            self.sim.emcy(self, EmcyCode.ERROR_RESET, t)
+        if after == DriveState.QUICK_STOP_ACTIVE:
+            self.axis.start_ramp()
+        self.sim.record(t, "drive_state", self.node_id, f"{before.name} -> {after.name} (controlword 0x{cw:04X})")
+
+    def fault(self, code: int, t: float, why: str) -> None:
+        before = self.sm.fault()
+        self.live[OD.ERROR_CODE] = int(code)
+        self.live[OD.ERROR_REGISTER] = ERROR_REGISTER.get(code, 0x81)
+        self.sim.emcy(self, code, t)
+        if self.sm.state == DriveState.FAULT_REACTION_ACTIVE:
+            self.axis.start_ramp()
+        self.sim.record(t, "drive_fault", self.node_id, f"{why}: EMCY 0x{code:04X}, {before.name} -> {self.sm.state.name}")
+        self.sm.clear_fault_condition()  # the causes simulated here do not persist
+
+    # -- one drive cycle -------------------------------------------------------------------------
+    def cycle(self, k: int, t: float, sync: bool, counter: int, encoder: float, load: float | None) -> list[tuple[int, bytes]]:
+        """One drive cycle at time t (the SYNC's): latch, supervise, ramp, sample, servo. Returns
+        the frames to transmit (TPDOs if the SYNC was heard; EMCYs are sent by the simulator)."""
+        axis, sm = self.axis, self.sm
+        axis.sample(encoder)
+        operational = self.node.nmt.state == "OPERATIONAL"
+        if operational and self.pending is not None:
+            self._latch(t)
+        elif operational and sm.state == _ENABLED:
+            # no setpoint this cycle (the setpoint time out is judged by _supervise)
+            self.rpdo_missing += 1
+            self._missing += 1
+            axis.extrapolate()
+        else:
+            axis.hold()
+        self._supervise(k, t)
+        state = sm.state
+        if (state == _QUICK_STOP or state == _FAULT_REACTION) and not axis.ramp_done and axis.ramp_step():
+            self.sim.record(t, "quick_stop_at_rest", self.node_id, f"at {axis.target:.6f} m in {sm.state.name}")
+            sm.fault_reaction_done()
+        if sm.state == _ENABLED:
+            self._check_following_error(t)
+        self._sample(counter)
+        frames = self._report(k) if sync and operational else []
+        state = sm.state
+        axis.servo(state == _ENABLED or state == _QUICK_STOP or state == _FAULT_REACTION,  # sm.torque_on
+                   state == _QUICK_STOP and axis.ramp_done, load)
+        return frames
+
+    def _latch(self, t: float) -> None:
+        """Apply the RPDO received since the last cycle (at this SYNC; a drive that missed the
+        SYNC applies it on its own clock, which keeps the cycle)."""
+        data, self.pending = self.pending, None
+        axis = self.axis
+        pdo = self.rpdo
+        if len(data) < pdo.struct.size:
+            cw, target, ff = self.live.get(OD.CONTROLWORD, 0), axis.target, axis.ff
+        else:
+            values = pdo.struct.unpack_from(data)
+            i_cw, i_target, i_ff = self._rpdo_pos
+            sc = self.config.scaling
+            cw = values[i_cw] if i_cw >= 0 else 0
+            target = sc.position(values[i_target]) if i_target >= 0 else axis.target
+            ff = sc.force(values[i_ff]) if i_ff >= 0 else axis.ff
+            self.live[OD.CONTROLWORD] = cw
+        self._missing = 0
+        if self._cw_noop != (cw, self.sm.state):
+            self.controlword(cw, t)
+        if self.sm.state == _ENABLED:
+            self.internal_limit = axis.latch(target, ff)
+
+    def _supervise(self, k: int, t: float) -> None:
+        """The drive's own watchdogs: setpoint time out, the injected drive fault, the master's
+        heartbeat."""
+        cfg = self.config
+        if self._missing > cfg.setpoint_timeout:
+            self._missing = 0
+            self.fault(EmcyCode.RPDO_TIMEOUT, t, f"no setpoint (RPDO) for {cfg.setpoint_timeout + 1} cycles")
+        inj = self.sim.injector
+        if inj is not None:
+            code = inj.drive_fault(self.node_id, k)
+            if code is not None:
+                self.fault(code, t, "injected drive fault")
+        if (self.master_heartbeat is not None and cfg.consumer_ms > 0
+                and t - self.master_heartbeat > cfg.consumer_ms * 1e-3 + 1e-9):
+            self.master_heartbeat = None  # report once; re-armed by the next heartbeat
+            self.fault(EmcyCode.HEARTBEAT, t, f"master heartbeat (node {cfg.consumer_node}) not heard for {cfg.consumer_ms} ms")
+
+    def _check_following_error(self, t: float) -> None:
+        cfg, axis = self.config, self.axis
+        error = abs(axis.target - axis.encoder)
+        above = error > cfg.fe_window
+        self._fe_cycles = self._fe_cycles + 1 if above else 0
+        self.following_error = above
+        if above and self._fe_cycles * axis.dt >= cfg.fe_timeout - 1e-12:
+            self.fault(EmcyCode.FOLLOWING_ERROR, t,
+                       f"following error {error * 1e3:.3f} mm > window {cfg.fe_window * 1e3:.3f} mm")
+
+    def _sample(self, counter: int) -> None:
+        """The live values of this SYNC's sample: position, velocity, force, SYNC counter."""
+        axis, sc, live = self.axis, self.config.scaling, self.live
+        live[OD.POSITION_ACTUAL] = sc.counts(axis.encoder)
+        live[OD.VELOCITY_ACTUAL] = 0 if axis.first else sc.counts((axis.encoder - axis.prev_encoder) / axis.dt)
+        live[OD.TORQUE_ACTUAL] = sc.force_units(axis.force)
+        live[OD.SAMPLE_SYNC] = counter
+
+    def _report(self, k: int) -> list[tuple[int, bytes]]:
+        """The TPDOs of this SYNC (a ``stale`` fault repeats the last ones, a ``spike`` offsets
+        the reported position)."""
+        frames: list[tuple[int, bytes]] = []
+        live, inj = self.live, self.sim.injector
+        stale = inj is not None and inj.stale(self.node_id, k) and self.last_reports
+        spike = inj.spike(self.node_id, k) if inj is not None else 0
+        live[OD.STATUSWORD] = self.statusword()
+        for pdo in self._enabled_tpdos:
+            if stale:
+                data = self.last_reports.get(pdo.cob_id)
+                if data is None:
+                    continue
+            else:
+                get = pdo.getter
+                values = list(get(live)) if get is not None else [live.get(index, 0) for index in pdo.indices]
+                if spike:
+                    for i, index in enumerate(pdo.indices):
+                        if index == _POSITION_ACTUAL:
+                            values[i] = max(-2**31, min(2**31 - 1, values[i] + spike))
+                data = pdo.struct.pack(*values)
+                self.last_reports[pdo.cob_id] = data
+            frames.append((pdo.cob_id, data))
+        return frames

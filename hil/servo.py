@@ -1,0 +1,165 @@
+"""One simulated drive's axis: its target, its encoder, its servo and its holding brake (SI).
+
+- the target: latched from the RPDO (clamped to the software position limits), extrapolated at
+  its last velocity and acceleration when no RPDO came (no jerk), held, or ramped down on the
+  quick-stop ramp (a jerk-limited deceleration, ruckig, one DOF);
+- the encoder: the plant's actuator position sampled at the SYNC; its velocity is the finite
+  difference over the cycle;
+- the servo, ``Q = Q_ff + kp (theta* - theta) + kd (dtheta* - dtheta)`` with dtheta* the target's
+  finite difference (the ramp's own velocity while ramping), saturated at the force limit: the
+  law of :class:`hexapod.controller.DriveServo`, per drive in scalar arithmetic;
+- a holding brake whenever the power stage is off: it holds the slider where it engaged (the
+  static load at that pose from the plant's own model plus a stiff PD, i.e. a brake that does not
+  slip below the force limit).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+from hexapod.controller import ServoGains
+
+__all__ = ["Axis", "QuickStopRamp"]
+
+
+class QuickStopRamp:
+    """Jerk-limited deceleration of one axis to rest (ruckig, velocity control)."""
+
+    def __init__(self, cycle: float, decel: float, jerk: float):
+        self._otg = Ruckig(1, cycle)
+        self._inp = InputParameter(1)
+        self._out = OutputParameter(1)
+        self._inp.control_interface = ControlInterface.Velocity
+        self._inp.max_velocity = [1e3]
+        self._inp.max_acceleration = [decel]
+        self._inp.max_jerk = [jerk]
+        self._inp.target_velocity = [0.0]
+        self._inp.target_acceleration = [0.0]
+
+    def start(self, p: float, v: float, a: float) -> None:
+        lim = self._inp.max_acceleration[0]
+        self._inp.current_position = [p]
+        self._inp.current_velocity = [v]
+        self._inp.current_acceleration = [max(-lim, min(lim, a))]
+
+    def step(self) -> tuple[float, float, bool]:
+        result = self._otg.update(self._inp, self._out)
+        if result not in (Result.Working, Result.Finished):
+            raise RuntimeError(f"ruckig quick-stop ramp failed: {result}")
+        p, v = self._out.new_position[0], self._out.new_velocity[0]
+        self._out.pass_to_input(self._inp)
+        return p, v, result == Result.Finished
+
+
+class Axis:
+    """The target, encoder, servo and brake of one drive, one drive cycle ``dt`` at a time."""
+
+    def __init__(self, dt: float, gains: ServoGains, force_limit: float, encoder: float):
+        self.dt = dt
+        self.gains = gains
+        self.brake_kp = 5.0 * gains.kp
+        self.brake_kd = 2.0 * gains.kd
+        self.force_limit = force_limit
+        self.limit_min = -math.inf
+        self.limit_max = math.inf
+        """Software position limits (0x607D), m."""
+        self.target = 0.0
+        self.prev_target = 0.0
+        self.prev_target_v = 0.0
+        self.ff = 0.0
+        self.encoder = encoder
+        self.prev_encoder = math.nan
+        self.force = 0.0
+        """Applied over the cycle that starts at the last sample."""
+        self.ramp: QuickStopRamp | None = None
+        self.ramp_done = False
+        self.ramp_v: float | None = None
+        """The ramp's velocity in this cycle (None: not ramping)."""
+        self.brake_at: float | None = None
+        self.brake_force = 0.0
+
+    def configure(self, limit_min: float, limit_max: float, qs_decel: float, qs_jerk: float) -> None:
+        self.limit_min, self.limit_max = limit_min, limit_max
+        self.ramp = QuickStopRamp(self.dt, qs_decel, qs_jerk)
+
+    def sample(self, encoder: float) -> None:
+        self.prev_encoder = self.encoder
+        self.encoder = encoder
+        self.ramp_v = None
+
+    @property
+    def first(self) -> bool:
+        """No sample before this one (no velocity yet)."""
+        return self.prev_encoder != self.prev_encoder  # NaN
+
+    # -- the target ------------------------------------------------------------------------------
+    def start_at_rest(self) -> None:
+        """The target starts at the actual position, at rest (entering OPERATION ENABLED)."""
+        self.target = self.prev_target = self.encoder
+        self.prev_target_v = 0.0
+
+    def latch(self, target: float, ff: float) -> bool:
+        """A new setpoint; returns whether the software limits clamped it."""
+        clamped = min(max(target, self.limit_min), self.limit_max)
+        self.prev_target_v = (self.target - self.prev_target) / self.dt
+        self.prev_target, self.target = self.target, clamped
+        self.ff = ff
+        return clamped != target
+
+    def extrapolate(self) -> None:
+        """No setpoint this cycle: the target goes on at its last velocity and acceleration."""
+        step = self.target - self.prev_target
+        accel_step = step - self.prev_target_v * self.dt
+        self.prev_target_v = step / self.dt
+        self.prev_target = self.target
+        self.target = min(max(self.target + step + accel_step, self.limit_min), self.limit_max)
+
+    def hold(self) -> None:
+        self.prev_target_v = (self.target - self.prev_target) / self.dt
+        self.prev_target = self.target
+
+    def start_ramp(self) -> None:
+        """The quick-stop ramp starts from the target's velocity and acceleration."""
+        dt = self.dt
+        v = (self.target - self.prev_target) / dt
+        a = (v - self.prev_target_v) / dt
+        self.ramp.start(self.target, v, a)
+        self.ramp_done = False
+
+    def ramp_step(self) -> bool:
+        """One cycle down the quick-stop ramp (clamped to the limits); returns True at rest."""
+        p, v, done = self.ramp.step()
+        p = min(max(p, self.limit_min), self.limit_max)
+        self.prev_target_v = (self.target - self.prev_target) / self.dt
+        self.prev_target, self.target = self.target, p
+        self.ramp_v = v
+        self.ramp_done = done
+        return done
+
+    # -- the force -------------------------------------------------------------------------------
+    def velocity(self) -> float:
+        """The encoder's finite-difference velocity, m/s (0 at the first sample)."""
+        return 0.0 if self.first else (self.encoder - self.prev_encoder) / self.dt
+
+    def servo(self, torque_on: bool, at_rest: bool, load: float | None) -> float:
+        """The force over the next cycle: the servo with the power stage on (``at_rest``: holding
+        the end of a quick stop), else the brake (engaged at the first such cycle against
+        ``load``, the static load there)."""
+        encoder, v_enc = self.encoder, self.velocity()
+        if torque_on:
+            self.brake_at = None
+            g = self.gains
+            v_sp = self.ramp_v if self.ramp_v is not None else (self.target - self.prev_target) / self.dt
+            if at_rest:
+                v_sp = 0.0
+            F = self.ff + g.kp * (self.target - encoder) + g.kd * (v_sp - v_enc)
+        else:
+            if self.brake_at is None:
+                self.brake_at = encoder
+                self.brake_force = load if load is not None else 0.0
+            F = self.brake_force + self.brake_kp * (self.brake_at - encoder) - self.brake_kd * v_enc
+        limit = self.force_limit
+        self.force = min(max(F, -limit), limit)
+        return self.force
