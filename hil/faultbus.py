@@ -11,9 +11,9 @@ they are there.
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import can
@@ -25,15 +25,6 @@ if TYPE_CHECKING:
     from .faults import Fault
 
 __all__ = ["BusOffBus", "FaultInjector", "FaultyBus"]
-
-
-@dataclass
-class _Counters:
-    dropped_to: dict[int, int] = field(default_factory=dict)
-    dropped_from: dict[int, int] = field(default_factory=dict)
-    delayed: dict[int, int] = field(default_factory=dict)
-    corrupted: dict[int, int] = field(default_factory=dict)
-    repeated: dict[int, int] = field(default_factory=dict)
 
 
 class FaultInjector:
@@ -48,7 +39,8 @@ class FaultInjector:
         self.faults = list(faults)
         self.cycle = float(cycle)
         self.rng = np.random.default_rng(seed)
-        self.counters = _Counters()
+        self.counts = {key: collections.Counter() for key in ("dropped_to_drive", "dropped_from_drive", "delayed", "corrupted", "repeated")}
+        """Frames (or cycles) each kind of fault touched, per node."""
 
         def k(t: float) -> int:
             return int(round(t / self.cycle))
@@ -78,19 +70,18 @@ class FaultInjector:
                 lost = self.rng.random() < rate or lost
         return lost
 
+    def _count(self, key: str, node: int, hit: Any) -> Any:
+        if hit:
+            self.counts[key][node] += 1
+        return hit
+
     def lost_to(self, node: int, k: int) -> bool:
         """A frame towards drive ``node`` in cycle k is lost."""
-        if self._lost(node, k):
-            self.counters.dropped_to[node] = self.counters.dropped_to.get(node, 0) + 1
-            return True
-        return False
+        return self._count("dropped_to_drive", node, self._lost(node, k))
 
     def lost_from(self, node: int, k: int) -> bool:
         """A frame from drive ``node`` in cycle k is lost."""
-        if self._lost(node, k):
-            self.counters.dropped_from[node] = self.counters.dropped_from.get(node, 0) + 1
-            return True
-        return False
+        return self._count("dropped_from_drive", node, self._lost(node, k))
 
     def delay(self, node: int, k: int) -> int:
         """Cycles by which drive ``node``'s TPDOs of cycle k are held back (0: none)."""
@@ -100,28 +91,16 @@ class FaultInjector:
         for n, cycles, start, end in self._delay:
             if (n is None or n == node) and start <= k < end:
                 d = max(d, cycles)
-        if d:
-            self.counters.delayed[node] = self.counters.delayed.get(node, 0) + 1
-        return d
+        return self._count("delayed", node, d)
 
     # -- the drives ----------------------------------------------------------------------------
     def stale(self, node: int, k: int) -> bool:
         """Drive ``node`` repeats its previous TPDOs unchanged in cycle k."""
-        for n, start, end in self._stale:
-            if n == node and start <= k < end and k >= 0:
-                self.counters.repeated[node] = self.counters.repeated.get(node, 0) + 1
-                return True
-        return False
+        return self._count("repeated", node, any(n == node and start <= k < end and k >= 0 for n, start, end in self._stale))
 
     def spike(self, node: int, k: int) -> int:
         """Offset in counts of drive ``node``'s reported position in cycle k."""
-        total = 0
-        for n, at, counts in self._spike:
-            if n == node and at == k:
-                total += counts
-        if total:
-            self.counters.corrupted[node] = self.counters.corrupted.get(node, 0) + 1
-        return total
+        return self._count("corrupted", node, sum(counts for n, at, counts in self._spike if n == node and at == k))
 
     def heartbeat_silent(self, node: int, k: int) -> bool:
         at = self._heartbeat.get(node)
@@ -135,10 +114,7 @@ class FaultInjector:
         return None
 
     def summary(self) -> dict[str, Any]:
-        c = self.counters
-        return {"dropped_to_drive": dict(sorted(c.dropped_to.items())), "dropped_from_drive": dict(sorted(c.dropped_from.items())),
-                "delayed": dict(sorted(c.delayed.items())), "corrupted": dict(sorted(c.corrupted.items())),
-                "repeated": dict(sorted(c.repeated.items()))}
+        return {key: dict(sorted(c.items())) for key, c in self.counts.items()}
 
 
 class FaultyBus(can.BusABC):

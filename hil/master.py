@@ -6,7 +6,7 @@
 >>> master.start()                    # NMT start: PDOs flow
 >>> master.begin_cycle(t, counter)    # SYNC (+ the master's heartbeat when due)
 >>> master.collect(counter)           # TPDOs, heartbeats, EMCYs received since
->>> master.send_setpoint(leg, controlword, theta, force)
+>>> master.send_setpoints(controlword, theta, force)  # RPDO1 of every drive
 
 What canopen does here (``canopen.Network`` on the given bus, one ``RemoteNode`` per drive with
 the shipped EDS): the NMT commands, the boot-up wait, every SDO transfer of the set-up (device
@@ -132,12 +132,6 @@ class FrameLog:
             if until is not None and clock() >= until:
                 return
 
-    def count(self, msg: can.Message) -> None:
-        if self._setup is None:
-            nominal, worst = _BITS[min(len(msg.data), 8)]
-            self.bits[0] += nominal
-            self.bits[1] += worst
-
 
 _BITS = [frame_bits(n) for n in range(9)]
 _pack_rpdo = RPDO1.pack
@@ -237,8 +231,7 @@ class Cia402Master:
     def receiving(self) -> Iterator[None]:
         """Feed canopen from a python-can Notifier thread (for the blocking SDO and NMT calls of
         the set-up); the cyclic phase reads the bus itself, in the cycle."""
-        listener = _Listener(self._dispatch)
-        self._notifier = can.Notifier(self.bus, [listener], timeout=0.005)
+        self._notifier = can.Notifier(self.bus, [self._dispatch], timeout=0.005)
         try:
             yield
         finally:
@@ -425,13 +418,7 @@ class Cia402Master:
     def complete(self) -> bool:
         """Both TPDOs of every drive carry this cycle's SYNC counter."""
         e = self._expected
-        for c in self.counter1:
-            if c != e:
-                return False
-        for c in self.counter2:
-            if c != e:
-                return False
-        return True
+        return self.counter1.count(e) == 6 and self.counter2.count(e) == 6
 
     def fresh(self) -> tuple[list[bool], list[bool]]:
         """(TPDO1 fresh, TPDO2 fresh) per leg: received with this cycle's counter and not a repeat."""
@@ -454,14 +441,8 @@ class Cia402Master:
             lost[nid] += (not f1[leg]) + (not f2[leg])
             late_frames[nid] += late[leg]
 
-    def send_setpoint(self, leg: int, controlword: int, theta: float, force: float) -> bool:
-        """RPDO1 of one drive: controlword, target position (m -> counts), torque offset (N)."""
-        nid = self._ids[leg]
-        data = _pack_rpdo(int(controlword), self.scaling.counts(theta), self.scaling.force_units(force))
-        return self._send(frame(RPDO1_BASE + nid, data), nid)
-
     def send_setpoints(self, controlword: int, theta: list[float], force: list[float]) -> None:
-        """RPDO1 of every drive, leg by leg (what :meth:`send_setpoint` does for each)."""
+        """RPDO1 of every drive: controlword, target position (m -> counts), torque offset (N)."""
         cw = int(controlword)
         if self.bus_failure is not None:
             return
@@ -501,16 +482,3 @@ class Cia402Master:
 def _name(index: int, sub: int | None) -> str:
     """0x6041 (STATUSWORD), 0x607D:1 (SOFTWARE_LIMIT)."""
     return f"0x{index:04X}{'' if sub is None else f':{sub}'} ({OD(index).name})"
-
-
-class _Listener(can.Listener):
-    def __init__(self, callback: Callable[[can.Message], None]):
-        self._callback = callback
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._callback(msg)
-
-    def stop(self) -> None:
-        pass
-
-

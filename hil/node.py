@@ -1,25 +1,13 @@
 """One simulated CiA 402 linear-actuator drive: a canopen node with the drive's behaviour.
 
-Each drive is a canopen :class:`~canopen.LocalNode` with the object dictionary of
-``hexapod_drive.eds`` (its SDO server answers the master's configuration) plus what canopen's
-``LocalNode`` does not have and a drive needs:
-
-- the CiA 402 state machine (:mod:`.cia402`), driven by the controlword from SDO or RPDO;
-- cyclic synchronous position (0x6060 = 8): the RPDO received since the last SYNC is applied
-  at the SYNC (target clamped to the software position limits 0x607D, bit 11 of the statusword
-  while clamped); without a fresh RPDO the target is extrapolated, and after the setpoint time
-  out 0x2103 (cycles) the drive faults (EMCY 0x8250) and stops on its quick-stop ramp; the
-  target, encoder, servo and brake are the drive's :class:`~.servo.Axis`; the torque offset
-  0x60B2 is the servo's Q_ff;
-- the following error window 0x6065 / time out 0x6066 (fault 0x8611);
-- TPDO1 and TPDO2 on every SYNC (sampled at the SYNC: the encoder, quantised to counts of
-  0x2100 pm, its finite-difference velocity, the force applied over the cycle that ended);
-- heartbeat consumption of the master's heartbeat (0x1016); a lost master heartbeat is a fault
-  (EMCY 0x8130, abort connection option 0x6007 = 1);
-- EMCY on every fault, with the error register 0x1001 and error code 0x603F;
-- quick stop and fault reaction: the quick-stop ramp from the target's current velocity and
-  acceleration with the deceleration 0x6085 and jerk 0x2102, clamped to the software limits;
-  QUICK STOP ACTIVE then holds the position, FAULT engages the holding brake.
+A canopen :class:`~canopen.LocalNode` with the object dictionary of ``hexapod_drive.eds`` (its
+SDO server answers the master's configuration) plus what a drive needs and ``LocalNode`` lacks:
+the CiA 402 state machine (:mod:`.cia402`) driven by the controlword from SDO or RPDO; cyclic
+synchronous position on its :class:`~.servo.Axis` (0x6060 = 8); the watchdogs (setpoint time out
+0x2103: EMCY 0x8250, master heartbeat 0x1016: EMCY 0x8130, following error 0x6065/0x6066: EMCY
+0x8611), each fault an EMCY with 0x1001 and 0x603F and the quick-stop ramp (0x6085, 0x2102);
+TPDO1 and TPDO2 on every SYNC, packed as the drive's own mapping objects say. docs/hil.md,
+"Simulated drive and plant", describes the cycle.
 
 The injected faults that act inside a drive (``drive-fault``, ``spike``, ``stale``) are asked of
 the simulator's injector here; the line faults act on the bus (:mod:`.faultbus`).
@@ -34,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import canopen
 from canopen.nmt import NmtSlave
-from canopen.objectdictionary import SIGNED_TYPES, ODVariable
+from canopen.objectdictionary import ODVariable
 
 from .cia402 import StateMachine
 from .protocol import (ERROR_REGISTER, HEARTBEAT_BASE, MODE_CSP, OD, RPDO1_LAYOUT, SW_FOLLOWING_ERROR, SW_INTERNAL_LIMIT,
@@ -50,8 +38,6 @@ _ENABLED = DriveState.OPERATION_ENABLED
 _QUICK_STOP = DriveState.QUICK_STOP_ACTIVE
 _FAULT_REACTION = DriveState.FAULT_REACTION_ACTIVE
 _POSITION_ACTUAL = OD.POSITION_ACTUAL
-
-_FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h", (32, False): "I", (32, True): "i"}
 
 
 class _SimulatedNmt(NmtSlave):
@@ -102,11 +88,11 @@ class _Pdo:
         fmt = "<"
         for sub in range(1, node.value(mapping, 0) + 1):
             entry = node.value(mapping, sub)
-            index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+            index, subindex = entry >> 16, (entry >> 8) & 0xFF
             obj = node.object_dictionary[index]
             if not isinstance(obj, ODVariable):
                 obj = obj[subindex]
-            fmt += _FORMATS[(bits, obj.data_type in SIGNED_TYPES)]
+            fmt += obj.STRUCT_TYPES[obj.data_type].format.lstrip("<")
             self.indices += (index,)
         self.struct = struct.Struct(fmt)
         self.getter: Any = None
@@ -118,13 +104,11 @@ class _Config:
     """What the drive reads from its dictionary when it goes OPERATIONAL (SI)."""
 
     scaling: Scaling
-    mode: int
     fe_window: float
     fe_timeout: float
     heartbeat_ms: int
     consumer_node: int
     consumer_ms: int
-    sync_overflow: int
     setpoint_timeout: int
 
 
@@ -154,8 +138,6 @@ class SimulatedDrive:
         self._fe_cycles = 0
         self.master_heartbeat: float | None = None
         self.last_reports: dict[int, bytes] = {}
-        self.rpdo_missing = 0
-        """Cycles in OPERATION ENABLED without a fresh RPDO."""
         self._missing = 0
         self._cw_noop: tuple[int, DriveState] | None = None
         """(controlword, state) whose repetition is known to change nothing."""
@@ -186,10 +168,10 @@ class SimulatedDrive:
         scale = v(OD.POSITION_SCALE) * 1e-12
         consumer = v(OD.CONSUMER_HEARTBEAT, 1)
         self.config = _Config(
-            scaling=Scaling(scale, v(OD.RATED_FORCE) * 1e-3), mode=v(OD.MODES_OF_OPERATION),
+            scaling=Scaling(scale, v(OD.RATED_FORCE) * 1e-3),
             fe_window=v(OD.FOLLOWING_ERROR_WINDOW) * scale, fe_timeout=v(OD.FOLLOWING_ERROR_TIMEOUT) * 1e-3,
             heartbeat_ms=v(OD.PRODUCER_HEARTBEAT), consumer_node=(consumer >> 16) & 0x7F, consumer_ms=consumer & 0xFFFF,
-            sync_overflow=v(OD.SYNC_OVERFLOW), setpoint_timeout=v(OD.SETPOINT_TIMEOUT))
+            setpoint_timeout=v(OD.SETPOINT_TIMEOUT))
         self.axis.configure(v(OD.SOFTWARE_LIMIT, 1) * scale, v(OD.SOFTWARE_LIMIT, 2) * scale,
                             v(OD.QUICK_STOP_DECELERATION) * scale, v(OD.QUICK_STOP_JERK))
         self.rpdo = _Pdo(self.node, OD.RPDO1_COMMUNICATION, OD.RPDO1_MAPPING)
@@ -254,7 +236,6 @@ class SimulatedDrive:
             self._latch(t)
         elif operational and sm.state == _ENABLED:
             # no setpoint this cycle (the setpoint time out is judged by _supervise)
-            self.rpdo_missing += 1
             self._missing += 1
             axis.extrapolate()
         else:

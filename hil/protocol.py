@@ -1,27 +1,10 @@
-"""The CANopen protocol between the master and the six drives: COB-IDs, PDO layouts, scaling.
+"""The wire layer between the master and the six drives, used by both and by nothing else.
 
-This module is the one place where the wire format is written down in code; ``docs/hil.md``
-documents the same tables for people and ``hil/hexapod_drive.eds`` for CANopen tools.
-Every multi-byte field is little endian (CiA 301).
-
-=========  ===================  =====  ====================================================
-COB-ID     object               bytes  layout
-=========  ===================  =====  ====================================================
-0x000      NMT command          2      command u8, node id u8 (0 = all)
-0x080      SYNC                 1      counter u8, 1..0x1019 (the drives echo it in 0x2001)
-0x080+n    EMCY                 8      error code u16, error register u8, 5 bytes: sim time
-                                       of the fault in ms (u32) and 0
-0x180+n    TPDO1 (on SYNC)      7      statusword 0x6041 u16, position actual 0x6064 i32,
-                                       SYNC counter of the sample 0x2001 u8
-0x280+n    TPDO2 (on SYNC)      7      velocity actual 0x606C i32, torque actual 0x6077 i16,
-                                       SYNC counter of the sample 0x2001 u8
-0x200+n    RPDO1 (to the drive) 8      controlword 0x6040 u16, target position 0x607A i32,
-                                       torque offset 0x60B2 i16; applied at the next SYNC
-0x580+n    SDO server -> client 8      CiA 301 SDO
-0x600+n    SDO client -> server 8      CiA 301 SDO
-0x700+n    heartbeat            1      NMT state (0 boot-up, 4 stopped, 5 operational,
-                                       0x7F pre-operational); the master's id is 127
-=========  ===================  =====  ====================================================
+COB-IDs, object dictionary indices by name (:class:`OD`), the PDO layouts (:data:`PDO_LAYOUTS`:
+the objects mapped and their structs), the scaling of counts and force units, NMT states, the
+CiA 402 words and states, EMCY codes, and the EDS (:func:`eds_path`). Every multi-byte field is
+little endian (CiA 301). docs/hil.md, "Protocol", tabulates the same for people and
+``hexapod_drive.eds`` for CANopen tools.
 
 Scaling: positions in counts of ``count_scale`` m (0.1 um), velocity in counts/s, forces
 (torque offset, torque actual) in thousandths of the rated force 0x6076.
@@ -29,6 +12,7 @@ Scaling: positions in counts of ``count_scale`` m (0.1 um), velocity in counts/s
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
@@ -54,17 +38,13 @@ def eds_path() -> Path:
 
 
 class OD(IntEnum):
-    """Object dictionary indices of ``hexapod_drive.eds`` (CiA 301 communication objects, CiA 402
-    device profile, and the 0x2xxx objects of this drive)."""
+    """Object dictionary indices of ``hexapod_drive.eds`` (units and types: docs/hil.md)."""
 
     DEVICE_TYPE = 0x1000
     ERROR_REGISTER = 0x1001
     CYCLE_PERIOD = 0x1006
-    """Communication cycle period, us."""
-    CONSUMER_HEARTBEAT = 0x1016
-    """Sub 1: (producer node id << 16) | time in ms."""
+    CONSUMER_HEARTBEAT = 0x1016  # sub 1: (producer node id << 16) | ms
     PRODUCER_HEARTBEAT = 0x1017
-    """ms."""
     SYNC_OVERFLOW = 0x1019
     RPDO1_COMMUNICATION = 0x1400
     RPDO1_MAPPING = 0x1600
@@ -72,14 +52,10 @@ class OD(IntEnum):
     TPDO2_COMMUNICATION = 0x1801
     TPDO1_MAPPING = 0x1A00
     TPDO2_MAPPING = 0x1A01
-    SAMPLE_SYNC = 0x2001
-    """SYNC counter of the sample (u8, echoed in both TPDOs)."""
-    POSITION_SCALE = 0x2100
-    """pm per count."""
+    SAMPLE_SYNC = 0x2001  # SYNC counter of the sample, echoed in both TPDOs
+    POSITION_SCALE = 0x2100  # pm per count
     QUICK_STOP_JERK = 0x2102
-    """REAL32, m/s^3."""
-    SETPOINT_TIMEOUT = 0x2103
-    """Drive cycles without an RPDO before the drive faults."""
+    SETPOINT_TIMEOUT = 0x2103  # drive cycles without an RPDO before the drive faults
     ABORT_CONNECTION = 0x6007
     ERROR_CODE = 0x603F
     CONTROLWORD = 0x6040
@@ -92,12 +68,10 @@ class OD(IntEnum):
     FOLLOWING_ERROR_WINDOW = 0x6065
     FOLLOWING_ERROR_TIMEOUT = 0x6066
     VELOCITY_ACTUAL = 0x606C
-    RATED_FORCE = 0x6076
-    """'Motor rated torque' in CiA 402: here the actuator's rated force, mN."""
+    RATED_FORCE = 0x6076  # CiA 402's motor rated torque: the actuator's rated force, mN
     TORQUE_ACTUAL = 0x6077
     TARGET_POSITION = 0x607A
-    SOFTWARE_LIMIT = 0x607D
-    """Sub 1 minimum, sub 2 maximum, counts."""
+    SOFTWARE_LIMIT = 0x607D  # sub 1 minimum, sub 2 maximum
     QUICK_STOP_DECELERATION = 0x6085
     TORQUE_OFFSET = 0x60B2
 
@@ -203,26 +177,10 @@ SW_FOLLOWING_ERROR = 1 << 13
 """CSP: following error (|target - actual| > 0x6065 for longer than 0x6066)."""
 
 
+@functools.lru_cache(maxsize=4096)
 def state_from_statusword(statusword: int) -> DriveState | None:
     """The CiA 402 state the statusword reports (None for a pattern that is no state)."""
-    try:
-        return _STATE_OF[statusword]
-    except KeyError:
-        pass
-    state = _state_from_statusword(statusword)
-    if len(_STATE_OF) < 4096:
-        _STATE_OF[statusword] = state
-    return state
-
-
-_STATE_OF: dict[int, DriveState | None] = {}
-
-
-def _state_from_statusword(statusword: int) -> DriveState | None:
-    for state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCHED_ON,
-                  DriveState.READY_TO_SWITCH_ON, DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT,
-                  DriveState.SWITCH_ON_DISABLED, DriveState.NOT_READY_TO_SWITCH_ON):
-        mask, value = _STATE_BITS[state]
+    for state, (mask, value) in _STATE_BITS.items():
         if statusword & mask == value:
             return state
     return None

@@ -1,16 +1,9 @@
-"""One simulated drive's axis: its target, its encoder, its servo and its holding brake (SI).
+"""One simulated drive's axis, in SI: its target, encoder, servo and holding brake.
 
-- the target: latched from the RPDO (clamped to the software position limits), extrapolated at
-  its last velocity and acceleration when no RPDO came (no jerk), held, or ramped down on the
-  quick-stop ramp (a jerk-limited deceleration, ruckig, one DOF);
-- the encoder: the plant's actuator position sampled at the SYNC; its velocity is the finite
-  difference over the cycle;
-- the servo, ``Q = Q_ff + kp (theta* - theta) + kd (dtheta* - dtheta)`` with dtheta* the target's
-  finite difference (the ramp's own velocity while ramping), saturated at the force limit: the
-  law of :class:`hexapod.controller.DriveServo`, per drive in scalar arithmetic;
-- a holding brake whenever the power stage is off: it holds the slider where it engaged (the
-  static load at that pose from the plant's own model plus a stiff PD, i.e. a brake that does not
-  slip below the force limit).
+The target is latched from the RPDO (clamped to the software limits 0x607D), extrapolated at its
+last velocity and acceleration without one, held, or ramped down on the quick-stop ramp (ruckig,
+jerk-limited). The servo is :class:`hexapod.controller.DriveServo`'s law, per drive in scalar
+arithmetic; with the power stage off a brake holds the slider where it engaged.
 """
 
 from __future__ import annotations
