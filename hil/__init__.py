@@ -2,12 +2,15 @@
 
 - :mod:`.settings`   :class:`HilSettings`: bus (interface, channel, bitrate), node ids, scaling,
                      heartbeat and supervision limits (frozen, from TOML, checked)
-- :mod:`.protocol`   the wire format: COB-IDs, PDO layouts, scaling, CiA 402 words, EMCY codes
-- :mod:`.cia402`     the CiA 402 state machine of a drive
-- :mod:`.drive`      six simulated CiA 402 drives (canopen LocalNode + state machine, CSP servo,
-                     SYNC-triggered TPDOs, heartbeat, EMCY) moving the simulated plant
+- :mod:`.protocol`   the wire layer of master and drives: COB-IDs, OD indices, PDO layouts,
+                     scaling, NMT states, CiA 402 words, EMCY codes, the EDS
 - :mod:`.master`     the CANopen master: canopen for NMT/SDO/heartbeat/EMCY, struct PDOs at 1 kHz
-- :mod:`.faults`     fault specs (``loss:rate=0.05`` ...) and the injector
+- :mod:`.drive`      six simulated drives on one bus handle moving the simulated plant: routing,
+                     heartbeats, threads, history; each drive a :mod:`.node` (canopen LocalNode,
+                     watchdogs, TPDOs, EMCY) with a :mod:`.cia402` state machine and a
+                     :mod:`.servo` axis (target, encoder, servo, brake)
+- :mod:`.faults`     fault specs (``loss:rate=0.05`` ...); :mod:`.faultbus` the injector and the
+                     bus wrappers that apply them
 - :mod:`.runner`     :func:`run_hil`: the loop, lockstep or real time, supervision and reactions
 - :mod:`.report`     can.log, loop.csv, summary.json, plots
 - :mod:`.baseline`   :class:`PoseLoop`, a controller without NMPC for tests and overhead figures

@@ -171,7 +171,7 @@ class DriveSimulator:
                 if d.axis.brake_at is None and not d.sm.torque_on:
                     load = plant.model.num.gravity_compensation(q)["Q"].tolist()
                     break
-            send = self._send
+            send, sent = self.bus.send, self._sent
             heard = self._sync_heard
             forces, targets, states = [], [], []
             for d in drives:
@@ -180,10 +180,11 @@ class DriveSimulator:
                 if d.config is None:
                     d.load_configuration()
                 for cob, data in d.cycle(k, t, counter is not None, counter or 0, encoder[leg], None if load is None else load[leg]):
-                    send(nid, cob, data)
+                    send(frame(cob, data))
+                    sent[nid] += 1
                 every = d.heartbeat_every
                 if every and k % every == 0:
-                    send(nid, HEARTBEAT_BASE + nid, bytes([NmtState.of(d.node.nmt.state)]))
+                    self._send(nid, HEARTBEAT_BASE + nid, bytes([NmtState.of(d.node.nmt.state)]))
                 forces.append(d.axis.force)
                 targets.append(d.axis.target)
                 states.append(d.sm.state)

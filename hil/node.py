@@ -37,7 +37,9 @@ __all__ = ["SimulatedDrive"]
 _ENABLED = DriveState.OPERATION_ENABLED
 _QUICK_STOP = DriveState.QUICK_STOP_ACTIVE
 _FAULT_REACTION = DriveState.FAULT_REACTION_ACTIVE
-_POSITION_ACTUAL = OD.POSITION_ACTUAL
+# the objects of the cyclic path, looked up once (an enum member's lookup costs more than the rest of the line)
+_CW, _SW, _POS, _VEL, _TORQUE, _SAMPLE = (OD.CONTROLWORD, OD.STATUSWORD, OD.POSITION_ACTUAL, OD.VELOCITY_ACTUAL,
+                                          OD.TORQUE_ACTUAL, OD.SAMPLE_SYNC)
 
 
 class _SimulatedNmt(NmtSlave):
@@ -261,7 +263,7 @@ class SimulatedDrive:
         axis = self.axis
         pdo = self.rpdo
         if len(data) < pdo.struct.size:
-            cw, target, ff = self.live.get(OD.CONTROLWORD, 0), axis.target, axis.ff
+            cw, target, ff = self.live.get(_CW, 0), axis.target, axis.ff
         else:
             values = pdo.struct.unpack_from(data)
             i_cw, i_target, i_ff = self._rpdo_pos
@@ -269,7 +271,7 @@ class SimulatedDrive:
             cw = values[i_cw] if i_cw >= 0 else 0
             target = sc.position(values[i_target]) if i_target >= 0 else axis.target
             ff = sc.force(values[i_ff]) if i_ff >= 0 else axis.ff
-            self.live[OD.CONTROLWORD] = cw
+            self.live[_CW] = cw
         self._missing = 0
         if self._cw_noop != (cw, self.sm.state):
             self.controlword(cw, t)
@@ -306,10 +308,10 @@ class SimulatedDrive:
     def _sample(self, counter: int) -> None:
         """The live values of this SYNC's sample: position, velocity, force, SYNC counter."""
         axis, sc, live = self.axis, self.config.scaling, self.live
-        live[OD.POSITION_ACTUAL] = sc.counts(axis.encoder)
-        live[OD.VELOCITY_ACTUAL] = 0 if axis.first else sc.counts((axis.encoder - axis.prev_encoder) / axis.dt)
-        live[OD.TORQUE_ACTUAL] = sc.force_units(axis.force)
-        live[OD.SAMPLE_SYNC] = counter
+        live[_POS] = sc.counts(axis.encoder)
+        live[_VEL] = 0 if axis.first else sc.counts((axis.encoder - axis.prev_encoder) / axis.dt)
+        live[_TORQUE] = sc.force_units(axis.force)
+        live[_SAMPLE] = counter
 
     def _report(self, k: int) -> list[tuple[int, bytes]]:
         """The TPDOs of this SYNC (a ``stale`` fault repeats the last ones, a ``spike`` offsets
@@ -318,7 +320,7 @@ class SimulatedDrive:
         live, inj = self.live, self.sim.injector
         stale = inj is not None and inj.stale(self.node_id, k) and self.last_reports
         spike = inj.spike(self.node_id, k) if inj is not None else 0
-        live[OD.STATUSWORD] = self.statusword()
+        live[_SW] = self.statusword()
         for pdo in self._enabled_tpdos:
             if stale:
                 data = self.last_reports.get(pdo.cob_id)
@@ -329,7 +331,7 @@ class SimulatedDrive:
                 values = list(get(live)) if get is not None else [live.get(index, 0) for index in pdo.indices]
                 if spike:
                     for i, index in enumerate(pdo.indices):
-                        if index == _POSITION_ACTUAL:
+                        if index == _POS:
                             values[i] = max(-2**31, min(2**31 - 1, values[i] + spike))
                 data = pdo.struct.pack(*values)
                 self.last_reports[pdo.cob_id] = data

@@ -64,6 +64,7 @@ class Axis:
         self.ff = 0.0
         self.encoder = encoder
         self.prev_encoder = math.nan
+        self.first = True
         self.force = 0.0
         """Applied over the cycle that starts at the last sample."""
         self.ramp: QuickStopRamp | None = None
@@ -80,12 +81,8 @@ class Axis:
     def sample(self, encoder: float) -> None:
         self.prev_encoder = self.encoder
         self.encoder = encoder
+        self.first = self.prev_encoder != self.prev_encoder  # NaN: no sample before, no velocity yet
         self.ramp_v = None
-
-    @property
-    def first(self) -> bool:
-        """No sample before this one (no velocity yet)."""
-        return self.prev_encoder != self.prev_encoder  # NaN
 
     # -- the target ------------------------------------------------------------------------------
     def start_at_rest(self) -> None:
@@ -132,15 +129,12 @@ class Axis:
         return done
 
     # -- the force -------------------------------------------------------------------------------
-    def velocity(self) -> float:
-        """The encoder's finite-difference velocity, m/s (0 at the first sample)."""
-        return 0.0 if self.first else (self.encoder - self.prev_encoder) / self.dt
-
     def servo(self, torque_on: bool, at_rest: bool, load: float | None) -> float:
         """The force over the next cycle: the servo with the power stage on (``at_rest``: holding
         the end of a quick stop), else the brake (engaged at the first such cycle against
         ``load``, the static load there)."""
-        encoder, v_enc = self.encoder, self.velocity()
+        encoder = self.encoder
+        v_enc = 0.0 if self.first else (encoder - self.prev_encoder) / self.dt  # finite difference
         if torque_on:
             self.brake_at = None
             g = self.gains
