@@ -44,6 +44,26 @@ def decode_command(cw: int) -> Controlword:
     return Controlword.ENABLE_OPERATION
 
 
+_S, _C = DriveState, Controlword
+_TRANSITIONS = {  # (state, command) -> state, with the transition's number; a fault reset outside FAULT does nothing
+    (_S.READY_TO_SWITCH_ON, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 7
+    (_S.SWITCHED_ON, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 10
+    (_S.OPERATION_ENABLED, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 9
+    (_S.QUICK_STOP_ACTIVE, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 12
+    (_S.OPERATION_ENABLED, _C.QUICK_STOP): _S.QUICK_STOP_ACTIVE,  # 11
+    (_S.READY_TO_SWITCH_ON, _C.QUICK_STOP): _S.SWITCH_ON_DISABLED,  # 7
+    (_S.SWITCHED_ON, _C.QUICK_STOP): _S.SWITCH_ON_DISABLED,  # 10
+    (_S.SWITCH_ON_DISABLED, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 2
+    (_S.SWITCHED_ON, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 6
+    (_S.OPERATION_ENABLED, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 8
+    (_S.READY_TO_SWITCH_ON, _C.SWITCH_ON): _S.SWITCHED_ON,  # 3
+    (_S.OPERATION_ENABLED, _C.DISABLE_OPERATION): _S.SWITCHED_ON,  # 5 (the bits of SWITCH_ON)
+    (_S.READY_TO_SWITCH_ON, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 3 + 4
+    (_S.SWITCHED_ON, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 4
+    (_S.QUICK_STOP_ACTIVE, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 16 (quick stop option code 6)
+}
+
+
 class StateMachine:
     """One drive's CiA 402 state, its transitions and its statusword."""
 
@@ -65,37 +85,11 @@ class StateMachine:
         before = self.state
         rising_reset = bool(cw & 0x80) and not self._last_cw & 0x80
         self._last_cw = cw
-        cmd = decode_command(cw)
-        s = self.state
-        S = DriveState
-        if s == S.FAULT:
+        if self.state == DriveState.FAULT:
             if rising_reset and not self.fault_pending:
-                self.state = S.SWITCH_ON_DISABLED  # 15
-        elif s == S.FAULT_REACTION_ACTIVE or cmd == Controlword.FAULT_RESET:
-            pass  # no command acts during the fault reaction; a reset outside FAULT does nothing
-        elif cmd == Controlword.DISABLE_VOLTAGE:
-            if s in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON, S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE):
-                self.state = S.SWITCH_ON_DISABLED  # 7, 10, 9, 12
-        elif cmd == Controlword.QUICK_STOP:
-            if s == S.OPERATION_ENABLED:
-                self.state = S.QUICK_STOP_ACTIVE  # 11
-            elif s in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON):
-                self.state = S.SWITCH_ON_DISABLED  # 7, 10
-        elif cmd == Controlword.SHUTDOWN:
-            if s in (S.SWITCH_ON_DISABLED, S.SWITCHED_ON, S.OPERATION_ENABLED):
-                self.state = S.READY_TO_SWITCH_ON  # 2, 6, 8
-        elif cmd == Controlword.SWITCH_ON:
-            if s == S.READY_TO_SWITCH_ON:
-                self.state = S.SWITCHED_ON  # 3
-            elif s == S.OPERATION_ENABLED:
-                self.state = S.SWITCHED_ON  # 5 (disable operation)
-        elif cmd == Controlword.ENABLE_OPERATION:
-            if s == S.READY_TO_SWITCH_ON:
-                self.state = S.OPERATION_ENABLED  # 3 + 4
-            elif s == S.SWITCHED_ON:
-                self.state = S.OPERATION_ENABLED  # 4
-            elif s == S.QUICK_STOP_ACTIVE:
-                self.state = S.OPERATION_ENABLED  # 16 (quick stop option code 6)
+                self.state = DriveState.SWITCH_ON_DISABLED  # 15
+        elif self.state != DriveState.FAULT_REACTION_ACTIVE:  # no command acts during the fault reaction
+            self.state = _TRANSITIONS.get((self.state, decode_command(cw)), self.state)
         return before, self.state
 
     def fault(self) -> DriveState:

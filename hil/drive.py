@@ -103,13 +103,15 @@ class DriveSimulator:
         self._send(drive.node_id, EMCY_BASE + drive.node_id, data)
 
     # -- receiving ---------------------------------------------------------------------------------
-    def pump(self, timeout: float = 0.0) -> int:
-        """Handle every frame waiting on the bus (the first one waited for up to ``timeout``);
-        returns the number of SYNCs among them."""
+    def pump(self, timeout: float = 0.0, until_sync: bool = False) -> int:
+        """Handle every frame waiting on the bus (the first one waited for up to ``timeout``), or
+        those up to the first SYNC; returns the number of SYNCs among them."""
         syncs = 0
         msg = self.bus.recv(timeout)
         while msg is not None:
             syncs += self._handle(msg)
+            if until_sync and syncs:
+                break
             msg = self.bus.recv(0.0)
         return syncs
 
@@ -245,13 +247,7 @@ class DriveSimulator:
             last_tick = None
             while not self._stop.is_set():
                 wait = 0.005 if last_tick is None or not ticking else max(0.0, last_tick + 1.5 * self.cycle - time.perf_counter())
-                msg = self.bus.recv(min(wait, 0.005))
-                syncs = 0
-                while msg is not None:
-                    syncs += self._handle(msg)
-                    if syncs:
-                        break
-                    msg = self.bus.recv(0.0)
+                syncs = self.pump(min(wait, 0.005), until_sync=True)
                 if not ticking:
                     continue
                 now = time.perf_counter()

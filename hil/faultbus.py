@@ -1,12 +1,7 @@
-"""What the injected faults do: the injector that decides frame by frame, and the bus wrappers.
-
-:class:`FaultInjector` answers, for each frame and drive cycle, what the faults of
-:mod:`.faults` do. :class:`FaultyBus` applies the line faults (``loss``, ``burst``, ``delay``,
-``heartbeat``) on the simulated drives' python-can bus handle; :class:`BusOffBus` takes the
-master's handle off the bus (``bus-off``). ``drive-fault``, ``spike`` and ``stale`` act inside a
-drive (:mod:`.node` asks the injector). Both wrappers decorate a bus as python-can's
-``BusABC`` expects (``send`` and ``_recv_internal``), so that the code above them does not know
-they are there.
+"""What the injected faults do: :class:`FaultInjector` decides frame by frame and cycle by cycle;
+:class:`FaultyBus` applies the line faults on the simulated drives' bus handle and
+:class:`BusOffBus` takes the master's handle off the bus, both python-can bus decorators (``send``
+and ``_recv_internal``); ``drive-fault``, ``spike`` and ``stale`` act inside a drive (:mod:`.node`).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 ...     theta0 = master.setup()       # NMT reset, boot-up, SDO configuration, PDO mapping, enable
 >>> master.start()                    # NMT start: PDOs flow
 >>> master.begin_cycle(t, counter)    # SYNC (+ the master's heartbeat when due)
->>> master.collect(counter)           # TPDOs, heartbeats, EMCYs received since
+>>> master.collect()                  # TPDOs, heartbeats, EMCYs received since
 >>> master.send_setpoints(controlword, theta, force)  # RPDO1 of every drive
 
 What canopen does here (``canopen.Network`` on the given bus, one ``RemoteNode`` per drive with
