@@ -1,27 +1,10 @@
-"""The CANopen protocol between the master and the six drives: COB-IDs, PDO layouts, scaling.
+"""The wire layer between the master and the six drives, used by both and by nothing else.
 
-This module is the one place where the wire format is written down in code; ``docs/hil.md``
-documents the same tables for people and ``hil/hexapod_drive.eds`` for CANopen tools.
-Every multi-byte field is little endian (CiA 301).
-
-=========  ===================  =====  ====================================================
-COB-ID     object               bytes  layout
-=========  ===================  =====  ====================================================
-0x000      NMT command          2      command u8, node id u8 (0 = all)
-0x080      SYNC                 1      counter u8, 1..0x1019 (the drives echo it in 0x2001)
-0x080+n    EMCY                 8      error code u16, error register u8, 5 bytes: sim time
-                                       of the fault in ms (u32) and 0
-0x180+n    TPDO1 (on SYNC)      7      statusword 0x6041 u16, position actual 0x6064 i32,
-                                       SYNC counter of the sample 0x2001 u8
-0x280+n    TPDO2 (on SYNC)      7      velocity actual 0x606C i32, torque actual 0x6077 i16,
-                                       SYNC counter of the sample 0x2001 u8
-0x200+n    RPDO1 (to the drive) 8      controlword 0x6040 u16, target position 0x607A i32,
-                                       torque offset 0x60B2 i16; applied at the next SYNC
-0x580+n    SDO server -> client 8      CiA 301 SDO
-0x600+n    SDO client -> server 8      CiA 301 SDO
-0x700+n    heartbeat            1      NMT state (0 boot-up, 4 stopped, 5 operational,
-                                       0x7F pre-operational); the master's id is 127
-=========  ===================  =====  ====================================================
+COB-IDs, object dictionary indices by name (:class:`OD`), the PDO layouts (:data:`PDO_LAYOUTS`:
+the objects mapped and their structs), the scaling of counts and force units, NMT states, the
+CiA 402 words and states, EMCY codes, and the EDS (:func:`eds_path`). Every multi-byte field is
+little endian (CiA 301). docs/hil.md, "Protocol", tabulates the same for people and
+``hexapod_drive.eds`` for CANopen tools.
 
 Scaling: positions in counts of ``count_scale`` m (0.1 um), velocity in counts/s, forces
 (torque offset, torque actual) in thousandths of the rated force 0x6076.
@@ -29,17 +12,68 @@ Scaling: positions in counts of ``count_scale`` m (0.1 um), velocity in counts/s
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+from canopen.nmt import NMT_STATES
+from canopen.profiles.p402 import State402
 
 __all__ = [
     "COB_NMT", "COB_SYNC", "EMCY_BASE", "TPDO1_BASE", "TPDO2_BASE", "RPDO1_BASE", "SDO_TX_BASE",
-    "SDO_RX_BASE", "HEARTBEAT_BASE", "TPDO1", "TPDO2", "RPDO1", "EMCY", "Controlword", "DriveState",
-    "EmcyCode", "NmtState", "Scaling", "state_from_statusword", "frame_bits", "MODE_CSP", "DEVICE_TYPE",
-    "SW_FOLLOWING_ERROR", "SW_INTERNAL_LIMIT", "SW_REMOTE", "SW_TARGET_REACHED", "SW_FOLLOWS_COMMAND",
+    "SDO_RX_BASE", "HEARTBEAT_BASE", "OD", "PdoLayout", "PDO_LAYOUTS", "RPDO1_LAYOUT", "TPDO1_LAYOUT", "TPDO2_LAYOUT", "TPDO1", "TPDO2", "RPDO1", "EMCY", "Controlword",
+    "DriveState", "EmcyCode", "NmtState", "Scaling", "state_from_statusword", "frame_bits", "eds_path", "MODE_CSP",
+    "DEVICE_TYPE", "SW_FOLLOWING_ERROR", "SW_INTERNAL_LIMIT", "SW_REMOTE", "SW_TARGET_REACHED", "SW_FOLLOWS_COMMAND",
     "SW_WARNING", "SW_FAULT",
 ]
+
+
+def eds_path() -> Path:
+    """The drive's object dictionary, shipped with the package."""
+    return Path(str(resources.files("hexapod.hil").joinpath("hexapod_drive.eds")))
+
+
+class OD(IntEnum):
+    """Object dictionary indices of ``hexapod_drive.eds`` (units and types: docs/hil.md)."""
+
+    DEVICE_TYPE = 0x1000
+    ERROR_REGISTER = 0x1001
+    CYCLE_PERIOD = 0x1006
+    CONSUMER_HEARTBEAT = 0x1016  # sub 1: (producer node id << 16) | ms
+    PRODUCER_HEARTBEAT = 0x1017
+    SYNC_OVERFLOW = 0x1019
+    RPDO1_COMMUNICATION = 0x1400
+    RPDO1_MAPPING = 0x1600
+    TPDO1_COMMUNICATION = 0x1800
+    TPDO2_COMMUNICATION = 0x1801
+    TPDO1_MAPPING = 0x1A00
+    TPDO2_MAPPING = 0x1A01
+    SAMPLE_SYNC = 0x2001  # SYNC counter of the sample, echoed in both TPDOs
+    POSITION_SCALE = 0x2100  # pm per count
+    QUICK_STOP_JERK = 0x2102
+    SETPOINT_TIMEOUT = 0x2103  # drive cycles without an RPDO before the drive faults
+    ABORT_CONNECTION = 0x6007
+    ERROR_CODE = 0x603F
+    CONTROLWORD = 0x6040
+    STATUSWORD = 0x6041
+    QUICK_STOP_OPTION = 0x605A
+    FAULT_REACTION_OPTION = 0x605E
+    MODES_OF_OPERATION = 0x6060
+    MODES_DISPLAY = 0x6061
+    POSITION_ACTUAL = 0x6064
+    FOLLOWING_ERROR_WINDOW = 0x6065
+    FOLLOWING_ERROR_TIMEOUT = 0x6066
+    VELOCITY_ACTUAL = 0x606C
+    RATED_FORCE = 0x6076  # CiA 402's motor rated torque: the actuator's rated force, mN
+    TORQUE_ACTUAL = 0x6077
+    TARGET_POSITION = 0x607A
+    SOFTWARE_LIMIT = 0x607D  # sub 1 minimum, sub 2 maximum
+    QUICK_STOP_DECELERATION = 0x6085
+    TORQUE_OFFSET = 0x60B2
 
 COB_NMT = 0x000
 COB_SYNC = 0x080
@@ -51,12 +85,30 @@ SDO_TX_BASE = 0x580
 SDO_RX_BASE = 0x600
 HEARTBEAT_BASE = 0x700
 
+# the cyclic PDOs: layout, and the objects the master maps into them (the EDS defaults)
 TPDO1 = struct.Struct("<HiB")
 """statusword, position actual (counts), SYNC counter of the sample."""
 TPDO2 = struct.Struct("<ihB")
 """velocity actual (counts/s), torque actual (thousandths of rated force), SYNC counter."""
 RPDO1 = struct.Struct("<Hih")
 """controlword, target position (counts), torque offset (thousandths of rated force)."""
+
+
+class PdoLayout(NamedTuple):
+    """One cyclic PDO: RPDO (to the drive) or TPDO, its number, COB-ID base, objects and struct."""
+
+    receive: bool
+    number: int
+    cob_base: int
+    objects: tuple[OD, ...]
+    struct: struct.Struct
+
+
+RPDO1_LAYOUT = PdoLayout(True, 1, RPDO1_BASE, (OD.CONTROLWORD, OD.TARGET_POSITION, OD.TORQUE_OFFSET), RPDO1)
+TPDO1_LAYOUT = PdoLayout(False, 1, TPDO1_BASE, (OD.STATUSWORD, OD.POSITION_ACTUAL, OD.SAMPLE_SYNC), TPDO1)
+TPDO2_LAYOUT = PdoLayout(False, 2, TPDO2_BASE, (OD.VELOCITY_ACTUAL, OD.TORQUE_ACTUAL, OD.SAMPLE_SYNC), TPDO2)
+PDO_LAYOUTS = (RPDO1_LAYOUT, TPDO1_LAYOUT, TPDO2_LAYOUT)
+"""What the master maps (the EDS defaults too)."""
 EMCY = struct.Struct("<HBIB")
 """error code, error register, time of the fault (ms since the first SYNC), 0."""
 
@@ -73,6 +125,14 @@ class NmtState(IntEnum):
     STOPPED = 0x04
     OPERATIONAL = 0x05
     PRE_OPERATIONAL = 0x7F
+
+    @classmethod
+    def of(cls, name: str) -> "NmtState":
+        """The state canopen calls ``name`` ('PRE-OPERATIONAL', 'INITIALISING' for boot-up, ...)."""
+        return cls(_NMT_CODE[name])
+
+
+_NMT_CODE = {name: code for code, name in NMT_STATES.items()}
 
 
 class Controlword(IntEnum):
@@ -100,17 +160,8 @@ class DriveState(IntEnum):
     FAULT = 7
 
 
-# statusword bits of the state (mask, value) per CiA 402, and the extra bits used here
-_STATE_BITS = {
-    DriveState.NOT_READY_TO_SWITCH_ON: (0x4F, 0x00),
-    DriveState.SWITCH_ON_DISABLED: (0x4F, 0x40),
-    DriveState.READY_TO_SWITCH_ON: (0x6F, 0x21),
-    DriveState.SWITCHED_ON: (0x6F, 0x23),
-    DriveState.OPERATION_ENABLED: (0x6F, 0x27),
-    DriveState.QUICK_STOP_ACTIVE: (0x6F, 0x07),
-    DriveState.FAULT_REACTION_ACTIVE: (0x4F, 0x0F),
-    DriveState.FAULT: (0x4F, 0x08),
-}
+# statusword bits of the state (mask, value) per CiA 402, as canopen's profile tabulates them
+_STATE_BITS = {DriveState[name.replace(" ", "_")]: bits for name, bits in State402.SW_MASK.items()}
 STATE_STATUSWORD = {state: value for state, (_, value) in _STATE_BITS.items()}
 """The state bits of the statusword of each state (bit 4 'voltage enabled' is added by the drive
 when its power stage is on)."""
@@ -126,26 +177,10 @@ SW_FOLLOWING_ERROR = 1 << 13
 """CSP: following error (|target - actual| > 0x6065 for longer than 0x6066)."""
 
 
+@functools.lru_cache(maxsize=4096)
 def state_from_statusword(statusword: int) -> DriveState | None:
     """The CiA 402 state the statusword reports (None for a pattern that is no state)."""
-    try:
-        return _STATE_OF[statusword]
-    except KeyError:
-        pass
-    state = _state_from_statusword(statusword)
-    if len(_STATE_OF) < 4096:
-        _STATE_OF[statusword] = state
-    return state
-
-
-_STATE_OF: dict[int, DriveState | None] = {}
-
-
-def _state_from_statusword(statusword: int) -> DriveState | None:
-    for state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCHED_ON,
-                  DriveState.READY_TO_SWITCH_ON, DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT,
-                  DriveState.SWITCH_ON_DISABLED, DriveState.NOT_READY_TO_SWITCH_ON):
-        mask, value = _STATE_BITS[state]
+    for state, (mask, value) in _STATE_BITS.items():
         if statusword & mask == value:
             return state
     return None
@@ -188,15 +223,12 @@ class Scaling:
         return counts * self.count_scale
 
     def force_units(self, force: float) -> int:
+        """Thousandths of the rated force, saturated to int16."""
         u = int(round(force * 1000.0 / self.rated_force))
         return -32768 if u < -32768 else 32767 if u > 32767 else u
 
     def force(self, units: int) -> float:
         return units * self.rated_force / 1000.0
-
-
-def cob(base: int, node: int) -> int:
-    return base + node
 
 
 def frame_bits(dlc: int) -> tuple[int, int]:
