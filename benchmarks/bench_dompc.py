@@ -19,7 +19,7 @@ scenario on the reference machine:
    ``--dompc``: IPOPT's warm-start options as do-mpc leaves them ("default": the previous
    multipliers are passed but IPOPT ignores them), as our IPOPT method sets them ("warm"), or
    one closed loop with each ("both", the default);
-2. closed loops of the same length on the same plant (:class:`~hexapod.controller.Plant`,
+2. closed loops of the same length on the same plant (:class:`~hexapod.controller.sim.Plant`,
    the scenario's plant settings, seed 1) with state feedback of the plant's true state at the
    NMPC rate, the command held for the drive cycles of one interval: do-mpc, our RTI, our IPOPT;
 3. a table: per-step wall time (median, p99, max: ``make_step`` for do-mpc, ``NMPC.step`` for
@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from hexapod.controller import Plant, PlantError
+from hexapod.controller.sim import Plant, PlantError
 from hexapod.controller.mpc import NMPC
 from hexapod.controller.scenario import Scenario, load_scenario
 from hexapod.models import Model

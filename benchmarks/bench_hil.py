@@ -119,7 +119,7 @@ def _scenario(machine: str | None, drive_cycle: float | None):
 
 
 def bench_lockstep(seconds: float, pin: bool, machine: str | None = None, drive_cycle: float | None = None) -> None:
-    from hexapod.controller import Plant
+    from hexapod.controller.sim import Plant
     from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
     from hexapod.controller.simulate import simulate
@@ -179,7 +179,7 @@ def _rms(result, model) -> float:
 
 def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True,
                    machine: str | None = None, drive_cycle: float | None = None) -> None:
-    from hexapod.controller import Plant
+    from hexapod.controller.sim import Plant
     from hexapod.controller.async_nmpc import AsyncNMPC
     from hexapod.controller.loop import ControlLoop
     from hexapod.hil import HilSettings, run_hil

@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from hexapod.controller import Estimator, EstimatorSettings, Plant, PlantSettings
+from hexapod.controller import Estimator, EstimatorSettings, PlantSettings
+from hexapod.controller.sim import Plant
 from hexapod.controller.scenario import load_scenario
 from hexapod.controller.simulate import simulate
 

@@ -50,7 +50,7 @@ def nmpc_worker(args: argparse.Namespace) -> bool:
 
 
 def run_hil_command(args: argparse.Namespace) -> int:
-    from hexapod.controller import Plant
+    from hexapod.controller.sim import Plant
     from hexapod.controller.loop import ControlLoop
     from hexapod.controller.scenario import load_scenario
     from hexapod.hil.faults import faults_from_config, parse_fault

@@ -1,10 +1,9 @@
 """hexapod.controller: the NMPC and the closed loop around it (DESIGN.md sections 4-5).
 
 - :mod:`.settings`  frozen settings dataclasses for the plant and the estimator, from TOML dicts
-- :mod:`.plant`     the simulated machine: RK4 of the pose-space Lagrangian dynamics at the
-                    drive cycle, force saturation, mismatch, disturbance wrench, encoders
+- :mod:`.sim`       the simulated machine: plant, drive servo, encoders (package)
 - :mod:`.estimator` EKF on (q, dq) with theta = IK(q), Mahalanobis gating of the encoders
-- :mod:`.drive`     ruckig online setpoints at the drive cycle and the CSP servo of each drive
+- :mod:`.setpoints` ruckig online setpoints at the drive cycle
 - :mod:`.ocp`       the NMPC's optimal control problem (multiple shooting, soft constraints)
 - :mod:`.mpc`       NMPC: real-time iteration with OSQP, IPOPT to convergence, fallbacks
 - :mod:`.async_nmpc` the NMPC in a worker process (for real-time loops)
@@ -13,13 +12,12 @@
 - :mod:`.simulate`  closed-loop simulation without CAN and its outputs
 """
 
-from .drive import DriveServo, ServoGains, Setpoint, SetpointGenerator
+from .setpoints import Setpoint, SetpointGenerator
 from .estimator import PREDICTION_NOT_FINITE, REJECT_GATED, REJECT_NOT_FINITE, Estimator, EstimatorStatus
-from .plant import Plant, PlantError, PlantStatus
 from .settings import EstimatorSettings, PlantSettings
 
-__all__ = ["DriveServo", "ServoGains", "Setpoint", "SetpointGenerator", "PREDICTION_NOT_FINITE", "REJECT_GATED", "REJECT_NOT_FINITE", "Estimator", "EstimatorSettings",
-           "EstimatorStatus", "Plant", "PlantError", "PlantSettings", "PlantStatus"]
+__all__ = ["Setpoint", "SetpointGenerator", "PREDICTION_NOT_FINITE", "REJECT_GATED", "REJECT_NOT_FINITE", "Estimator", "EstimatorSettings",
+           "EstimatorStatus", "PlantSettings"]
 
 from .loop import LOG_COLUMNS, Command, ControlLoop  # noqa: E402
 from .mpc import NMPC, MPCStep  # noqa: E402

@@ -46,7 +46,7 @@ from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
 
-from .drive import SetpointGenerator
+from .setpoints import SetpointGenerator
 from .estimator import Estimator
 from .mpc import NMPC, STATUS_CODES, STOP, MPCStep
 from .scenario import Scenario, TabulatedReference

@@ -38,7 +38,7 @@ from hexapod.models import Machine, load_machine
 from hexapod.models.exceptions import HexapodError, InputError
 from hexapod.models.fileio import read_toml
 
-from .drive import ServoGains
+from .sim.servo import ServoGains
 from .settings import EstimatorSettings, MPCSettings, PlantSettings
 
 __all__ = ["Scenario", "Reference", "TabulatedReference", "ScenarioFileError", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]

@@ -25,9 +25,9 @@ import numpy as np
 from hexapod.models import Machine, Model
 from hexapod.models.fileio import atomic_write, atomic_write_text
 
-from .drive import DriveServo, Setpoint
 from .loop import LOG_COLUMNS, ControlLoop
-from .plant import Plant
+from .setpoints import Setpoint
+from .sim import DriveServo, Plant
 from .scenario import Scenario
 
 __all__ = ["SimulationResult", "simulate", "summarise", "write_outputs"]

@@ -55,7 +55,7 @@ import numpy as np
 from canopen.nmt import NmtSlave
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
-from hexapod.controller import Plant, ServoGains
+from hexapod.controller.sim import Plant, ServoGains
 from hexapod.models import Machine
 
 from .bus import frame

@@ -42,7 +42,7 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from hexapod.controller import Plant
+from hexapod.controller.sim import Plant
 from hexapod.controller.loop import LOG_COLUMNS
 from hexapod.models import Machine
 

@@ -238,7 +238,7 @@ def test_bad_inputs_are_refused_as_by_nmpc(scenario, model):
 
 
 def test_hil_lockstep_with_async_nmpc_tracks_as_simulate(scenario, model):
-    from hexapod.controller import Plant
+    from hexapod.controller.sim import Plant
     from hexapod.controller.loop import ControlLoop
     from hexapod.controller.simulate import simulate
     from hexapod.hil import HilSettings, run_hil

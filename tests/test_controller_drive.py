@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexapod.controller import Plant
-from hexapod.controller.drive import DriveServo, SetpointGenerator
+from hexapod.controller.sim import DriveServo, Plant
+from hexapod.controller.setpoints import SetpointGenerator
 from hexapod.models import Model, load_machine
 from hexapod.models.exceptions import InputError
 from tests import reference_numpy as rn

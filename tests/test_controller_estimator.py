@@ -27,7 +27,7 @@ from hexapod.controller.estimator import (
     Estimator,
     prediction_function,
 )
-from hexapod.controller.plant import Plant
+from hexapod.controller.sim import Plant
 from hexapod.controller.settings import EstimatorSettings, PlantSettings
 from hexapod.models import InputError
 

@@ -1,4 +1,4 @@
-"""The simulated machine (controller/plant.py) and its settings.
+"""The simulated machine (controller/sim/plant.py) and its settings.
 
 Independent references: scipy's solve_ivp on the model's forward dynamics, energy T + V of the
 model, and plain numpy for the disturbance: the generalized force of a wrench from a
@@ -19,7 +19,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from tests import reference_numpy as rn
 
-from hexapod.controller.plant import Plant, PlantError
+from hexapod.controller.sim import Plant, PlantError
 from hexapod.controller.settings import PlantSettings
 from hexapod.models import InputError, Model, machine_from_dict
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from hexapod.cli.main import main
-from hexapod.controller import Plant
+from hexapod.controller.sim import Plant
 from hexapod.hil import HilSettings, parse_fault, run_hil
 from hexapod.hil.baseline import PoseLoop
 from hexapod.models import Model, load_machine

@@ -12,9 +12,10 @@ import can
 import numpy as np
 import pytest
 
-from hexapod.controller import Plant
+from hexapod.controller.sim import Plant
 from hexapod.controller.async_nmpc import AsyncNMPC
-from hexapod.controller.drive import DriveServo, Setpoint
+from hexapod.controller.setpoints import Setpoint
+from hexapod.controller.sim import DriveServo
 from hexapod.controller.loop import ControlLoop
 from hexapod.controller.scenario import load_scenario
 from hexapod.hil import HilInputError, HilSettings, run_hil

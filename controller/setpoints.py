@@ -1,18 +1,15 @@
-"""The innermost loop: ruckig's online setpoint stream and a CSP position servo per drive.
+"""ruckig's online setpoint stream at the drive cycle.
 
 DESIGN.md section 4: the NMPC gives actuator setpoints (theta, dtheta) for the next interval;
 between NMPC updates, :class:`SetpointGenerator` turns them into a jerk-limited stream at the
-drive cycle (ruckig online, one ``update`` per cycle), and :class:`DriveServo` is what a drive
-in cyclic synchronous position mode does with it: a position/velocity servo plus the force
-feed-forward (CiA 402 torque offset), saturated at the force limit.
+drive cycle (ruckig online, one ``update`` per cycle); the drives' servo
+(:class:`hexapod.controller.sim.DriveServo` in simulation) follows it.
 
 Ruckig ignores position limits, so targets are clipped into the stroke before ruckig sees
 them; from rest-to-rest moves between positions inside the stroke it stays inside.
 """
 
 from __future__ import annotations
-
-import math
 
 from dataclasses import dataclass
 
@@ -22,16 +19,7 @@ from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ru
 from hexapod.models import Limits
 from hexapod.models.exceptions import InputError
 
-
-def _vector(name: str, v, n: int = 6) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
-    if a.shape != (n,):
-        raise InputError(f"{name}: expected {n} values, got shape {a.shape}")
-    # one sum: a NaN or an infinity makes it non-finite (so may an overflow: then every element is looked at)
-    if not math.isfinite(float(a.sum())) and not np.all(np.isfinite(a)):
-        i = int(np.flatnonzero(~np.isfinite(a))[0])
-        raise InputError(f"{name}[{i}] = {a[i]}: not finite")
-    return a
+from .sim.servo import finite_vector as _vector
 
 
 @dataclass(frozen=True)
@@ -110,43 +98,3 @@ class SetpointGenerator:
                       np.array(self._out.new_acceleration), result == Result.Finished)
         self._out.pass_to_input(self._inp)
         return sp
-
-
-@dataclass(frozen=True)
-class ServoGains:
-    """Per-drive position/velocity servo: Q = Q_ff + kp (theta_sp - theta) + kd (dtheta_sp - dtheta)."""
-
-    kp: float = 7.0e4
-    """N/m (about 30 Hz on the reference machine's ~2 kg per actuator)."""
-    kd: float = 5.3e2
-    """N s/m (damping ratio about 0.7)."""
-
-    def __post_init__(self) -> None:
-        for name in ("kp", "kd"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise InputError(f"servo {name} = {v!r}: expected a finite value >= 0")
-
-
-class DriveServo:
-    """Six CSP drives: servo on the encoder reading, force feed-forward, saturation."""
-
-    def __init__(self, limits: Limits, cycle: float, gains: ServoGains | None = None):
-        self.limits = limits
-        self.cycle = float(cycle)
-        self.gains = ServoGains() if gains is None else gains
-        self._last: np.ndarray | None = None
-        self.saturations = 0
-
-    def step(self, setpoint: Setpoint, theta_measured: np.ndarray, feed_forward: np.ndarray | None = None) -> np.ndarray:
-        """The force command of this cycle (always finite, within +-limits.force)."""
-        theta = _vector("theta measured", theta_measured)
-        dtheta = np.zeros(6) if self._last is None else (theta - self._last) / self.cycle
-        self._last = theta
-        ff = np.zeros(6) if feed_forward is None else _vector("feed forward", feed_forward)
-        g = self.gains
-        Q = ff + g.kp * (setpoint.theta - theta) + g.kd * (setpoint.dtheta - dtheta)
-        limit = self.limits.force
-        if np.any(np.abs(Q) > limit):
-            self.saturations += 1
-        return np.clip(Q, -limit, limit)

@@ -44,7 +44,8 @@ from hexapod.models.dynamics import centre_of_mass
 from hexapod.models.exceptions import HexapodError, InputError
 from hexapod.models.kinematics import angular_velocity_map
 
-from .settings import PlantSettings
+from ..settings import PlantSettings
+from .servo import finite_vector
 
 __all__ = ["Plant", "PlantError", "PlantStatus", "disturbance_wrench_function"]
 
@@ -196,8 +197,8 @@ class Plant:
 
     def reset(self, q: np.ndarray, dq: np.ndarray | None = None, t: float = 0.0) -> None:
         """Put the machine at pose q with rates dq (default at rest) at time t."""
-        q = _vector("q", q, 6)
-        dq = np.zeros(6) if dq is None else _vector("dq", dq, 6)
+        q = finite_vector("q", q).copy()
+        dq = np.zeros(6) if dq is None else finite_vector("dq", dq).copy()
         # a step of length 0 evaluates IK(q) with the compiled step: no other function to build
         self._x_in[0:6], self._x_in[6:12], self._Q_in[:], self._w_in[:], self._h_in[0] = q, dq, 0.0, 0.0, 0.0
         self._step_fn()
@@ -290,13 +291,3 @@ class Plant:
         if self.settings.encoder_resolution <= 0:
             raise InputError("plant.encoder_resolution = 0: readings are not quantised, there are no counts")
         return np.rint(np.asarray(theta) / self.settings.encoder_resolution).astype(np.int64)
-
-
-def _vector(name: str, v: np.ndarray, n: int) -> np.ndarray:
-    arr = np.asarray(v, dtype=float)
-    if arr.shape != (n,):
-        raise InputError(f"{name}: expected {n} values, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        i = int(np.argmax(~np.isfinite(arr)))
-        raise InputError(f"{name}[{i}] = {arr[i]}: not finite")
-    return arr.copy()
