@@ -6,9 +6,6 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from hexapod.models import Model
 from hexapod.models.exceptions import InputError
 from hexapod.models.fileio import read_toml
 
@@ -50,11 +47,9 @@ def nmpc_worker(args: argparse.Namespace) -> bool:
 
 
 def run_hil_command(args: argparse.Namespace) -> int:
-    from hexapod.controller.sim import Plant
-    from hexapod.controller.loop import ControlLoop
     from hexapod.controller.scenario import load_scenario
     from hexapod.hil.faults import faults_from_config, parse_fault
-    from hexapod.hil.report import CAN_LOG_SUFFIXES, run_to_directory
+    from hexapod.hil.report import CAN_LOG_SUFFIXES, run_scenario
     from hexapod.hil.settings import HilSettings
 
     # every input is checked before anything is written or any bus is opened
@@ -82,56 +77,18 @@ def run_hil_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {str(out)!r}: exists and is not a folder")
-    model = Model(machine)
-    plant = None
-    if settings.drives == "simulated":
-        q0, _ = scenario.reference(0.0)
-        plant = Plant(machine, scenario.plant, rng=np.random.default_rng(scenario.seed), q0=q0)
-
-    worker = None
-    use_worker = nmpc_worker(args)
-    if use_worker:
-        from hexapod.controller.async_nmpc import AsyncNMPC
-
-        if args.realtime:
-            import dataclasses
-
-            from hexapod.controller.scenario import TabulatedReference
-
-            # filled for the whole run before it starts (the loop would fill it a second at a time)
-            ref = TabulatedReference(scenario.reference, machine.drive_cycle,
-                                     pad=scenario.mpc.horizon * round(1 / (scenario.mpc.rate * machine.drive_cycle)) + 1)
-            ref.prefill(duration + 1.0)
-            scenario = dataclasses.replace(scenario, reference=ref)
-        worker = AsyncNMPC(scenario, args.solver, mode="realtime" if args.realtime else "lockstep", model=model)
-
-    def make_loop(theta0: np.ndarray) -> ControlLoop:
-        # real time: each NMPC step's work spread over the drive cycles around it (ControlLoop's spread);
-        # lockstep: all of it in the NMPC cycle (the results of before)
-        if worker is None:
-            return ControlLoop(model, scenario, args.solver, theta0=theta0, spread=bool(args.realtime))
-        loop = ControlLoop(model, scenario, args.solver, theta0=theta0, nmpc=worker, spread=bool(args.realtime))
-        if args.realtime:
-            worker.prime(loop.estimator.x, *loop.references(0.0))
-        return loop
-
-    try:
-        result, s, paths = run_to_directory(
-            machine, make_loop, settings, out, duration=duration, model=model, plant=plant, faults=faults,
-            realtime=args.realtime, can_log=args.can_log,
-            extra={"scenario": scenario.name, "solver": args.solver, "nmpc_worker": use_worker})
-    finally:
-        if worker is not None:
-            worker.close()
-    t = s["timing"]
-    print(f"hil {result.mode} {scenario.name} on {settings.interface}: {s['cycles']} cycles, frames sent {s['frames']['sent']} "
+    run = run_scenario(scenario, settings, out=out, solver=args.solver, duration=duration, realtime=args.realtime,
+                       nmpc_worker=nmpc_worker(args), faults=faults, can_log=args.can_log)
+    s, t = run.summary, run.summary["timing"]
+    rms = s.get("rms_position_error")
+    print(f"hil {run.result.mode} {scenario.name} on {settings.interface}: {s['cycles']} cycles, frames sent {s['frames']['sent']} "
           f"received {s['frames']['received']} lost {s['frames']['lost']}, {len(s['events'])} events, "
-          f"rms position error {s.get('rms_position_error', float('nan')) * 1e3:.3f} mm")
+          f"rms position error {(float('nan') if rms is None else rms) * 1e3:.3f} mm")
     print(f"  timing: period mean {t['period_mean'] * 1e3:.3f} ms (min {t['period_min'] * 1e3:.3f}, max {t['period_max'] * 1e3:.3f}), "
           f"jitter p99 {t['jitter_p99'] * 1e6:.0f} us, deadline misses {t['deadline_misses']}")
     if s["stop"]["reason"] and not s["stop"]["normal_end"]:
         print(f"  controlled stop at t = {s['stop']['time']:.3f} s: {s['stop']['reason']}")
     print(f"report: {out}")
-    for path in paths:
+    for path in run.paths:
         print(f"  wrote {path}")
     return 0

@@ -9,7 +9,7 @@ from typing import Any
 
 from hexapod.controller.mpc import METHODS
 from hexapod.controller.scenario import SHIPPED, load_scenario
-from hexapod.controller.simulate import simulate, write_outputs
+from hexapod.controller.simulate import run_simulation
 from hexapod.models.exceptions import InputError
 
 
@@ -37,11 +37,10 @@ def run_simulate(args: argparse.Namespace) -> int:
         bar = tqdm(total=int(round((args.duration or scenario.duration) / scenario.machine.drive_cycle)),
                    unit="cycle", desc=scenario.name, file=sys.stderr)
 
-        def progress(k: int, n: int) -> None:
+        def progress(k: int, n: int, cmd: Any) -> None:
             if k % 100 == 99 or k == n - 1:
                 bar.update(k + 1 - bar.n)
-    result = simulate(scenario, args.solver, duration=args.duration, progress=progress)
-    paths = write_outputs(result, out)
+    result, paths = run_simulation(scenario, out, args.solver, duration=args.duration, on_cycle=progress)
     s = result.summary
     print(f"{s['scenario']} ({s['solver']}): {s['cycles']} cycles, rms position error "
           f"{s['rms_position_error'] * 1e3:.3f} mm, max violation stroke {s['max_violation']['stroke']:.3g} m "

@@ -9,6 +9,8 @@
 - :mod:`.async_nmpc` the NMPC in a worker process (for real-time loops)
 - :mod:`.scenario`  scenario files: reference motion, plant, estimator and NMPC settings
 - :mod:`.loop`      ControlLoop: estimator + NMPC + ruckig, one step per drive cycle
+- :mod:`.runtime`   the one closed loop: link, clock, supervisor, recorder (simulation and HIL)
+- :mod:`.report`    the summary, the log CSV, the plots and the writer of a run's files
 - :mod:`.simulate`  closed-loop simulation without CAN and its outputs
 """
 

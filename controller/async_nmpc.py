@@ -47,7 +47,7 @@ this side of the pipe): a plan is accepted only if every value is finite (forces
 ``force_limit``); a call without a fresh plan (the worker late, failed or dead) is a *fallback*
 on the newest plan shifted by its full age, counted in ``fallbacks``, ``late`` and ``failures``;
 after ``failure_limit`` consecutive fallbacks, or when the plan is ``N`` intervals old, or when
-no plan exists, the status is ``"stop"`` (the caller makes a controlled stop; the command is
+no plan exists, the status is ``STOP`` (the caller makes a controlled stop; the command is
 gravity compensation at the estimate). The worker's own outcomes (``fallback``/``stop`` of its
 NMPC, its solver failures) are passed on and added to the counts.
 """
@@ -68,9 +68,9 @@ import numpy as np
 
 from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
-from hexapod.models.exceptions import InputError
+from hexapod.models.exceptions import InputError, NMPCWorkerError
 
-from .mpc import FALLBACK, INACCURATE, METHODS, SOLVED, STOP, MPCStep, check_step_inputs
+from .mpc import METHODS, STEP_OUTCOMES, MPCStatus, MPCStep, check_step_inputs
 from .scenario import Scenario
 
 __all__ = ["AsyncNMPC", "MODES"]
@@ -87,7 +87,7 @@ class _Plan:
 
     call: int
     """Index of the call whose estimate it was computed from."""
-    status: str
+    status: MPCStatus
     plan: np.ndarray
     Q_plan: np.ndarray
     slacks: np.ndarray
@@ -96,7 +96,6 @@ class _Plan:
     solver_status: str
 
 
-_STATUS = (SOLVED, INACCURATE, FALLBACK, STOP)
 _HEADER = 8
 """Answer header (float64): seq begin, call, status index (-1: the NMPC raised), solve time,
 iterations, worker failures, worker fallbacks, length of the status text; seq end is the last
@@ -193,10 +192,10 @@ def _worker(conn: Any, shared: Any, requests: Any, scenario: Scenario, method: s
             st = nmpc.step(x_hat, q_ref, dq_ref)
             w = nmpc.solution
             slacks = np.zeros((N, 5))
-            if w is not None and st.status != STOP:
+            if w is not None and st.status != MPCStatus.STOP:
                 slacks[:] = ocp.slacks(w)
             slacks[0] = st.slack
-            _write_answer(block, N, call, _STATUS.index(st.status), st.solve_time, st.iterations, nmpc.failures,
+            _write_answer(block, N, call, int(st.status), st.solve_time, st.iterations, nmpc.failures,
                           nmpc.fallbacks, str(st.solver_status), st.plan, st.Q_plan, slacks)
         except Exception as err:  # the NMPC raised: answered with status index -1, not fatal
             _write_answer(block, N, call, -1, 0.0, 0, nmpc.failures, nmpc.fallbacks, repr(err))
@@ -282,14 +281,14 @@ class AsyncNMPC:
         if self._ready:
             return
         if not self._conn.poll(timeout):
-            raise RuntimeError(f"the NMPC worker did not start within {timeout:g} s")
+            raise NMPCWorkerError(f"the NMPC worker did not start within {timeout:g} s")
         msg = self._conn.recv()
         if msg[0] != "ready":
             self.worker_error = msg[1]
-            raise RuntimeError(f"the NMPC worker failed: {msg[1]}")
+            raise NMPCWorkerError(f"the NMPC worker failed: {msg[1]}")
         _, N, dt, force_limit, pid = msg
         if (N, dt, force_limit) != (self.N, self.dt, self.force_limit):
-            raise RuntimeError(f"the NMPC worker's horizon, step, force limit {N, dt, force_limit} differ from the settings' "
+            raise NMPCWorkerError(f"the NMPC worker's horizon, step, force limit {N, dt, force_limit} differ from the settings' "
                                f"{self.N, self.dt, self.force_limit}")
         self.worker_pid = int(pid)
         self._ready = True
@@ -371,7 +370,7 @@ class AsyncNMPC:
         self._worker_failures, self._worker_fallbacks = int(v[5]), int(v[6])
         o = _HEADER + n_plan + n_Q + n_slack
         text = v[o:o + _TEXT // 8].view(np.uint8)[:int(v[7])].tobytes().decode(errors="replace")
-        if not 0 <= code < len(_STATUS):
+        if code not in STEP_OUTCOMES:
             self.rejected += 1
             self._main_failures += 1
             self.last_rejection = text
@@ -387,9 +386,17 @@ class AsyncNMPC:
         plan = data[:n_plan].reshape(N + 1, 12)
         Q_plan = data[n_plan:n_plan + n_Q].reshape(N, 6)
         np.clip(Q_plan, -self.force_limit, self.force_limit, out=Q_plan)
-        self._latest = _Plan(call, _STATUS[code], plan, Q_plan, data[n_plan + n_Q:].reshape(N, 5), float(v[3]), int(v[4]), text)
+        self._latest = _Plan(call, MPCStatus(code), plan, Q_plan, data[n_plan + n_Q:].reshape(N, 5), float(v[3]), int(v[4]), text)
 
     # -- the NMPC's interface -----------------------------------------------------------------------
+    prepares = False
+    """The worker prepares by itself after each answer: :meth:`prepare` has nothing to do."""
+    splits = True
+    """:meth:`poll`, ``step(defer_request=True)`` and :meth:`send_request` split a step."""
+
+    def prepare(self) -> bool:
+        return False
+
     def gravity_compensation(self, q: np.ndarray) -> np.ndarray:
         """Forces holding the platform at pose q (computed here, not in the worker)."""
         self._gc.inputs[0][:] = q
@@ -402,7 +409,7 @@ class AsyncNMPC:
         predicted for now by a call before it, with the deviation of that call's estimate carried
         into the next request) instead of waiting for a solve in the first cycle."""
         if self._calls or self._latest is not None:
-            raise RuntimeError("prime: only before the first step")
+            raise NMPCWorkerError("prime: only before the first step")
         x_hat, q_ref, dq_ref = self._checked(x_hat, q_ref, dq_ref)
         self.wait_ready()
         buf = self._request_buf
@@ -414,7 +421,7 @@ class AsyncNMPC:
         self._send(buf)
         self._receive(timeout=_READY_TIMEOUT)
         if self._latest is None:
-            raise RuntimeError(f"prime: no plan from the worker ({self.worker_error or self.last_rejection})")
+            raise NMPCWorkerError(f"prime: no plan from the worker ({self.worker_error or self.last_rejection})")
 
     def _checked(self, x_hat: Any, q_ref: Any, dq_ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The inputs as float arrays, checked (InputError naming the bad value, as NMPC.step)."""
@@ -510,7 +517,7 @@ class AsyncNMPC:
         if not self._ready and self.worker_error is None:
             try:
                 self.wait_ready()
-            except RuntimeError as err:
+            except NMPCWorkerError as err:
                 self._dead(str(err))
         if self.worker_error is None and self._outstanding is not None:
             self._receive(timeout=_READY_TIMEOUT if self.mode == "lockstep" else None)
@@ -525,7 +532,7 @@ class AsyncNMPC:
             self._send(buf)
             self._receive(timeout=_READY_TIMEOUT)
         st = self._command(call, x_hat)
-        if st.status != STOP and self.worker_error is None:
+        if st.status != MPCStatus.STOP and self.worker_error is None:
             if self._outstanding is None:
                 if defer_request:
                     # copies: the caller may reuse its arrays before the request is sent
@@ -549,16 +556,16 @@ class AsyncNMPC:
         fresh = p is not None and age == 0
         if fresh:
             status = p.status
-            self.consecutive_failures = 0 if (status == SOLVED or status == INACCURATE) else self.consecutive_failures + 1
+            self.consecutive_failures = 0 if (status == MPCStatus.SOLVED or status == MPCStatus.INACCURATE) else self.consecutive_failures + 1
         else:
             self._main_failures += 1
             self.consecutive_failures += 1
             if p is not None:
                 self.late += 1
-            status = FALLBACK
-        if p is None or p.status == STOP or age >= N or (not fresh and self.consecutive_failures >= self.failure_limit):
-            status = STOP
-        if status == STOP:
+            status = MPCStatus.FALLBACK
+        if p is None or p.status == MPCStatus.STOP or age >= N or (not fresh and self.consecutive_failures >= self.failure_limit):
+            status = MPCStatus.STOP
+        if status == MPCStatus.STOP:
             Q_g = self.gravity_compensation(x_hat[:6])
             plan = np.tile(x_hat, (N + 1, 1))
             Q_plan = np.tile(Q_g, (N, 1))

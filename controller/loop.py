@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -48,10 +49,11 @@ from hexapod.models.exceptions import InputError
 
 from .setpoints import SetpointGenerator
 from .estimator import Estimator
-from .mpc import NMPC, STATUS_CODES, STOP, MPCStep
+from .runtime import stats
+from .mpc import NMPC, STEP_OUTCOMES, MPCStatus, MPCStep, NMPCLike
 from .scenario import Scenario, TabulatedReference
 
-__all__ = ["ControlLoop", "Command", "LOG_COLUMNS", "STOPPED_CODE"]
+__all__ = ["ControlLoop", "Command", "CommandLike", "LOG_COLUMNS", "LoopLike"]
 
 _AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 LOG_COLUMNS = (
@@ -71,8 +73,41 @@ back up to gain speed, which near a stroke end fed a downward oscillation (seen 
 ESTIMATOR_RESET_AFTER = 20
 """Consecutive rejected readings (20 ms) after which the estimator restarts from the reading."""
 
-STOPPED_CODE = 4
-"""mpc_status of a cycle in a controlled stop (after 0 solved, 1 inaccurate, 2 fallback, 3 stop)."""
+
+class CommandLike(Protocol):
+    """What a controller gives the drives each cycle (:class:`Command` has it)."""
+
+    theta: np.ndarray
+    dtheta: np.ndarray
+    Q_ff: np.ndarray
+    stopping: bool
+    mpc: MPCStep | None
+
+
+class LoopLike(Protocol):
+    """What the closed loop needs of a controller (:class:`ControlLoop`, and
+    :class:`hexapod.hil.baseline.PoseLoop` without an NMPC)."""
+
+    cycle: float
+    columns: list[str]
+    """The columns of :meth:`log_row` (:data:`LOG_COLUMNS`)."""
+    bridged: int
+    """Cycles without a reading (the estimator only predicted)."""
+
+    @property
+    def estimator_rejections(self) -> int:
+        """Readings the estimator's gate rejected plus the bridged cycles (the estimator's count)."""
+        ...
+
+    def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> CommandLike: ...
+
+    def stop(self, t: float, reason: str) -> None: ...
+
+    def log_row(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray, cmd: Any) -> list[float]: ...
+
+    def figures(self) -> dict[str, Any]:
+        """The controller's own figures for the run's summary."""
+        ...
 
 
 @dataclass
@@ -122,8 +157,10 @@ class ControlLoop:
     to two after, module docstring); False (default): all of it in the NMPC cycle.
     """
 
+    columns = LOG_COLUMNS
+
     def __init__(self, model: Model, scenario: Scenario, solver: str = "rti", *, theta0: np.ndarray,
-                 nmpc: NMPC | None = None, backend: str = "auto", spread: bool = False):
+                 nmpc: NMPCLike | None = None, backend: str = "auto", spread: bool = False):
         if spread is not True and spread is not False:
             raise InputError(f"spread = {spread!r}: expected True or False")
         self.spread = spread
@@ -132,7 +169,7 @@ class ControlLoop:
         self.scenario = scenario
         self.machine = model.machine
         self.cycle = float(self.machine.drive_cycle)
-        self.nmpc = NMPC(model, scenario.mpc, solver, backend) if nmpc is None else nmpc
+        self.nmpc: NMPCLike = NMPC(model, scenario.mpc, solver, backend) if nmpc is None else nmpc
         self.ratio = int(round(self.nmpc.dt / self.cycle))
         """Drive cycles per NMPC step."""
         self.estimator = Estimator(model, scenario.estimator, theta0=theta0, backend=backend)
@@ -160,16 +197,16 @@ class ControlLoop:
         self.mpc_steps = 0
         self.last_mpc: MPCStep | None = None
         self.solve_times: list[float] = []
-        self.statuses: dict[str, int] = {k: 0 for k in STATUS_CODES}
+        self.statuses: dict[str, int] = {s.label: 0 for s in STEP_OUTCOMES}
         # spread: what the neighbouring cycles do for an NMPC step
         self._next_refs: tuple[float, np.ndarray, np.ndarray] | None = None
         """(t, q_ref, dq_ref) fetched in the cycle before the NMPC step at t."""
         self._pending_target: np.ndarray | None = None
         """The NMPC plan's stage ``lookahead`` (12,), re-targeted in the cycle after the step."""
-        self._split_nmpc = spread and all(hasattr(self.nmpc, a) for a in ("poll", "send_request", "request_pending"))
+        self._split_nmpc = spread and self.nmpc.splits
         """The NMPC's own work can be split too (AsyncNMPC: poll, step(defer_request=True), send_request)."""
         r = self.ratio
-        self._prepare = getattr(self.nmpc, "prepare", None) if r >= 2 else None
+        self._prepare = self.nmpc.prepare if r >= 2 and self.nmpc.prepares else None
         """The NMPC's preparation phase (NMPC.prepare, RTI), run in a cycle after each step so that
         the step's own cycle holds only the feedback phase (none for an AsyncNMPC: its worker
         prepares after answering; none when the NMPC runs every cycle)."""
@@ -220,7 +257,7 @@ class ControlLoop:
             q_ref, dq_ref = self.references(t)
             mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref)
             self._account(t, mpc_step)
-            if mpc_step.status != STOP:
+            if mpc_step.status != MPCStatus.STOP:
                 self._retarget(mpc_step.plan[self.lookahead], self.lookahead * self.nmpc.dt)
                 self._Q_ff = mpc_step.Q
         if self._prepare is not None and self._k % self.ratio == self._prepare_phase and not self.stopping:
@@ -237,8 +274,8 @@ class ControlLoop:
         self.mpc_steps += 1
         self.last_mpc = mpc_step
         self.solve_times.append(mpc_step.solve_time)
-        self.statuses[mpc_step.status] += 1
-        if mpc_step.status == STOP:
+        self.statuses[mpc_step.status.label] += 1
+        if mpc_step.status == MPCStatus.STOP:
             self.stop(t, "nmpc: repeated solver failures")
 
     def _retarget(self, x_target: np.ndarray, minimum_duration: float) -> None:
@@ -273,7 +310,7 @@ class ControlLoop:
             else:
                 mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref)
             self._account(t, mpc_step)
-            if mpc_step.status != STOP:
+            if mpc_step.status != MPCStatus.STOP:
                 self._Q_ff = mpc_step.Q
                 if self.lookahead * self.nmpc.dt > self.cycle:
                     self._pending_target = mpc_step.plan[self.lookahead].copy()
@@ -294,19 +331,34 @@ class ControlLoop:
         det, amax = self._monitor()
         return float(det[0]), float(amax[0])
 
+    @property
+    def estimator_rejections(self) -> int:
+        return int(self.estimator.rejections)
+
+    def figures(self) -> dict[str, Any]:
+        """The NMPC's and the loop's counts for the run's summary."""
+        nm = self.nmpc
+        return {"scenario": self.scenario.name, "solver": nm.method, "preparation_time": stats(self.preparation_times),
+                "mpc_steps": int(self.mpc_steps), "mpc_statuses": dict(self.statuses), "failures": int(nm.failures),
+                "fallbacks": int(nm.fallbacks), "stopped": self.stopping, "stop_reason": self.stop_reason,
+                "stop_time": self.stop_time, "estimator_rejections": self.estimator_rejections,
+                "bridged_cycles": int(self.bridged), "estimator_resets": int(self.estimator_resets),
+                "setpoint_targets_clipped": int(self.setpoints.clipped)}
+
     def log_row(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray,
-                cmd: Command) -> list[float | str]:
+                cmd: Command) -> list[float]:
         """One row of :data:`LOG_COLUMNS`; det_E and alpha_max at the plant's pose when known,
-        else at the estimate."""
+        else at the estimate; solve_time NaN between NMPC steps."""
         q_ref = self.reference_at(t)
         q_true = self.estimator.q if plant_q is None else plant_q
         det, amax = self.monitor(q_true)
         if cmd.mpc is not None:
-            status: float | str = cmd.mpc.code
-            solve: float | str = cmd.mpc.solve_time
+            status = int(cmd.mpc.status)
+            solve = cmd.mpc.solve_time
         else:
-            status = STOPPED_CODE if self.stopping else (self.last_mpc.code if self.last_mpc else STATUS_CODES["solved"])
-            solve = ""
+            last = self.last_mpc.status if self.last_mpc is not None else MPCStatus.SOLVED
+            status = int(MPCStatus.STOPPED if self.stopping else last)
+            solve = math.nan
         slack = float(np.max(self.last_mpc.slack)) if self.last_mpc is not None else 0.0
         plant = [math.nan] * 6 if plant_q is None else list(plant_q)
         return ([t] + list(q_ref) + plant + list(self.estimator.q) + list(theta) + list(Q)

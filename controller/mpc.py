@@ -15,10 +15,10 @@ Methods (strategies with ``solve(x_hat, w_guess, qvec) -> SolveOutcome``):
   warm started from the shifted previous solution: the reference.
 
 Outcomes. ``step`` always returns a finite command inside the force bounds and says how it
-got it: ``"solved"``; ``"inaccurate"`` (OSQP met only its relaxed "solved inaccurate" tolerance: the
-iterate is used); ``"fallback"`` (the solver
+got it (:class:`MPCStatus`): ``SOLVED``; ``INACCURATE`` (OSQP met only its relaxed "solved inaccurate" tolerance: the
+iterate is used); ``FALLBACK`` (the solver
 failed or returned something not finite: the previous plan, shifted to now, is used, and
-counted); ``"stop"`` (``failure_limit`` consecutive failures, or no plan to fall back on:
+counted); ``STOP`` (``failure_limit`` consecutive failures, or no plan to fall back on:
 the caller must make a controlled stop; the command is gravity compensation at the estimate).
 """
 
@@ -27,6 +27,8 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Protocol
 
 import casadi as ca
 import numpy as np
@@ -40,7 +42,8 @@ from hexapod.models.exceptions import InputError
 from .ocp import OCP
 from .settings import MPCSettings
 
-__all__ = ["NMPC", "MPCStep", "RTISolver", "IpoptSolver", "SolveOutcome", "METHODS", "check_step_inputs"]
+__all__ = ["NMPC", "MPCStatus", "MPCStep", "NMPCLike", "SplitNMPC", "RTISolver", "IpoptSolver", "SolveOutcome", "METHODS",
+           "check_step_inputs"]
 
 METHODS = ("rti", "ipopt")
 
@@ -56,9 +59,24 @@ the check comes every 5 (docs/controller.md)."""
 
 _OSQP_SOLVED, _OSQP_SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
 
-SOLVED, INACCURATE, FALLBACK, STOP = "solved", "inaccurate", "fallback", "stop"
-STATUS_CODES = {SOLVED: 0, INACCURATE: 1, FALLBACK: 2, STOP: 3}
-"""Numeric code of each status (the ``mpc_status`` column of the simulation log)."""
+class MPCStatus(IntEnum):
+    """The outcome of an NMPC step (module docstring); the value is the ``mpc_status`` column of
+    the loop log."""
+
+    SOLVED = 0
+    INACCURATE = 1
+    FALLBACK = 2
+    STOP = 3
+    STOPPED = 4
+    """Not a step's outcome: the log's code of a cycle in a controlled stop."""
+
+    @property
+    def label(self) -> str:
+        """The name in summaries (``mpc_statuses``): solved, inaccurate, fallback, stop."""
+        return self.name.lower()
+
+
+STEP_OUTCOMES = (MPCStatus.SOLVED, MPCStatus.INACCURATE, MPCStatus.FALLBACK, MPCStatus.STOP)
 
 
 def check_step_inputs(N: int, x_hat, q_ref, dq_ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,8 +118,8 @@ class SolveOutcome:
 class MPCStep:
     """One NMPC step's result."""
 
-    status: str
-    """solved, inaccurate, fallback or stop (module docstring)."""
+    status: MPCStatus
+    """SOLVED, INACCURATE, FALLBACK or STOP (module docstring)."""
     Q: np.ndarray
     """Actuator forces for the coming interval, N (finite, inside the force bounds)."""
     x_next: np.ndarray
@@ -120,9 +138,39 @@ class MPCStep:
     solver_status: str
     extra: dict = field(default_factory=dict)
 
-    @property
-    def code(self) -> int:
-        return STATUS_CODES[self.status]
+
+class NMPCLike(Protocol):
+    """What the control loop needs of an NMPC (:class:`NMPC` in process, or
+    :class:`~hexapod.controller.async_nmpc.AsyncNMPC` in a worker)."""
+
+    dt: float
+    N: int
+    method: str
+    failures: int
+    fallbacks: int
+    prepares: bool
+    """:meth:`prepare` between steps holds the next step's preparation phase (in-process RTI)."""
+    splits: bool
+    """The step splits into ``poll``, ``step(defer_request=True)`` and ``send_request``
+    (:class:`SplitNMPC`)."""
+
+    def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> MPCStep: ...
+
+    def prepare(self) -> bool: ...
+
+    def gravity_compensation(self, q: np.ndarray) -> np.ndarray: ...
+
+
+class SplitNMPC(NMPCLike, Protocol):
+    """An NMPC whose step is split over neighbouring drive cycles (``splits`` is True)."""
+
+    request_pending: bool
+
+    def step(self, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, *, defer_request: bool = False) -> MPCStep: ...
+
+    def poll(self) -> bool: ...
+
+    def send_request(self) -> bool: ...
 
 
 class RTISolver:
@@ -316,6 +364,10 @@ class IpoptSolver:
 class NMPC:
     """The controller: references in, a force command and a predicted plan out, every step."""
 
+    prepares = True
+    """:meth:`prepare` runs the RTI's preparation phase (a no-op returning False for IPOPT)."""
+    splits = False
+
     def __init__(self, model: Model, settings: MPCSettings | None = None, method: str = "rti",
                  backend: str = "auto", ocp: OCP | None = None):
         if method not in METHODS:
@@ -400,7 +452,7 @@ class NMPC:
             w = out.w
             self._w, self._age = w, 0
             self.consecutive_failures = 0
-            status = SOLVED if out.accurate else INACCURATE
+            status = MPCStatus.SOLVED if out.accurate else MPCStatus.INACCURATE
         else:
             self.failures += 1
             self.consecutive_failures += 1
@@ -410,9 +462,9 @@ class NMPC:
                 self._age += 1
                 w = self._w
                 self.fallbacks += 1
-                status = FALLBACK
+                status = MPCStatus.FALLBACK
             else:
-                status = STOP
+                status = MPCStatus.STOP
         if w is None:
             plan = np.tile(x_hat, (self.N + 1, 1))
             Q_plan = np.tile(Q_g, (self.N, 1))
@@ -424,7 +476,7 @@ class NMPC:
             slack = ocp.first_slack(w)
         Q = Q_plan[0].copy()
         if not math.isfinite(float(Q.sum())):  # cannot happen after the checks above; never pass NaN on
-            Q, status = Q_g, STOP
+            Q, status = Q_g, MPCStatus.STOP
         extra = {"prepared": prepared}
         if prepared:
             extra["preparation_time"] = self.solver.prepare_time

@@ -19,12 +19,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from hexapod.controller import Estimator, EstimatorSettings, SetpointGenerator
-from hexapod.controller.loop import estimate
+from hexapod.controller.loop import LOG_COLUMNS, estimate
+from hexapod.controller.mpc import MPCStatus
 from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
@@ -50,6 +52,8 @@ def _helpers(model: Model) -> ca.Function:
 
 class PoseLoop:
     """Point-to-point moves through the estimator and ruckig (see the module docstring)."""
+
+    columns = LOG_COLUMNS
 
     def __init__(self, model: Model, theta0: np.ndarray, moves: Sequence[tuple[float, np.ndarray]],
                  estimator: EstimatorSettings | None = None, backend: str = "auto"):
@@ -82,6 +86,13 @@ class PoseLoop:
             self.stopping, self.stop_reason, self.stop_time = True, reason, float(t)
             self.setpoints.stop()
 
+    @property
+    def estimator_rejections(self) -> int:
+        return int(self.estimator.rejections)
+
+    def figures(self) -> dict[str, Any]:
+        return {"estimator_rejections": self.estimator_rejections, "bridged_cycles": int(self.bridged)}
+
     def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> PoseCommand:
         if estimate(self.estimator, theta_measured, Q_applied):
             self.bridged += 1
@@ -104,5 +115,5 @@ class PoseLoop:
         fn()
         det, amax = float(fn.outputs[1][0]), float(fn.outputs[2][0])
         plant = [math.nan] * 6 if plant_q is None else list(plant_q)
-        status = 4 if self.stopping else 0
+        status = int(MPCStatus.STOPPED if self.stopping else MPCStatus.SOLVED)
         return [t] + list(self._ref) + plant + list(self.estimator.q) + list(theta) + list(Q) + [det, amax, status, math.nan, 0.0]

@@ -1,6 +1,9 @@
-"""The report of a HIL run: ``can.log``, ``loop.csv``, ``summary.json``, ``tracking.png``, ``hil.png``.
+"""The report of a HIL run: ``can.log``, ``loop.csv``, ``summary.json``, ``tracking.png``, ``hil.png``;
+and :func:`run_scenario`, which assembles the run of a scenario (what ``hexapod hil`` runs).
 
->>> paths = run_to_directory(machine, make_loop, settings, out, duration=3.0, plant=plant)
+>>> run = run_scenario(load_scenario("figure8"), HilSettings(), out=Path("out/hil"), duration=3.0)
+>>> run.summary["rms_position_error"], run.paths
+>>> result, summary, paths = run_to_directory(machine, make_loop, settings, out, duration=3.0, model=model, plant=plant)
 
 ``run_to_directory`` runs :func:`~hexapod.hil.runner.run_hil` with a python-can writer on a
 temporary file in ``out`` (the format by the suffix of ``can_log``: ``.log`` candump, ``.asc``,
@@ -11,48 +14,57 @@ The summary has ``cycles``, ``frames`` (sent, received, lost, late, per node, wh
 did, what each simulated drive sent and received), ``events`` (time, kind, node, reaction,
 source, detail), ``timing`` (period mean/min/max, jitter p99, deadline misses), ``bus_load``,
 ``stop``, ``setpoints`` (largest velocity, acceleration and jerk of the commanded stream by
-finite differences, against the limits) and the tracking and constraint figures of
-``hexapod simulate`` (for a :class:`~hexapod.controller.ControlLoop`, the very same
-``summarise``) over the requested duration (the controlled stop after it is not tracking).
+finite differences, against the limits) and the figures of ``hexapod simulate``
+(:func:`hexapod.controller.report.summarise`) over the requested duration (the controlled stop
+after it is not tracking).
 """
 
 from __future__ import annotations
 
-import io
-import json
-import math
+import dataclasses
 import os
+import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
 
+from hexapod.controller.loop import ControlLoop, LoopLike
+from hexapod.controller.report import jsonable, log_csv, summarise, to_json, tracking_figure, write_files
+from hexapod.controller.scenario import Scenario, TabulatedReference
+from hexapod.controller.sim import Plant
 from hexapod.models import Machine, Model
-from hexapod.models.fileio import atomic_write, atomic_write_text
-from hexapod.models.kinematics import rotation_matrix_np
 
-from .runner import HilResult, LoopLike, run_hil
+from .exceptions import HilInputError
+from .faults import Fault
+from .runner import HilResult, run_hil
+from .settings import HilSettings
 
-__all__ = ["CAN_LOG_SUFFIXES", "run_to_directory", "summary_of", "setpoint_figures", "tracking_figures", "format_log"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+__all__ = ["CAN_LOG_SUFFIXES", "HilRun", "check_can_log", "run_scenario", "run_to_directory", "setpoint_figures", "summary_of"]
 
 CAN_LOG_SUFFIXES = (".log", ".asc", ".blf")
+
+
+def check_can_log(can_log: str) -> None:
+    """A CAN log file name with a suffix python-can writes (HilInputError otherwise)."""
+    if Path(can_log).suffix not in CAN_LOG_SUFFIXES or Path(can_log).name != can_log:
+        raise HilInputError(f"can log {can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
 
 
 def run_to_directory(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], settings: Any, out: Path, *,
                      duration: float, model: Model, can_log: str = "can.log", extra: dict[str, Any] | None = None,
                      **run_kwargs: Any) -> tuple[HilResult, dict[str, Any], list[Path]]:
     """Run and write the report into ``out``; returns (result, summary, paths written)."""
+    check_can_log(can_log)
     out = Path(out)
-    suffix = Path(can_log).suffix
-    if suffix not in CAN_LOG_SUFFIXES or Path(can_log).name != can_log:
-        from .exceptions import HilInputError
-
-        raise HilInputError(f"can log {can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".{Path(can_log).stem}.{os.getpid()}.partial{suffix}"
+    tmp = out / f".{Path(can_log).stem}.{os.getpid()}.partial{Path(can_log).suffix}"
     loops: list[LoopLike] = []
 
     def make(theta0: np.ndarray) -> LoopLike:
@@ -65,97 +77,109 @@ def run_to_directory(machine: Machine, make_loop: Callable[[np.ndarray], LoopLik
             result = run_hil(machine, make, settings, duration=duration, can_writer=writer, **run_kwargs)
         finally:
             writer.stop()
-        summary = summary_of(result, machine, model, loops[0], extra)
-        paths = [out / "loop.csv", out / "summary.json", out / "tracking.png", out / "hil.png", out / can_log]
-        atomic_write_text(paths[0], format_log(result))
-        atomic_write_text(paths[1], json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
-        plot_tracking(result, paths[2])
-        plot_hil(result, machine, paths[3])
-        os.replace(tmp, paths[4])
+        summary = summary_of(result, model, loops[0], extra)
+        paths = write_files(out, [("loop.csv", log_csv(result.columns, result.log)), ("summary.json", to_json(summary)),
+                                  ("tracking.png", _tracking(result)), ("hil.png", hil_figure(result, machine)), (can_log, tmp)])
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return result, summary, paths
 
 
-def _json_default(v: Any) -> Any:
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    raise TypeError(f"not JSON: {v!r}")
+def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The summary.json of a run."""
+    s, machine = result.settings, model.machine
+    log = result.log
+    log = log[log[:, 0] < result.duration - 1e-12]  # tracking over the requested run, not the stop after it
+    force = result.plant["force"] if result.plant else np.zeros((0, 6))
+    saturations = int(np.sum(np.any(np.abs(force.reshape(-1, 6)) >= machine.limits.force, axis=1)))
+    return jsonable({
+        "mode": result.mode, "interface": s.interface, "drives": s.drives, "node_ids": list(s.node_ids),
+        "drive_cycle": machine.drive_cycle, "cycles": result.cycles, "duration": result.cycles * machine.drive_cycle,
+        "wall_time": result.wall_time, "faults": [f.describe() for f in result.faults],
+        "frames": result.frames, "events": [e.as_dict() for e in result.events],
+        "event_counts": dict(Counter(e.kind for e in result.events)),
+        "timing": result.timing, "bus_load": result.bus_load, "stop": result.stop,
+        "setpoints": setpoint_figures(result, machine), **summarise(log, model, loop, saturations), **(extra or {})})
 
 
-def _clean(v: Any) -> Any:
-    """JSON without NaN/inf (as null)."""
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
+def _tracking(result: HilResult) -> Figure:
+    return tracking_figure(result.log, f"HIL {result.mode} over {result.settings.interface}: reference, plant, estimate")
 
 
-def log_array(result: HilResult) -> np.ndarray:
-    """The loop log as floats (an empty solve_time is NaN)."""
-    rows = [[math.nan if v == "" else float(v) for v in row] for row in result.log]
-    return np.array(rows, dtype=float).reshape(len(rows), len(result.columns))
+@dataclasses.dataclass
+class HilRun:
+    """What :func:`run_scenario` did."""
+
+    result: HilResult
+    summary: dict[str, Any]
+    paths: list[Path]
+    """The files written (none without ``out``)."""
+    loop: LoopLike
+    wall: float
+    """Wall time from the call: the NMPC worker's start, the set-up and the cycles (with ``out``,
+    the report's writing too), s."""
 
 
-def format_log(result: HilResult) -> str:
-    """loop.csv: the columns of ``hexapod simulate``'s log, one row per drive cycle."""
-    cols = result.columns
-    ints = {i for i, c in enumerate(cols) if c == "mpc_status"}
-    buf = io.StringIO()
-    buf.write(",".join(cols) + "\n")
-    for row in result.log:
-        parts = []
-        for i, v in enumerate(row):
-            if v == "" or (isinstance(v, float) and not math.isfinite(v)):
-                parts.append("")
-            elif i in ints:
-                parts.append(str(int(v)))
-            else:
-                parts.append(repr(float(v)))
-        buf.write(",".join(parts) + "\n")
-    return buf.getvalue()
+def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out: Path | None = None, solver: str = "rti",
+                 duration: float | None = None, realtime: bool = False, nmpc_worker: bool | None = None,
+                 faults: Sequence[Fault] = (), can_log: str = "can.log", model: Model | None = None,
+                 make_loop: Callable[[np.ndarray], LoopLike] | None = None, spread: bool | None = None,
+                 worker_cpu: int | None = None, **run_kwargs: Any) -> HilRun:
+    """The HIL run of a scenario: its plant (simulated drives), the NMPC in process or in a worker
+    (``nmpc_worker``; default: in real time only), the :class:`ControlLoop` (``spread``: default in
+    real time), then :func:`run_hil`, and with ``out`` the report (:func:`run_to_directory`).
+    ``make_loop(theta0)``: another controller instead (no NMPC worker). ``run_kwargs`` go to
+    :func:`run_hil` (``cpu``, ``rt_priority``, ``on_cycle``, ...)."""
+    t0 = time.perf_counter()
+    settings = HilSettings() if settings is None else settings
+    machine = scenario.machine
+    model = Model(machine) if model is None else model
+    duration = scenario.duration if duration is None else duration
+    use_worker = make_loop is None and (realtime if nmpc_worker is None else nmpc_worker)
+    spread = realtime if spread is None else spread
+    plant = None
+    if settings.drives == "simulated":
+        q0, _ = scenario.reference(0.0)
+        plant = Plant(machine, scenario.plant, rng=np.random.default_rng(scenario.seed), q0=q0)
+    worker = None
+    if use_worker:
+        from hexapod.controller.async_nmpc import AsyncNMPC
 
+        if realtime:
+            # filled for the whole run before it starts (the loop would fill it a second at a time)
+            ref = TabulatedReference(scenario.reference, machine.drive_cycle,
+                                     pad=scenario.mpc.horizon * round(1 / (scenario.mpc.rate * machine.drive_cycle)) + 1)
+            ref.prefill(duration + 1.0)
+            scenario = dataclasses.replace(scenario, reference=ref)
+        worker = AsyncNMPC(scenario, solver, mode="realtime" if realtime else "lockstep", model=model, cpu=worker_cpu)
 
-def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(len(a))
-    for i, (x, y) in enumerate(zip(a, b)):
-        R = rotation_matrix_np(x).T @ rotation_matrix_np(y)
-        out[i] = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))
-    return out
+    def nmpc_loop(theta0: np.ndarray) -> ControlLoop:
+        loop = ControlLoop(model, scenario, solver, theta0=theta0, nmpc=worker, spread=spread)
+        if worker is not None and realtime:
+            worker.prime(loop.estimator.x, *loop.references(0.0))
+        return loop
 
+    extra = {"scenario": scenario.name, "solver": solver, "nmpc_worker": use_worker}
+    loops: list[LoopLike] = []
 
-def tracking_figures(log: np.ndarray, columns: list[str], machine: Machine, model: Model) -> dict[str, Any]:
-    """rms/max position and orientation error of the plant against the reference, and the
-    largest violation of the stroke, eps* and alpha_KP on the plant's poses (as ``hexapod
-    simulate`` defines them)."""
-    c = columns.index
-    ref = log[:, c("ref_x"):c("ref_x") + 6]
-    true = log[:, c("x"):c("x") + 6]
-    ok = np.all(np.isfinite(true), axis=1)
-    ref, true = ref[ok], true[ok]
-    if not len(true):
-        return {}
-    pos = np.linalg.norm(true[:, :3] - ref[:, :3], axis=1)
-    ang = _angle_between(true[:, 3:], ref[:, 3:])
-    lim = machine.limits
-    an = model.num.analysis(true)
-    theta = an["theta"]
-    return {
-        "rms_position_error": float(np.sqrt(np.mean(pos**2))), "max_position_error": float(np.max(pos)),
-        "rms_orientation_error": float(np.sqrt(np.mean(ang**2))), "max_orientation_error": float(np.max(ang)),
-        "max_violation": {"stroke": float(np.max(np.maximum(theta - lim.stroke_max, lim.stroke_min - theta))),
-                          "eps": float(np.max(lim.eps_star - model.sigma * an["det_E"])),
-                          "alpha": float(np.max(an["alpha"]) - lim.alpha_kp)},
-        "limits": {"stroke": [lim.stroke_min, lim.stroke_max], "eps_star": lim.eps_star, "alpha_kp": lim.alpha_kp},
-    }
+    def make(theta0: np.ndarray) -> LoopLike:
+        loops.append((make_loop or nmpc_loop)(theta0))
+        return loops[-1]
+
+    try:
+        if out is not None:
+            result, summary, paths = run_to_directory(machine, make, settings, out, duration=duration, model=model, plant=plant,
+                                                      faults=faults, realtime=realtime, can_log=can_log, extra=extra, **run_kwargs)
+            wall = time.perf_counter() - t0
+        else:
+            result = run_hil(machine, make, settings, duration=duration, plant=plant, faults=faults, realtime=realtime, **run_kwargs)
+            wall = time.perf_counter() - t0
+            summary, paths = summary_of(result, model, loops[0], extra), []
+    finally:
+        if worker is not None:
+            worker.close()
+    return HilRun(result, summary, paths, loops[0], wall)
 
 
 def setpoint_figures(result: HilResult, machine: Machine) -> dict[str, Any]:
@@ -174,59 +198,13 @@ def setpoint_figures(result: HilResult, machine: Machine) -> dict[str, Any]:
     return out
 
 
-def summary_of(result: HilResult, machine: Machine, model: Model, loop: LoopLike, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The summary.json of a run."""
-    s = result.settings
-    log = log_array(result)
-    if len(log):
-        log = log[log[:, 0] < result.duration - 1e-12]  # tracking over the requested run, not the stop after it
-    summary: dict[str, Any] = {
-        "mode": result.mode, "interface": s.interface, "drives": s.drives, "node_ids": list(s.node_ids),
-        "drive_cycle": machine.drive_cycle, "cycles": result.cycles, "duration": result.cycles * machine.drive_cycle,
-        "wall_time": result.wall_time, "faults": [f.describe() for f in result.faults],
-        "frames": result.frames, "events": [e.as_dict() for e in result.events],
-        "event_counts": dict(Counter(e.kind for e in result.events)),
-        "timing": result.timing, "bus_load": result.bus_load, "stop": result.stop,
-        "setpoints": setpoint_figures(result, machine),
-    }
-    from hexapod.controller.loop import ControlLoop
-
-    if isinstance(loop, ControlLoop):
-        from hexapod.controller.simulate import summarise
-
-        force = result.plant["force"] if result.plant else np.zeros((0, 6))
-        saturation = int(np.sum(np.any(np.abs(force.reshape(-1, 6)) >= machine.limits.force, axis=1)))
-        tracking = summarise(log, machine, model, loop, saturation, result.wall_time)
-        for key in ("cycles", "duration", "wall_time"):
-            tracking.pop(key, None)
-        summary.update(tracking)
-    elif len(log):
-        summary.update(tracking_figures(log, result.columns, machine, model))
-        summary["estimator_rejections"] = int(getattr(getattr(loop, "estimator", None), "rejections", 0))
-        summary["bridged_cycles"] = int(getattr(loop, "bridged", 0))
-    if extra:
-        summary.update(extra)
-    return _clean(summary)
-
-
-def plot_tracking(result: HilResult, path: Path) -> None:
-    from hexapod.controller.loop import LOG_COLUMNS
-    from hexapod.controller.simulate import plot_tracking_log
-
-    if list(result.columns) != list(LOG_COLUMNS):
-        raise ValueError("the HIL loop log does not have the simulation's columns")
-    plot_tracking_log(log_array(result), f"HIL {result.mode} over {result.settings.interface}: reference, plant, estimate", path)
-
-
-def plot_hil(result: HilResult, machine: Machine, path: Path) -> None:
+def hil_figure(result: HilResult, machine: Machine) -> Figure:
     """Setpoints sent against the stroke, the forces the drives applied, and the events."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     sp, lim = result.setpoints, machine.limits
-    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    fig = Figure(figsize=(9, 9))
+    axes = fig.subplots(3, 1, sharex=True)
     for i in range(6):
         axes[0].plot(sp["t"], sp["sent"][:, i] * 1e3, lw=1, label=f"node {result.settings.node_ids[i]}")
     for v in (lim.stroke_min, lim.stroke_max):
@@ -250,5 +228,4 @@ def plot_hil(result: HilResult, machine: Machine, path: Path) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=90))
-    plt.close(fig)
+    return fig

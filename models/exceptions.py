@@ -9,7 +9,9 @@ Every error that the project raises on purpose derives from :class:`HexapodError
      +-- ForwardKinematicsError (also a RuntimeError)
      |                                       Newton's method did not converge to the actuator positions
      +-- CompilerUnavailable (also a RuntimeError)
-                                             no C compiler: the CasADi virtual machine is used instead
+     |                                       no C compiler: the CasADi virtual machine is used instead
+     +-- NMPCWorkerError (also a RuntimeError)
+                                             the NMPC's worker process did not start, failed or disagrees
 
 Messages name the quantity, the index, the value and the limit where there is one.
 The command line turns an :class:`InputError` into exit status 2 and one line on stderr.
@@ -40,3 +42,7 @@ class ForwardKinematicsError(HexapodError, RuntimeError):
 
 class CompilerUnavailable(HexapodError, RuntimeError):
     """No working C compiler was found for the compiled path."""
+
+
+class NMPCWorkerError(HexapodError, RuntimeError):
+    """The NMPC's worker process did not start in time, failed, or was asked out of order."""

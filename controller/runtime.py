@@ -1,0 +1,301 @@
+"""The one closed loop of ``hexapod simulate``, ``hexapod hil`` (lockstep and real time), the tests
+and the benchmarks: a controller, a link to the machine, a clock, a supervisor and a recorder.
+
+>>> n = run_cycles(loop, DirectLink(plant, servo, Q0), Clock(cycle), Supervisor(cycles), recorder := Recorder(loop))
+>>> recorder.log()                                  # (n, len(loop.columns))
+
+One drive cycle k:
+
+1. the clock gives its time t = k * cycle (lockstep: at once; real time: when it is due);
+2. the supervisor's ``begin`` (the HIL: the controlled stop at the end of the run);
+3. the link reads the machine (:class:`Reading`: the six positions, or None for a cycle without a
+   complete fresh reading, and the forces applied), the supervisor inspects it (events, stop
+   requests);
+4. the controller steps (``loop.step``); the supervisor turns its command into the order the
+   link writes (the HIL: controlword, targets clipped into the stroke);
+5. the recorder keeps the loop's log row;
+6. ``on_cycle(k, cycles, cmd)``; the supervisor says whether the run is over.
+
+The links: :class:`hexapod.controller.sim.link.DirectLink` (servo, plant and encoders in this
+process) and :class:`hexapod.hil.link.CanLink` (master, bus and drives over CAN).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .loop import CommandLike, LoopLike
+
+__all__ = ["Clock", "Link", "Reading", "RealtimeClock", "Recorder", "Supervisor", "run_cycles", "stats"]
+
+
+def stats(x: Sequence[float] | np.ndarray, keys: Sequence[str] = ("median", "p99", "max")) -> dict[str, float | None]:
+    """The named statistics of x (mean, min, max, median, p99, ...: pN is the Nth percentile);
+    None each when x is empty."""
+    a = np.asarray(x, dtype=float)
+    if not a.size:
+        return {k: None for k in keys}
+    fn = {"mean": np.mean, "min": np.min, "max": np.max, "median": np.median}
+    return {k: float(fn[k](a) if k in fn else np.percentile(a, float(k[1:]))) for k in keys}
+
+
+@dataclass(slots=True)
+class Reading:
+    """What the link read from the machine in one cycle."""
+
+    theta: np.ndarray | None
+    """The six positions for the controller, m; None without a complete fresh reading (the
+    estimator bridges the cycle by prediction)."""
+    Q_applied: np.ndarray
+    """The forces applied over the last cycle, N."""
+    theta_log: np.ndarray
+    """The positions logged (the last complete reading; NaN before the first)."""
+    fresh: Any = None
+    """Link-specific freshness of the reading (the CAN link: which TPDOs came in this cycle)."""
+
+
+class Link(Protocol):
+    """The controller's connection to the six drives."""
+
+    def start(self) -> None: ...
+
+    def read(self, k: int, t: float) -> Reading: ...
+
+    def write(self, order: Any) -> np.ndarray:
+        """Send the supervisor's order; returns the forces to log, N."""
+        ...
+
+    def pose(self) -> np.ndarray | None:
+        """The simulated machine's pose this cycle (None with a real machine)."""
+        ...
+
+    def finish(self) -> None: ...
+
+
+class Supervisor:
+    """A run of ``cycles`` cycles with nothing to watch: the simulated machine in process, whose
+    only stop is the controller's own. The HIL's watchdogs are
+    :class:`hexapod.hil.supervisor.HilSupervisor`."""
+
+    def __init__(self, cycles: int):
+        self.cycles = int(cycles)
+        """The cycles of the requested run (the HIL adds its controlled stop after them)."""
+
+    def begin(self, k: int, t: float) -> None:
+        pass
+
+    def inspect(self, t: float, reading: Reading) -> Reading:
+        return reading
+
+    def order(self, t: float, cmd: CommandLike) -> Any:
+        """What the link writes: here the controller's command itself."""
+        return cmd
+
+    def finished(self, k: int, t: float) -> bool:
+        """After k cycles, the last at t: whether the run is over."""
+        return k >= self.cycles
+
+
+SLEEP_MARGIN = 200e-6
+"""Real time: the pacing sleeps until this long before the due time (the sleep overshoots by
+~60 us on the development machine), then spins on ``perf_counter``."""
+
+
+SLEEP_MARGIN_FIFO = 60e-6
+"""The same under SCHED_FIFO (no timer slack: the sleep overshoots by ~12 us, 28 us at p99.9)."""
+
+
+def _wait_until(due: float, idle: Callable[[float], None] | None = None, margin: float = SLEEP_MARGIN) -> None:
+    """Until ``due`` (perf_counter s): first ``idle(until)`` (the CAN log's writing), then sleep,
+    then spin."""
+    clock = time.perf_counter
+    if idle is not None and due - clock() > 2 * margin:
+        idle(due - 1.5 * margin)
+    left = due - clock()
+    if left > 1.25 * margin:
+        time.sleep(left - margin)
+    while clock() < due:
+        pass
+
+
+class Clock:
+    """Lockstep: the run's time is k * cycle, set at the start of cycle k; the wall-clock compute
+    time of each cycle is recorded."""
+
+    realtime = False
+
+    def __init__(self, cycle: float):
+        self.cycle = float(cycle)
+        self.t = 0.0
+        self.origin: float | None = None
+        self.stamp = 0.0
+        """The time of this cycle's frames in the CAN log, s."""
+        self.started = 0.0
+        """perf_counter at the start of this cycle."""
+        self.wall = 0.0
+        """Wall time of the cycles, s (after :meth:`stop`)."""
+        self.starts: list[float] = []
+        self.works: list[float] = []
+        self.busy: list[float] = []
+        self.jitter: list[float] = []
+
+    def now(self) -> float:
+        """The run's time, s (what the master and the fault injection see)."""
+        return self.t
+
+    def start(self) -> None:
+        self._wall0 = time.perf_counter()
+
+    def tick(self, k: int) -> float:
+        t = k * self.cycle
+        self.started = time.perf_counter()
+        self.starts.append(self.started)
+        self.t = self.stamp = t
+        return t
+
+    def worked(self) -> None:
+        """The cycle's work is done (the order written)."""
+        self.works.append(time.perf_counter() - self.started)
+
+    def done(self) -> None:
+        """The cycle's bookkeeping is done (the log row kept)."""
+        self.busy.append(time.perf_counter() - self.started)
+
+    def stop(self) -> None:
+        self.wall = time.perf_counter() - self._wall0
+
+    def timing(self, mpc_cycles: Sequence[bool]) -> dict[str, Any]:
+        w = self.busy if self.busy else [0.0]
+        s = stats(w, ("mean", "min", "max"))
+        dev = np.abs(np.asarray(w) - s["mean"])
+        over = np.asarray(w) > self.cycle
+        return {"mode": "lockstep", "period_mean": s["mean"], "period_min": s["min"], "period_max": s["max"],
+                "jitter_p99": stats(dev, ("p99",))["p99"], "deadline_misses": int(np.sum(over)),
+                "deadline_miss_ratio": float(np.mean(over)),
+                "note": "lockstep: wall-clock compute time per simulated drive cycle (no pacing); deadline_misses counts "
+                        "cycles that took longer than the drive cycle, as information"}
+
+
+class RealtimeClock(Clock):
+    """Real time: cycle k starts when the wall clock reaches origin + k * cycle (sleep, then spin;
+    ``idle(until)`` runs in the time left first: the CAN log's writing); the run's time is the
+    wall clock from the origin."""
+
+    realtime = True
+
+    def __init__(self, cycle: float, idle: Callable[[float], None] | None = None):
+        super().__init__(cycle)
+        self.idle = idle
+        self.margin = SLEEP_MARGIN
+
+    def now(self) -> float:
+        if self.origin is None:
+            return self.t
+        return time.perf_counter() - self.origin
+
+    def start(self) -> None:
+        fifo = hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == getattr(os, "SCHED_FIFO", -1)
+        self.margin = SLEEP_MARGIN_FIFO if fifo else SLEEP_MARGIN
+        super().start()
+        self.origin = self._wall0 + 2 * self.cycle
+
+    def tick(self, k: int) -> float:
+        t = k * self.cycle
+        due = self.origin + t
+        _wait_until(due, self.idle, self.margin)
+        self.started = start = time.perf_counter()
+        self.jitter.append(start - due)
+        self.starts.append(start)
+        self.stamp = start - self.origin
+        return t
+
+    def timing(self, mpc_cycles: Sequence[bool]) -> dict[str, Any]:
+        dt = self.cycle
+        p = stats(np.diff(self.starts) if len(self.starts) > 1 else [dt], ("mean", "min", "max"))
+        j = stats(np.abs(self.jitter) if self.jitter else [0.0], ("p99", "max"))
+        w, b = np.asarray(self.works or [0.0]), np.asarray(self.busy or [0.0])
+        ws, bs = stats(w, ("mean", "p99", "max")), stats(b, ("mean", "p99"))
+        misses = int(np.sum(w > dt))
+        return {"mode": "realtime", "period_mean": p["mean"], "period_min": p["min"], "period_max": p["max"],
+                "jitter_p99": j["p99"], "jitter_max": j["max"], "deadline_misses": misses,
+                "deadline_miss_ratio": misses / max(1, len(w)), "work_mean": ws["mean"], "work_p99": ws["p99"],
+                "work_max": ws["max"], "busy_mean": bs["mean"], "busy_p99": bs["p99"], "busy_over_cycle": int(np.sum(b > dt)),
+                **_split(w, mpc_cycles, dt),
+                "note": "period: between SYNCs; jitter: SYNC send time - due time; deadline miss: a cycle's work "
+                        "(SYNC to the last RPDO sent) longer than the drive cycle; busy: SYNC to the end of the cycle's "
+                        "bookkeeping (log row, records), before the idle time in which the CAN log is written"}
+
+
+def _split(w: np.ndarray, mpc_cycles: Sequence[bool], dt: float) -> dict[str, Any]:
+    """Work of the cycles that took an NMPC step and of the others (the loop's ``cmd.mpc``)."""
+    m = np.array(mpc_cycles[:len(w)], dtype=bool)
+    if len(m) != len(w) or not m.any():
+        return {}
+    out = {}
+    for name, sel in (("nmpc", m), ("other", ~m)):
+        if sel.any():
+            out[f"work_{name}_cycles"] = {"count": int(sel.sum()), **stats(w[sel], ("mean", "p99")),
+                                          "misses": int(np.sum(w[sel] > dt))}
+    return out
+
+
+class Recorder:
+    """The loop's log rows, whether each cycle took an NMPC step, and (``setpoints=True``) the
+    setpoints commanded."""
+
+    def __init__(self, loop: LoopLike, setpoints: bool = False):
+        self.loop = loop
+        self.rows: list[list[float]] = []
+        self.mpc: list[bool] = []
+        self._sp: tuple[list, list, list, list] | None = ([], [], [], []) if setpoints else None
+
+    def record(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray, cmd: CommandLike) -> None:
+        self.rows.append(self.loop.log_row(t, plant_q, theta, Q, cmd))
+        self.mpc.append(cmd.mpc is not None)
+        if self._sp is not None:
+            ts, th, dth, ff = self._sp
+            ts.append(t)
+            th.append(np.array(cmd.theta, dtype=float))
+            dth.append(np.array(cmd.dtheta, dtype=float))
+            ff.append(np.array(cmd.Q_ff, dtype=float))
+
+    def log(self) -> np.ndarray:
+        """(cycles, len(loop.columns)) floats; solve_time is NaN between NMPC steps."""
+        return np.array(self.rows, dtype=float).reshape(len(self.rows), len(self.loop.columns))
+
+    def setpoints(self) -> dict[str, np.ndarray]:
+        """Per cycle: t, theta, dtheta, Q_ff (what the loop commanded)."""
+        ts, th, dth, ff = self._sp if self._sp is not None else ([], [], [], [])
+        return {"t": np.array(ts), "theta": np.array(th), "dtheta": np.array(dth), "Q_ff": np.array(ff)}
+
+
+def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor, recorder: Recorder,
+               on_cycle: Callable[[int, int, CommandLike], None] | None = None) -> int:
+    """The closed loop (module docstring) until the supervisor ends it; returns the cycles run."""
+    link.start()
+    clock.start()
+    k = 0
+    while True:
+        t = clock.tick(k)
+        supervisor.begin(k, t)
+        reading = supervisor.inspect(t, link.read(k, t))
+        cmd = loop.step(t, reading.theta, reading.Q_applied)
+        Q = link.write(supervisor.order(t, cmd))
+        clock.worked()
+        recorder.record(t, link.pose(), reading.theta_log, Q, cmd)
+        clock.done()
+        if on_cycle is not None:
+            on_cycle(k, supervisor.cycles, cmd)
+        k += 1
+        if supervisor.finished(k, t):
+            break
+    clock.stop()
+    link.finish()
+    return k

@@ -1,0 +1,127 @@
+"""The CAN link: the master, the bus and six CiA 402 drives (simulated in this process, or real).
+
+>>> with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log) as link:
+...     loop = make_loop(link.theta0)          # the drives' positions read at set-up
+...     run_cycles(loop, link, clock, supervisor, recorder)
+
+One cycle k (t = k * cycle, the time of its SYNC): ``read`` has the master send SYNC (counter
+k mod 0x1019 + 1) and, every heartbeat period, its heartbeat; the drives latch the RPDOs received
+since the last SYNC, sample, send TPDO1/TPDO2 and drive the plant through the cycle (lockstep:
+called here; real time: their own thread, on SYNC); the master reads the TPDOs (lockstep: all
+waiting; real time: until all twelve are in or the receive window closes), heartbeats and EMCYs.
+The reading has the six positions when all six TPDO1s are fresh (else None) and the forces of
+the fresh TPDO2s. ``write`` sends each drive's RPDO (controlword, target, feed-forward).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+import can
+import numpy as np
+
+from hexapod.controller.runtime import Clock, Reading
+from hexapod.controller.sim import Plant
+from hexapod.models import Machine
+
+from .bus import open_bus
+from .drive import DriveSimulator
+from .faults import BusOffBus, Fault, FaultInjector
+from .master import Cia402Master, FrameLog
+from .settings import HilSettings
+from .supervisor import Order
+
+__all__ = ["CanLink"]
+
+
+class CanLink:
+    """Master, bus and drives over CAN (module docstring)."""
+
+    def __init__(self, master: Cia402Master, sim: DriveSimulator | None, settings: HilSettings, clock: Clock,
+                 frame_log: FrameLog, theta0: np.ndarray):
+        self.master, self.sim, self.clock, self.frame_log = master, sim, clock, frame_log
+        self.theta0 = theta0
+        """The drives' positions read at set-up, m."""
+        self.realtime = clock.realtime
+        self.scale, self.rated = settings.count_scale, settings.rated_force
+        self.overflow = settings.sync_overflow
+        self.window = settings.receive_window * clock.cycle
+        self.Q_applied = np.zeros(6)
+        self.last_theta = np.full(6, np.nan)
+
+    @classmethod
+    @contextmanager
+    def open(cls, machine: Machine, settings: HilSettings, plant: Plant | None, faults: Sequence[Fault],
+             injector: FaultInjector | None, clock: Clock, frame_log: FrameLog) -> Iterator[CanLink]:
+        """Open the buses, start the simulated drives (``settings.drives == "simulated"``), set the
+        drives up through the master; closes everything on exit."""
+        cycle = float(machine.drive_cycle)
+        kwargs = settings.bus_kwargs()
+        bus: can.BusABC = open_bus(kwargs)
+        off = [f.at for f in faults if f.kind == "bus-off"]
+        if off:
+            bus = BusOffBus(bus, min(off) - 0.5 * cycle, clock.now)
+        drive_bus = sim = None
+        try:
+            if settings.drives == "simulated":
+                drive_bus = open_bus(kwargs)
+                sim = DriveSimulator(machine, settings, drive_bus, plant=plant, injector=injector)
+                sim.start_thread()
+            master = Cia402Master(settings, machine.limits, cycle, bus, frame_log=frame_log, clock=clock.now)
+            with master.receiving():
+                theta0 = master.setup()
+            if sim is not None:
+                sim.stop_thread()
+            yield cls(master, sim, settings, clock, frame_log, theta0)
+        finally:
+            try:
+                if sim is not None:
+                    sim.stop_thread()
+            finally:
+                for b in (bus, drive_bus):
+                    if b is not None:
+                        b.shutdown()
+
+    def start(self) -> None:
+        if self.realtime:
+            self.frame_log.defer()  # the CAN log is written in each cycle's idle time
+        self.master.start()
+
+    def read(self, k: int, t: float) -> Reading:
+        master, sim, clock = self.master, self.sim, self.clock
+        self.frame_log.set_time(clock.stamp)
+        master.begin_cycle(k, k % self.overflow + 1)
+        if self.realtime:
+            master.collect(deadline=clock.started + self.window)
+        else:
+            if sim is not None:
+                sim.pump()
+                sim.tick()
+            master.collect()
+        f1, f2 = master.fresh()
+        master.account(fresh=(f1, f2))
+        Q, rated, torque = self.Q_applied, self.rated, master.torque
+        for leg in range(6):
+            if f2[leg]:
+                Q[leg] = torque[leg] * rated / 1000.0
+        theta = None
+        if all(f1):
+            theta = self.last_theta = np.array([p * self.scale for p in master.position])
+        return Reading(theta, Q.copy(), self.last_theta, (f1, f2))
+
+    def write(self, order: Order) -> np.ndarray:
+        if order.send:
+            self.master.send_setpoints(order.controlword, order.theta, order.Q_ff)
+        return self.Q_applied.copy()
+
+    def pose(self) -> np.ndarray | None:
+        """The simulated plant's pose of the drives' last cycle (None with real drives)."""
+        sim = self.sim
+        if sim is None or not sim.history["q"]:
+            return None
+        return sim.history["q"][-1]
+
+    def finish(self) -> None:
+        self.master.shutdown()
+        self.frame_log.flush()
