@@ -56,7 +56,7 @@ import casadi as ca
 import numpy as np
 
 from hexapod.controller.sim import Plant, PlantError
-from hexapod.controller.mpc import NMPC
+from hexapod.controller.mpc import NMPC, MPCStatus
 from hexapod.controller.scenario import Scenario, load_scenario
 from hexapod.models import Model
 from hexapod.models.kinematics import rotation_matrix_np
@@ -257,7 +257,7 @@ def nmpc_controller(nm: NMPC, sc: Scenario):
     def ctl(t, x):
         q_ref, dq_ref = references(sc, t)
         st = nm.step(x, q_ref, dq_ref)
-        return st.Q, st.solve_time, st.status in ("solved", "inaccurate"), st.iterations, f"{st.status} ({st.solver_status})"
+        return st.Q, st.solve_time, st.status in (MPCStatus.SOLVED, MPCStatus.INACCURATE), st.iterations, f"{st.status.label} ({st.solver_status})"
 
     return ctl
 

@@ -8,7 +8,7 @@
    ``transmit``; ``on_message`` then reading the variables) against struct + python-can, per
    frame and per drive cycle (6 RPDOs + 12 TPDOs), over the virtual bus.
 2. Lockstep: ``figure8`` with the NMPC (ControlLoop, RTI) for N s of simulated time: wall time
-   (the whole ``run_hil`` call: set-up, loop construction, cycles) and its ratio to simulated
+   (the plant, the NMPC worker's start, set-up, loop construction, cycles: ``run_scenario``'s ``wall``) and its ratio to simulated
    time (target <= 1); the same loop without CAN (``simulate``); the HIL with the NMPC in this
    process (``NMPC``, what ``hexapod hil figure8`` runs) and in a worker process
    (``AsyncNMPC(mode="lockstep")``: deterministic, one NMPC interval of latency, compensated);
@@ -119,17 +119,13 @@ def _scenario(machine: str | None, drive_cycle: float | None):
 
 
 def bench_lockstep(seconds: float, pin: bool, machine: str | None = None, drive_cycle: float | None = None) -> None:
-    from hexapod.controller.sim import Plant
-    from hexapod.controller.async_nmpc import AsyncNMPC
-    from hexapod.controller.loop import ControlLoop
     from hexapod.controller.simulate import simulate
-    from hexapod.hil import HilSettings, run_hil
     from hexapod.hil.baseline import PoseLoop
+    from hexapod.hil.report import run_scenario
     from hexapod.models import Model
 
     sc = _scenario(machine, drive_cycle)
-    m = sc.machine
-    model = Model(m)
+    model = Model(sc.machine)
     q0, _ = sc.reference(0.0)
     cpu = 0 if pin else None
     # warm-up: build (or load) every compiled function outside the timings
@@ -140,94 +136,58 @@ def bench_lockstep(seconds: float, pin: bool, machine: str | None = None, drive_
     wall_sim = time.perf_counter() - t
     print(f"   hexapod simulate (no CAN):         {wall_sim:6.2f} s wall  ratio wall/simulated {wall_sim / seconds:5.2f}")
 
-    def hil(make, label, before=None):
-        plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
-        t = time.perf_counter()
-        extra = before() if before is not None else None  # timed: e.g. starting the NMPC worker
-        res = run_hil(m, make, HilSettings(), duration=seconds, plant=plant, cpu=cpu)
-        wall = time.perf_counter() - t
-        per = res.wall_time / res.cycles
+    def hil(label, **kwargs):
+        run = run_scenario(sc, duration=seconds, model=model, cpu=cpu, **kwargs)
+        res, wall = run.result, run.wall  # the plant, the worker's start, set-up and cycles: not the summary
         print(f"   {label} {wall:6.2f} s wall  ratio {wall / seconds:5.2f}  (cyclic phase {res.wall_time:.2f} s, "
-              f"{per * 1e6:.0f} us per cycle; set-up and loop construction {wall - res.wall_time:.2f} s); "
-              f"rms position error {_rms(res, model) * 1e3:.4f} mm")
-        return wall, extra
+              f"{res.wall_time / res.cycles * 1e6:.0f} us per cycle; set-up and loop construction {wall - res.wall_time:.2f} s); "
+              f"rms position error {run.summary['rms_position_error'] * 1e3:.4f} mm")
+        return run
 
-    wall_sync, _ = hil(lambda th: ControlLoop(model, sc, "rti", theta0=th), "HIL lockstep, NMPC in process:   ")
-    box = []
-
-    def start_worker():
-        box.append(AsyncNMPC(sc, "rti", mode="lockstep", model=model, cpu=1 if pin else None))
-        return box[0]
-
-    wall_async, nm = hil(lambda th: ControlLoop(model, sc, "rti", theta0=th, nmpc=box[0]), "HIL lockstep, NMPC in a worker:  ",
-                         before=start_worker)
-    print(f"      (the wall time includes starting the worker; NMPC failures {nm.failures}, fallbacks {nm.fallbacks})")
-    nm.close()
-    hil(lambda th: PoseLoop(model, th, [(0.0, q0)]), "HIL lockstep, PoseLoop (no NMPC): ")
-    for label, wall in (("NMPC in process", wall_sync), ("NMPC in a worker", wall_async)):
-        print(f"   target ratio <= 1.00, {label}: {'met' if wall / seconds <= 1.0 else 'NOT met'} ({wall / seconds:.2f})")
+    sync = hil("HIL lockstep, NMPC in process:   ")
+    worker = hil("HIL lockstep, NMPC in a worker:  ", nmpc_worker=True, worker_cpu=1 if pin else None)
+    print(f"      (the wall time includes starting the worker; NMPC failures {worker.summary['failures']}, "
+          f"fallbacks {worker.summary['fallbacks']})")
+    hil("HIL lockstep, PoseLoop (no NMPC): ", make_loop=lambda th: PoseLoop(model, th, [(0.0, q0)]))
+    for label, run in (("NMPC in process", sync), ("NMPC in a worker", worker)):
+        print(f"   target ratio <= 1.00, {label}: {'met' if run.wall / seconds <= 1.0 else 'NOT met'} ({run.wall / seconds:.2f})")
     print(f"   simulate rms position error {sim.summary['rms_position_error'] * 1e3:.4f} mm; {_load()}")
-
-
-def _rms(result, model) -> float:
-    from hexapod.hil.report import log_array, tracking_figures
-
-    log = log_array(result)
-    log = log[log[:, 0] < result.duration]
-    return tracking_figures(log, result.columns, model.machine, model)["rms_position_error"]
 
 
 def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True,
                    machine: str | None = None, drive_cycle: float | None = None) -> None:
-    from hexapod.controller.sim import Plant
-    from hexapod.controller.async_nmpc import AsyncNMPC
-    from hexapod.controller.loop import ControlLoop
-    from hexapod.hil import HilSettings, run_hil
     from hexapod.hil.baseline import PoseLoop
-    from hexapod.hil.realtime import TabulatedReference
+    from hexapod.hil.report import run_scenario
     from hexapod.models import Model
 
     sc = _scenario(machine, drive_cycle)
     m = sc.machine
     model = Model(m)
     q0, _ = sc.reference(0.0)
-    ref = TabulatedReference(sc.reference, m.drive_cycle)
-    ref.prefill(seconds + 1.0)
-    sc_rt = dataclasses.replace(sc, reference=ref)
     print(f"3. Real time, {1e-3 / m.drive_cycle:g} kHz drive cycle, drives in a thread of this process, up to {seconds:g} s "
           f"(pinned: {pin}; SCHED_FIFO: {rt_priority}; NMPC work spread: {spread}; {_load()})")
-    nm = AsyncNMPC(sc_rt, "rti", mode="realtime", model=model, cpu=1 if pin else None)
-
-    def with_nmpc(th):
-        loop = ControlLoop(model, sc_rt, "rti", theta0=th, nmpc=nm, spread=spread)
-        nm.prime(loop.estimator.x, *loop.references(0.0))
-        return loop
-
-    try:
-        for name, make in (("NMPC in a worker (AsyncNMPC, 100 Hz)", with_nmpc),
-                           ("PoseLoop (no NMPC)", lambda th: PoseLoop(model, th, [(0.0, q0)]))):
-            plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
-            res = run_hil(m, make, HilSettings(), duration=seconds, plant=plant, realtime=True,
-                          cpu=0 if pin else None, rt_priority=rt_priority)
-            tm = res.timing
-            print(f"   {name}: {res.cycles} cycles; period mean {tm['period_mean'] * 1e6:.0f} us min {tm['period_min'] * 1e6:.0f} "
-                  f"max {tm['period_max'] * 1e6:.0f}; jitter p99 {tm['jitter_p99'] * 1e6:.0f} us (max {tm['jitter_max'] * 1e6:.0f}); "
-                  f"deadline misses {tm['deadline_misses']} ({tm['deadline_miss_ratio'] * 100:.2f} %); work (SYNC to last RPDO) "
-                  f"mean {tm['work_mean'] * 1e6:.0f} us p99 {tm['work_p99'] * 1e6:.0f} us; busy mean {tm['busy_mean'] * 1e6:.0f} us")
-            for key in ("work_nmpc_cycles", "work_other_cycles"):
-                if key in tm:
-                    v = tm[key]
-                    print(f"      {key}: {v['count']} cycles, mean {v['mean'] * 1e6:.0f} us, p99 {v['p99'] * 1e6:.0f} us, "
-                          f"misses {v['misses']}")
-            if make is with_nmpc:
-                _print_neighbours(res.extra["cycle_times"], m.drive_cycle)
-                print(f"      NMPC: failures {nm.failures}, fallbacks {nm.fallbacks}, late {nm.late}, skipped {nm.skipped}, "
-                      f"worker error {nm.worker_error}")
-            if not res.stop["normal_end"]:
-                print(f"      the supervision stopped the run at t = {res.stop['time']:.3f} s: {res.stop['reason']}")
-            print(f"      {_load()}")
-    finally:
-        nm.close()
+    for name, kwargs in (("NMPC in a worker (AsyncNMPC, 100 Hz)", {"nmpc_worker": True, "spread": spread, "worker_cpu": 1 if pin else None}),
+                         ("PoseLoop (no NMPC)", {"make_loop": lambda th: PoseLoop(model, th, [(0.0, q0)])})):
+        run = run_scenario(sc, duration=seconds, model=model, realtime=True, cpu=0 if pin else None, rt_priority=rt_priority,
+                           **kwargs)
+        res, tm = run.result, run.result.timing
+        print(f"   {name}: {res.cycles} cycles; period mean {tm['period_mean'] * 1e6:.0f} us min {tm['period_min'] * 1e6:.0f} "
+              f"max {tm['period_max'] * 1e6:.0f}; jitter p99 {tm['jitter_p99'] * 1e6:.0f} us (max {tm['jitter_max'] * 1e6:.0f}); "
+              f"deadline misses {tm['deadline_misses']} ({tm['deadline_miss_ratio'] * 100:.2f} %); work (SYNC to last RPDO) "
+              f"mean {tm['work_mean'] * 1e6:.0f} us p99 {tm['work_p99'] * 1e6:.0f} us; busy mean {tm['busy_mean'] * 1e6:.0f} us")
+        for key in ("work_nmpc_cycles", "work_other_cycles"):
+            if key in tm:
+                v = tm[key]
+                print(f"      {key}: {v['count']} cycles, mean {v['mean'] * 1e6:.0f} us, p99 {v['p99'] * 1e6:.0f} us, "
+                      f"misses {v['misses']}")
+        if "nmpc_worker" in kwargs:
+            nm = run.loop.nmpc
+            _print_neighbours(res.extra["cycle_times"], m.drive_cycle)
+            print(f"      NMPC: failures {nm.failures}, fallbacks {nm.fallbacks}, late {nm.late}, skipped {nm.skipped}, "
+                  f"worker error {nm.worker_error}")
+        if not res.stop["normal_end"]:
+            print(f"      the supervision stopped the run at t = {res.stop['time']:.3f} s: {res.stop['reason']}")
+        print(f"      {_load()}")
 
 
 def _print_neighbours(ct: dict, dt: float) -> None:

@@ -19,13 +19,14 @@ import numpy as np
 
 from hexapod.controller import Estimator, EstimatorSettings, PlantSettings
 from hexapod.controller.sim import Plant
+from hexapod.controller.runtime import stats
 from hexapod.controller.scenario import load_scenario
 from hexapod.controller.simulate import simulate
 
 
 def _stats(xs) -> str:
-    xs = np.asarray(xs) * 1e3
-    return f"median {np.median(xs):7.3f} ms  p99 {np.percentile(xs, 99):7.3f} ms  max {np.max(xs):7.3f} ms"
+    s = stats(np.asarray(xs) * 1e3)
+    return f"median {s['median']:7.3f} ms  p99 {s['p99']:7.3f} ms  max {s['max']:7.3f} ms"
 
 
 def preparation_feedback(sc, inputs) -> dict[str, np.ndarray]:

@@ -14,19 +14,9 @@
 - :mod:`.simulate`  closed-loop simulation without CAN and its outputs
 """
 
-from .setpoints import Setpoint, SetpointGenerator
-from .estimator import PREDICTION_NOT_FINITE, REJECT_GATED, REJECT_NOT_FINITE, Estimator, EstimatorStatus
+from .estimator import Estimator
+from .loop import ControlLoop
 from .settings import EstimatorSettings, PlantSettings
+from .setpoints import SetpointGenerator
 
-__all__ = ["Setpoint", "SetpointGenerator", "PREDICTION_NOT_FINITE", "REJECT_GATED", "REJECT_NOT_FINITE", "Estimator", "EstimatorSettings",
-           "EstimatorStatus", "PlantSettings"]
-
-from .loop import LOG_COLUMNS, Command, ControlLoop  # noqa: E402
-from .mpc import NMPC, MPCStep  # noqa: E402
-from .ocp import OCP  # noqa: E402
-from .scenario import Scenario, load_scenario  # noqa: E402
-from .settings import MPCSettings  # noqa: E402
-from .simulate import simulate, write_outputs  # noqa: E402
-
-__all__ += ["LOG_COLUMNS", "Command", "ControlLoop", "NMPC", "MPCStep", "OCP", "Scenario", "load_scenario",
-            "MPCSettings", "simulate", "write_outputs"]
+__all__ = ["ControlLoop", "Estimator", "EstimatorSettings", "PlantSettings", "SetpointGenerator"]

@@ -412,16 +412,20 @@ class AsyncNMPC:
             raise NMPCWorkerError("prime: only before the first step")
         x_hat, q_ref, dq_ref = self._checked(x_hat, q_ref, dq_ref)
         self.wait_ready()
+        self._solve_now(0, x_hat, q_ref, dq_ref)
+        if self._latest is None:
+            raise NMPCWorkerError(f"prime: no plan from the worker ({self.worker_error or self.last_rejection})")
+
+    def _solve_now(self, call: int, x_hat: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray) -> None:
+        """Request the plan of this call from these inputs and wait for it."""
         buf = self._request_buf
         n = (self.N + 1) * 6
-        buf[0] = 0
+        buf[0] = call
         buf[1:13] = x_hat
         buf[13:13 + n] = q_ref.ravel()
         buf[13 + n:] = dq_ref.ravel()
         self._send(buf)
         self._receive(timeout=_READY_TIMEOUT)
-        if self._latest is None:
-            raise NMPCWorkerError(f"prime: no plan from the worker ({self.worker_error or self.last_rejection})")
 
     def _checked(self, x_hat: Any, q_ref: Any, dq_ref: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The inputs as float arrays, checked (InputError naming the bad value, as NMPC.step)."""
@@ -522,15 +526,7 @@ class AsyncNMPC:
         if self.worker_error is None and self._outstanding is not None:
             self._receive(timeout=_READY_TIMEOUT if self.mode == "lockstep" else None)
         if self.worker_error is None and self._latest is None and self._outstanding is None:
-            # the first call: no plan for now exists; solve from the estimate and wait for it
-            buf = self._request_buf
-            n = (self.N + 1) * 6
-            buf[0] = call
-            buf[1:13] = x_hat
-            buf[13:13 + n] = q_ref.ravel()
-            buf[13 + n:] = dq_ref.ravel()
-            self._send(buf)
-            self._receive(timeout=_READY_TIMEOUT)
+            self._solve_now(call, x_hat, q_ref, dq_ref)  # the first call: no plan for now exists
         st = self._command(call, x_hat)
         if st.status != MPCStatus.STOP and self.worker_error is None:
             if self._outstanding is None:

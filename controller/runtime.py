@@ -1,23 +1,14 @@
 """The one closed loop of ``hexapod simulate``, ``hexapod hil`` (lockstep and real time), the tests
 and the benchmarks: a controller, a link to the machine, a clock, a supervisor and a recorder.
 
->>> n = run_cycles(loop, DirectLink(plant, servo, Q0), Clock(cycle), Supervisor(cycles), recorder := Recorder(loop))
->>> recorder.log()                                  # (n, len(loop.columns))
+>>> run_cycles(loop, DirectLink(plant, servo, Q0), Clock(cycle), Supervisor(cycles), recorder := Recorder(loop))
 
-One drive cycle k:
-
-1. the clock gives its time t = k * cycle (lockstep: at once; real time: when it is due);
-2. the supervisor's ``begin`` (the HIL: the controlled stop at the end of the run);
-3. the link reads the machine (:class:`Reading`: the six positions, or None for a cycle without a
-   complete fresh reading, and the forces applied), the supervisor inspects it (events, stop
-   requests);
-4. the controller steps (``loop.step``); the supervisor turns its command into the order the
-   link writes (the HIL: controlword, targets clipped into the stroke);
-5. the recorder keeps the loop's log row;
-6. ``on_cycle(k, cycles, cmd)``; the supervisor says whether the run is over.
-
-The links: :class:`hexapod.controller.sim.link.DirectLink` (servo, plant and encoders in this
-process) and :class:`hexapod.hil.link.CanLink` (master, bus and drives over CAN).
+Drive cycle k: the clock gives t = k * cycle (lockstep: at once; real time: when due); the
+supervisor begins it (the HIL: the stop at the end of the run); the link reads the machine and
+the supervisor inspects the reading (events, stop requests); the controller steps; the
+supervisor turns its command into the order the link writes; the recorder keeps the log row;
+``on_cycle(k, cycles, cmd)``; the supervisor says whether the run is over. The links are
+:class:`hexapod.controller.sim.link.DirectLink` (in process) and :class:`hexapod.hil.link.CanLink`.
 """
 
 from __future__ import annotations
@@ -62,19 +53,16 @@ class Reading:
 
 
 class Link(Protocol):
-    """The controller's connection to the six drives."""
+    """The controller's connection to the six drives: ``write`` sends the supervisor's order and
+    returns the forces to log (N); ``pose`` is the simulated machine's (None: a real one)."""
 
     def start(self) -> None: ...
 
     def read(self, k: int, t: float) -> Reading: ...
 
-    def write(self, order: Any) -> np.ndarray:
-        """Send the supervisor's order; returns the forces to log, N."""
-        ...
+    def write(self, order: Any) -> np.ndarray: ...
 
-    def pose(self) -> np.ndarray | None:
-        """The simulated machine's pose this cycle (None with a real machine)."""
-        ...
+    def pose(self) -> np.ndarray | None: ...
 
     def finish(self) -> None: ...
 
@@ -135,12 +123,8 @@ class Clock:
         self.cycle = float(cycle)
         self.t = 0.0
         self.origin: float | None = None
-        self.stamp = 0.0
-        """The time of this cycle's frames in the CAN log, s."""
-        self.started = 0.0
-        """perf_counter at the start of this cycle."""
-        self.wall = 0.0
-        """Wall time of the cycles, s (after :meth:`stop`)."""
+        self.stamp = self.started = self.wall = 0.0
+        """The CAN log's time of this cycle, its perf_counter start, the cycles' wall time (s)."""
         self.starts: list[float] = []
         self.works: list[float] = []
         self.busy: list[float] = []
@@ -160,12 +144,10 @@ class Clock:
         self.t = self.stamp = t
         return t
 
-    def worked(self) -> None:
-        """The cycle's work is done (the order written)."""
+    def worked(self) -> None:  # the order is written
         self.works.append(time.perf_counter() - self.started)
 
-    def done(self) -> None:
-        """The cycle's bookkeeping is done (the log row kept)."""
+    def done(self) -> None:  # the log row is kept
         self.busy.append(time.perf_counter() - self.started)
 
     def stop(self) -> None:

@@ -73,14 +73,6 @@ class PoseLoop:
         self.stop_time: float | None = None
         self.bridged = 0
 
-    def reference(self, t: float) -> np.ndarray:
-        """The pose of the last move started at or before t."""
-        ref = self.moves[0][1]
-        for tm, q in self.moves:
-            if tm <= t + 1e-12:
-                ref = q
-        return ref
-
     def stop(self, t: float, reason: str) -> None:
         if not self.stopping:
             self.stopping, self.stop_reason, self.stop_time = True, reason, float(t)

@@ -2,10 +2,9 @@
 and :func:`run_scenario`, which assembles the run of a scenario (what ``hexapod hil`` runs).
 
 >>> run = run_scenario(load_scenario("figure8"), HilSettings(), out=Path("out/hil"), duration=3.0)
->>> run.summary["rms_position_error"], run.paths
->>> result, summary, paths = run_to_directory(machine, make_loop, settings, out, duration=3.0, model=model, plant=plant)
+>>> run.result.events, run.summary["rms_position_error"], run.paths
 
-``run_to_directory`` runs :func:`~hexapod.hil.runner.run_hil` with a python-can writer on a
+With ``out``, :func:`run_scenario` runs :func:`~hexapod.hil.runner.run_hil` with a python-can writer on a
 temporary file in ``out`` (the format by the suffix of ``can_log``: ``.log`` candump, ``.asc``,
 ``.blf``) and writes the other files afterwards, each atomically; the CAN log is renamed into
 place last. A run that fails leaves none of its files behind (earlier runs' files stay).
@@ -46,7 +45,7 @@ from .settings import HilSettings
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["CAN_LOG_SUFFIXES", "HilRun", "check_can_log", "run_scenario", "run_to_directory", "setpoint_figures", "summary_of"]
+__all__ = ["CAN_LOG_SUFFIXES", "HilRun", "check_can_log", "run_scenario", "setpoint_figures", "summary_of"]
 
 CAN_LOG_SUFFIXES = (".log", ".asc", ".blf")
 
@@ -55,35 +54,6 @@ def check_can_log(can_log: str) -> None:
     """A CAN log file name with a suffix python-can writes (HilInputError otherwise)."""
     if Path(can_log).suffix not in CAN_LOG_SUFFIXES or Path(can_log).name != can_log:
         raise HilInputError(f"can log {can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
-
-
-def run_to_directory(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], settings: Any, out: Path, *,
-                     duration: float, model: Model, can_log: str = "can.log", extra: dict[str, Any] | None = None,
-                     **run_kwargs: Any) -> tuple[HilResult, dict[str, Any], list[Path]]:
-    """Run and write the report into ``out``; returns (result, summary, paths written)."""
-    check_can_log(can_log)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".{Path(can_log).stem}.{os.getpid()}.partial{Path(can_log).suffix}"
-    loops: list[LoopLike] = []
-
-    def make(theta0: np.ndarray) -> LoopLike:
-        loops.append(make_loop(theta0))
-        return loops[-1]
-
-    writer = can.Logger(str(tmp))
-    try:
-        try:
-            result = run_hil(machine, make, settings, duration=duration, can_writer=writer, **run_kwargs)
-        finally:
-            writer.stop()
-        summary = summary_of(result, model, loops[0], extra)
-        paths = write_files(out, [("loop.csv", log_csv(result.columns, result.log)), ("summary.json", to_json(summary)),
-                                  ("tracking.png", _tracking(result)), ("hil.png", hil_figure(result, machine)), (can_log, tmp)])
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return result, summary, paths
 
 
 def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -117,8 +87,7 @@ class HilRun:
     """The files written (none without ``out``)."""
     loop: LoopLike
     wall: float
-    """Wall time from the call: the NMPC worker's start, the set-up and the cycles (with ``out``,
-    the report's writing too), s."""
+    """Wall time of the run: the plant, the NMPC worker's start, the set-up and the cycles, s."""
 
 
 def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out: Path | None = None, solver: str = "rti",
@@ -128,58 +97,72 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
                  worker_cpu: int | None = None, **run_kwargs: Any) -> HilRun:
     """The HIL run of a scenario: its plant (simulated drives), the NMPC in process or in a worker
     (``nmpc_worker``; default: in real time only), the :class:`ControlLoop` (``spread``: default in
-    real time), then :func:`run_hil`, and with ``out`` the report (:func:`run_to_directory`).
-    ``make_loop(theta0)``: another controller instead (no NMPC worker). ``run_kwargs`` go to
-    :func:`run_hil` (``cpu``, ``rt_priority``, ``on_cycle``, ...)."""
+    real time), :func:`run_hil`, the summary and, with ``out``, the report's files (module
+    docstring). ``make_loop(theta0)``: another controller instead (no NMPC worker).
+    ``run_kwargs`` go to :func:`run_hil` (``cpu``, ``rt_priority``, ``on_cycle``, ...)."""
     t0 = time.perf_counter()
+    if out is not None:
+        check_can_log(can_log)
     settings = HilSettings() if settings is None else settings
     machine = scenario.machine
     model = Model(machine) if model is None else model
     duration = scenario.duration if duration is None else duration
     use_worker = make_loop is None and (realtime if nmpc_worker is None else nmpc_worker)
-    spread = realtime if spread is None else spread
     plant = None
     if settings.drives == "simulated":
         q0, _ = scenario.reference(0.0)
         plant = Plant(machine, scenario.plant, rng=np.random.default_rng(scenario.seed), q0=q0)
-    worker = None
     if use_worker:
-        from hexapod.controller.async_nmpc import AsyncNMPC
-
-        if realtime:
-            # filled for the whole run before it starts (the loop would fill it a second at a time)
-            ref = TabulatedReference(scenario.reference, machine.drive_cycle,
-                                     pad=scenario.mpc.horizon * round(1 / (scenario.mpc.rate * machine.drive_cycle)) + 1)
-            ref.prefill(duration + 1.0)
-            scenario = dataclasses.replace(scenario, reference=ref)
-        worker = AsyncNMPC(scenario, solver, mode="realtime" if realtime else "lockstep", model=model, cpu=worker_cpu)
-
-    def nmpc_loop(theta0: np.ndarray) -> ControlLoop:
-        loop = ControlLoop(model, scenario, solver, theta0=theta0, nmpc=worker, spread=spread)
-        if worker is not None and realtime:
-            worker.prime(loop.estimator.x, *loop.references(0.0))
-        return loop
-
-    extra = {"scenario": scenario.name, "solver": solver, "nmpc_worker": use_worker}
+        scenario, worker = _nmpc_worker(scenario, model, solver, realtime, duration, worker_cpu)
     loops: list[LoopLike] = []
 
     def make(theta0: np.ndarray) -> LoopLike:
-        loops.append((make_loop or nmpc_loop)(theta0))
+        if make_loop is not None:
+            loops.append(make_loop(theta0))
+            return loops[-1]
+        loops.append(ControlLoop(model, scenario, solver, theta0=theta0, nmpc=worker if use_worker else None,
+                                 spread=realtime if spread is None else spread))
+        if use_worker and realtime:
+            worker.prime(loops[-1].estimator.x, *loops[-1].references(0.0))
         return loops[-1]
 
+    tmp = None if out is None else Path(out) / f".{Path(can_log).stem}.{os.getpid()}.partial{Path(can_log).suffix}"
     try:
-        if out is not None:
-            result, summary, paths = run_to_directory(machine, make, settings, out, duration=duration, model=model, plant=plant,
-                                                      faults=faults, realtime=realtime, can_log=can_log, extra=extra, **run_kwargs)
-            wall = time.perf_counter() - t0
-        else:
+        if tmp is not None:
+            tmp.parent.mkdir(parents=True, exist_ok=True)
+            run_kwargs["can_writer"] = can.Logger(str(tmp))
+        try:
             result = run_hil(machine, make, settings, duration=duration, plant=plant, faults=faults, realtime=realtime, **run_kwargs)
-            wall = time.perf_counter() - t0
-            summary, paths = summary_of(result, model, loops[0], extra), []
-    finally:
-        if worker is not None:
-            worker.close()
+        finally:
+            if tmp is not None:
+                run_kwargs["can_writer"].stop()
+            if use_worker:
+                worker.close()
+        wall = time.perf_counter() - t0
+        summary = summary_of(result, model, loops[0], {"scenario": scenario.name, "solver": solver, "nmpc_worker": use_worker})
+        paths = [] if tmp is None else write_files(out, [
+            ("loop.csv", log_csv(result.columns, result.log)), ("summary.json", to_json(summary)), ("tracking.png", _tracking(result)),
+            ("hil.png", hil_figure(result, machine)), (can_log, tmp)])
+    except BaseException:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        raise
     return HilRun(result, summary, paths, loops[0], wall)
+
+
+def _nmpc_worker(scenario: Scenario, model: Model, solver: str, realtime: bool, duration: float,
+                 cpu: int | None) -> tuple[Scenario, Any]:
+    """The NMPC in a worker process; in real time with the reference tabulated for the whole run
+    before it starts (the loop would fill the table a second at a time)."""
+    from hexapod.controller.async_nmpc import AsyncNMPC
+
+    if realtime:
+        machine = scenario.machine
+        ref = TabulatedReference(scenario.reference, machine.drive_cycle,
+                                 pad=scenario.mpc.horizon * round(1 / (scenario.mpc.rate * machine.drive_cycle)) + 1)
+        ref.prefill(duration + 1.0)
+        scenario = dataclasses.replace(scenario, reference=ref)
+    return scenario, AsyncNMPC(scenario, solver, mode="realtime" if realtime else "lockstep", model=model, cpu=cpu)
 
 
 def setpoint_figures(result: HilResult, machine: Machine) -> dict[str, Any]:

@@ -20,12 +20,13 @@ import numpy as np
 import pytest
 
 from hexapod.controller.async_nmpc import AsyncNMPC
-from hexapod.controller.mpc import FALLBACK, NMPC, SOLVED, STOP
+from hexapod.controller.mpc import NMPC, STEP_OUTCOMES, MPCStatus
 from hexapod.controller.scenario import load_scenario
 from hexapod.models import Model
 from hexapod.models.exceptions import InputError
 
-STATUSES = {"solved", "inaccurate", "fallback", "stop"}
+STATUSES = set(STEP_OUTCOMES)
+SOLVED, FALLBACK, STOP = MPCStatus.SOLVED, MPCStatus.FALLBACK, MPCStatus.STOP
 _LONG = 120.0
 """s: a wait for the worker that only a broken worker exceeds (not a timing assertion)."""
 
@@ -238,24 +239,14 @@ def test_bad_inputs_are_refused_as_by_nmpc(scenario, model):
 
 
 def test_hil_lockstep_with_async_nmpc_tracks_as_simulate(scenario, model):
-    from hexapod.controller.sim import Plant
-    from hexapod.controller.loop import ControlLoop
     from hexapod.controller.simulate import simulate
-    from hexapod.hil import HilSettings, run_hil
-    from hexapod.hil.report import log_array, summary_of
+    from hexapod.hil.report import run_scenario
 
     duration = 1.0
     sim = simulate(scenario, "rti", duration=duration).summary
-    q0, _ = scenario.reference(0.0)
-    plant = Plant(scenario.machine, scenario.plant, rng=np.random.default_rng(scenario.seed), q0=q0)
-    loops = []
-    with AsyncNMPC(scenario, "rti", mode="lockstep", model=model) as nm:
-        def make(theta0):
-            loops.append(ControlLoop(model, scenario, "rti", theta0=theta0, nmpc=nm))
-            return loops[-1]
-
-        result = run_hil(scenario.machine, make, HilSettings(), duration=duration, plant=plant)
-    s = summary_of(result, scenario.machine, model, loops[0])
+    run = run_scenario(scenario, duration=duration, nmpc_worker=True, model=model)
+    result, s = run.result, run.summary
+    assert isinstance(run.loop.nmpc, AsyncNMPC) and s["nmpc_worker"] and not run.paths
     assert result.stop["normal_end"] and result.frames["lost"] == 0
     assert s["mpc_statuses"]["solved"] + s["mpc_statuses"]["inaccurate"] == s["mpc_steps"] > 0
     assert s["failures"] == s["fallbacks"] == 0
@@ -264,4 +255,4 @@ def test_hil_lockstep_with_async_nmpc_tracks_as_simulate(scenario, model):
     assert s["rms_orientation_error"] <= 2 * sim["rms_orientation_error"] + 2e-4
     for k in ("stroke", "eps", "alpha"):
         assert s["max_violation"][k] < 0
-    assert len(log_array(result)) == result.cycles
+    assert len(result.log) == result.cycles

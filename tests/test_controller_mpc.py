@@ -16,7 +16,7 @@ from tests.conftest import REF
 
 from hexapod.cli.main import main
 from hexapod.controller.loop import LOG_COLUMNS
-from hexapod.controller.mpc import NMPC, IpoptSolver, RTISolver, SolveOutcome
+from hexapod.controller.mpc import NMPC, IpoptSolver, MPCStatus, RTISolver, SolveOutcome
 from hexapod.controller.ocp import OCP, SLACK_SLOTS
 from hexapod.controller.scenario import ScenarioFileError, load_scenario, scenario_from_dict
 from hexapod.controller.settings import MPCSettings
@@ -176,7 +176,7 @@ def test_fallback_then_controlled_stop(model, monkeypatch):
     q_ref = np.tile(HOME + np.r_[0.005, 0, 0, 0, 0, 0], (nm.N + 1, 1))
     dq_ref = np.zeros_like(q_ref)
     first = nm.step(x, q_ref, dq_ref)
-    assert first.status == "solved"
+    assert first.status == MPCStatus.SOLVED
     plan = nm.solution
 
     def failing(x_hat, w, qvec):
@@ -188,10 +188,11 @@ def test_fallback_then_controlled_stop(model, monkeypatch):
         st = nm.step(x, q_ref, dq_ref)
         statuses.append(st.status)
         assert np.all(np.isfinite(st.Q)) and np.all(np.abs(st.Q) <= nm.force_limit)
-        if st.status == "fallback":
+        if st.status == MPCStatus.FALLBACK:
             # the previous plan, shifted by k + 1 intervals
             np.testing.assert_allclose(st.Q, np.clip(plan[nm.ocp.iQ][k + 1], -400, 400))
-    assert statuses == ["fallback", "fallback", "stop", "stop"]
+    assert statuses == [MPCStatus.FALLBACK] * 2 + [MPCStatus.STOP] * 2
+    assert [s.label for s in statuses] == ["fallback", "fallback", "stop", "stop"]
     assert nm.failures == 4 and nm.fallbacks == 2
 
 
@@ -200,7 +201,7 @@ def test_osqp_iteration_limit_is_a_failure_not_a_silent_command(model):
     x = np.r_[HOME, np.zeros(6)]
     q_ref = np.tile(HOME + np.r_[0.02, 0, 0, 0.1, 0, 0], (nm.N + 1, 1))
     st = nm.step(x, q_ref, np.zeros_like(q_ref))
-    assert st.status == "stop"  # no previous plan to fall back on
+    assert st.status == MPCStatus.STOP  # no previous plan to fall back on
     np.testing.assert_allclose(st.Q, nm.gravity_compensation(HOME))
 
 
@@ -357,7 +358,7 @@ def test_simulate_cli_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
 
 
 def test_angle_error_against_rotation_matrices():
-    from hexapod.controller.simulate import _angle_error
+    from hexapod.controller.report import angle_between as _angle_error
 
     rng = np.random.default_rng(9)
     a, b = rng.normal(0, 0.5, (20, 3)), rng.normal(0, 0.5, (20, 3))

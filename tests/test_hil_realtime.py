@@ -14,15 +14,13 @@ import pytest
 
 from hexapod.controller.sim import Plant
 from hexapod.controller.async_nmpc import AsyncNMPC
-from hexapod.controller.setpoints import Setpoint
-from hexapod.controller.sim import DriveServo
-from hexapod.controller.loop import ControlLoop
-from hexapod.controller.scenario import load_scenario
+from hexapod.controller.simulate import simulate
+from hexapod.controller.loop import LOG_COLUMNS, ControlLoop
+from hexapod.controller.scenario import TabulatedReference, load_scenario
 from hexapod.hil import HilInputError, HilSettings, run_hil
 from hexapod.hil.bus import frame
 from hexapod.hil.drive import DriveSimulator
 from hexapod.hil.master import FrameLog
-from hexapod.hil.realtime import TabulatedReference
 from hexapod.models import Model, load_machine
 from hexapod.models.exceptions import InputError
 
@@ -112,29 +110,24 @@ def test_frame_is_a_message_and_copies_as_one():
 
 
 def _closed_loop(sc, model, spread, nmpc=None, duration=0.6, on_cycle=None):
-    """The controller on the simulated machine as ``hexapod simulate`` runs it (servo, plant,
-    seeded noise), recording the setpoints it commands and the plant's pose."""
+    """The controller on the simulated machine as ``hexapod simulate`` runs it (``simulate``
+    with this loop), recording the setpoints it commands; the plant's pose and the reference are
+    the log's."""
     m = sc.machine
-    dt = m.drive_cycle
     q0, _ = sc.reference(0.0)
-    plant = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0)
-    loop = ControlLoop(model, sc, "rti", theta0=plant.measure(), nmpc=nmpc, spread=spread)
-    servo = DriveServo(m.limits, dt, sc.servo)
-    Q_applied = loop.nmpc.gravity_compensation(plant.q)
-    theta_sp, dtheta_sp, pose, ref = [], [], [], []
-    for k in range(int(round(duration / dt))):
-        t = k * dt
-        theta = plant.measure()
-        cmd = loop.step(t, theta, Q_applied)
+    theta0 = Plant(m, sc.plant, rng=np.random.default_rng(sc.seed), q0=q0).measure()  # simulate's first reading
+    loop = ControlLoop(model, sc, "rti", theta0=theta0, nmpc=nmpc, spread=spread)
+    theta_sp, dtheta_sp = [], []
+
+    def record(k, n, cmd):
         if on_cycle is not None:
             on_cycle(k, loop, cmd)
         theta_sp.append(cmd.theta)
         dtheta_sp.append(cmd.dtheta)
-        pose.append(plant.q.copy())
-        ref.append(loop.reference_at(t).copy())
-        Q = servo.step(Setpoint(cmd.theta, cmd.dtheta, np.zeros(6), False), theta, cmd.Q_ff)
-        Q_applied = plant.step(Q).Q_applied
-    return loop, np.array(theta_sp), np.array(dtheta_sp), np.array(pose), np.array(ref)
+
+    log = simulate(sc, "rti", duration=duration, loop=loop, on_cycle=record).log
+    c = LOG_COLUMNS.index
+    return loop, np.array(theta_sp), np.array(dtheta_sp), log[:, c("x"):c("x") + 6], log[:, c("ref_x"):c("ref_x") + 6]
 
 
 @pytest.fixture(scope="module")
