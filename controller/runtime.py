@@ -73,8 +73,7 @@ class Supervisor:
     :class:`hexapod.hil.supervisor.HilSupervisor`."""
 
     def __init__(self, cycles: int):
-        self.cycles = int(cycles)
-        """The cycles of the requested run (the HIL adds its controlled stop after them)."""
+        self.cycles = int(cycles)  # of the requested run (the HIL adds its controlled stop after them)
 
     def begin(self, k: int, t: float) -> None:
         pass
@@ -82,22 +81,16 @@ class Supervisor:
     def inspect(self, t: float, reading: Reading) -> Reading:
         return reading
 
-    def order(self, t: float, cmd: CommandLike) -> Any:
-        """What the link writes: here the controller's command itself."""
+    def order(self, t: float, cmd: CommandLike) -> Any:  # what the link writes
         return cmd
 
-    def finished(self, k: int, t: float) -> bool:
-        """After k cycles, the last at t: whether the run is over."""
+    def finished(self, k: int, t: float) -> bool:  # after k cycles, the last at t
         return k >= self.cycles
 
 
-SLEEP_MARGIN = 200e-6
-"""Real time: the pacing sleeps until this long before the due time (the sleep overshoots by
-~60 us on the development machine), then spins on ``perf_counter``."""
-
-
-SLEEP_MARGIN_FIFO = 60e-6
-"""The same under SCHED_FIFO (no timer slack: the sleep overshoots by ~12 us, 28 us at p99.9)."""
+SLEEP_MARGIN, SLEEP_MARGIN_FIFO = 200e-6, 60e-6
+"""Real time: the pacing sleeps until this long before the due time (more than the sleep's
+overshoot; less under SCHED_FIFO, without timer slack), then spins on ``perf_counter``."""
 
 
 def _wait_until(due: float, idle: Callable[[float], None] | None = None, margin: float = SLEEP_MARGIN) -> None:
@@ -125,13 +118,9 @@ class Clock:
         self.origin: float | None = None
         self.stamp = self.started = self.wall = 0.0
         """The CAN log's time of this cycle, its perf_counter start, the cycles' wall time (s)."""
-        self.starts: list[float] = []
-        self.works: list[float] = []
-        self.busy: list[float] = []
-        self.jitter: list[float] = []
+        self.starts, self.works, self.busy, self.jitter = [], [], [], []  # per cycle, s
 
-    def now(self) -> float:
-        """The run's time, s (what the master and the fault injection see)."""
+    def now(self) -> float:  # the run's time, s (what the master and the fault injection see)
         return self.t
 
     def start(self) -> None:

@@ -43,12 +43,9 @@ class CanLink:
         self.master, self.sim, self.clock, self.frame_log = master, sim, clock, frame_log
         self.theta0 = theta0
         """The drives' positions read at set-up, m."""
-        self.realtime = clock.realtime
-        self.scale, self.rated = settings.count_scale, settings.rated_force
-        self.overflow = settings.sync_overflow
-        self.window = settings.receive_window * clock.cycle
-        self.Q_applied = np.zeros(6)
-        self.last_theta = np.full(6, np.nan)
+        self.realtime, self.scale, self.rated = clock.realtime, settings.count_scale, settings.rated_force
+        self.overflow, self.window = settings.sync_overflow, settings.receive_window * clock.cycle
+        self.Q_applied, self.last_theta = np.zeros(6), np.full(6, np.nan)
 
     @classmethod
     @contextmanager

@@ -88,20 +88,15 @@ class HilSupervisor(Supervisor):
         self.s, self.master, self.loop, self.events = settings, master, loop, events
         lim = machine.limits
         self.stroke, self.vmax = (lim.stroke_min, lim.stroke_max), lim.velocity
-        self.phase = "run"
+        self.phase, self.normal_end = "run", False
         self.stop_reason: str | None = None
-        self.stop_time: float | None = None
-        self.rest_time: float | None = None
-        self.end_time: float | None = None
-        self.normal_end = False
+        self.stop_time = self.rest_time = self.end_time = None
         self.bridged = self.clipped = self._emcy_seen = self._gated = 0
-        self._bus_off = False
-        self._gap, self._gap_start = [0] * 6, [0.0] * 6
+        self._bus_off, self._last_sws = False, None
+        self._gap, self._gap_start, self._last_pos = [0] * 6, [0.0] * 6, [None] * 6
         self._late, self._stale, self._hb_lost, self._fe = ([False] * 6 for _ in range(4))
         self._states: list[DriveState | None] = [DriveState.OPERATION_ENABLED] * 6
-        self._last_sws: list[int] | None = None
-        self._last_pos: list[tuple[float, float] | None] = [None] * 6
-        self.sent: list[np.ndarray] = []
+        self.sent: list[np.ndarray] = []  # the targets and controlwords sent, per cycle
         self.controlwords: list[int] = []
 
     def request_stop(self, t: float, reason: str) -> str:

@@ -23,9 +23,10 @@ from hexapod.controller.async_nmpc import AsyncNMPC
 from hexapod.controller.mpc import NMPC, STEP_OUTCOMES, MPCStatus
 from hexapod.controller.scenario import load_scenario
 from hexapod.models import Model
-from hexapod.models.exceptions import InputError
+from hexapod.models.exceptions import HexapodError, InputError, NMPCWorkerError
 
 STATUSES = set(STEP_OUTCOMES)
+assert issubclass(NMPCWorkerError, HexapodError) and issubclass(NMPCWorkerError, RuntimeError)
 SOLVED, FALLBACK, STOP = MPCStatus.SOLVED, MPCStatus.FALLBACK, MPCStatus.STOP
 _LONG = 120.0
 """s: a wait for the worker that only a broken worker exceeds (not a timing assertion)."""
@@ -146,7 +147,7 @@ def test_prime_gives_the_first_plan(scenario, model, start_method):
         expected = _worker_step(ref, x0, q_ref, dq_ref)
         assert st.extra["age"] == 0 and st.status == SOLVED
         np.testing.assert_array_equal(st.plan, expected.plan)
-        with pytest.raises(RuntimeError, match="only before the first step"):
+        with pytest.raises(NMPCWorkerError, match="only before the first step"):
             nm.prime(x0, q_ref, dq_ref)
 
 
