@@ -19,7 +19,7 @@ scenario on the reference machine:
    ``--dompc``: IPOPT's warm-start options as do-mpc leaves them ("default": the previous
    multipliers are passed but IPOPT ignores them), as our IPOPT method sets them ("warm"), or
    one closed loop with each ("both", the default);
-2. closed loops of the same length on the same plant (:class:`~hexapod.controller.Plant`,
+2. closed loops of the same length on the same plant (:class:`~hexapod.controller.sim.Plant`,
    the scenario's plant settings, seed 1) with state feedback of the plant's true state at the
    NMPC rate, the command held for the drive cycles of one interval: do-mpc, our RTI, our IPOPT;
 3. a table: per-step wall time (median, p99, max: ``make_step`` for do-mpc, ``NMPC.step`` for
@@ -55,8 +55,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from hexapod.controller import Plant, PlantError
-from hexapod.controller.mpc import NMPC
+from hexapod.controller.sim import Plant, PlantError
+from hexapod.controller.mpc import NMPC, MPCStatus
 from hexapod.controller.scenario import Scenario, load_scenario
 from hexapod.models import Model
 from hexapod.models.kinematics import rotation_matrix_np
@@ -257,7 +257,7 @@ def nmpc_controller(nm: NMPC, sc: Scenario):
     def ctl(t, x):
         q_ref, dq_ref = references(sc, t)
         st = nm.step(x, q_ref, dq_ref)
-        return st.Q, st.solve_time, st.status in ("solved", "inaccurate"), st.iterations, f"{st.status} ({st.solver_status})"
+        return st.Q, st.solve_time, st.status in (MPCStatus.SOLVED, MPCStatus.INACCURATE), st.iterations, f"{st.status.label} ({st.solver_status})"
 
     return ctl
 

@@ -39,7 +39,7 @@ from hexapod.models.exceptions import InputError
 from hexapod.models.machine import LIMIT_KEYS, REFERENCE, machine_path
 from hexapod.models.schema import Key, Table, load_file, read_table
 
-from .drive import ServoGains
+from .sim.servo import ServoGains
 from .settings import EstimatorSettings, MPCSettings, PlantSettings
 
 __all__ = ["Scenario", "Reference", "TabulatedReference", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]

@@ -25,7 +25,7 @@ import can
 import canopen
 import numpy as np
 
-from hexapod.controller import Plant, ServoGains
+from hexapod.controller.sim import Plant, ServoGains
 from hexapod.models import Machine
 
 from .bus import frame

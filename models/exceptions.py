@@ -11,6 +11,8 @@ Every error that the project raises on purpose derives from :class:`HexapodError
      |                                       Newton's method did not converge to the actuator positions
      +-- CompilerUnavailable (also a RuntimeError)
      |                                       no C compiler: the CasADi virtual machine is used instead
+     +-- NMPCWorkerError (also a RuntimeError)
+     |                                       the NMPC's worker process did not start, failed or disagrees
      +-- HilError (also a RuntimeError)      in :mod:`hexapod.hil.exceptions`: the HIL run could not go on
 
 Every input file is read by :mod:`hexapod.models.schema`; its errors are one line
@@ -47,3 +49,7 @@ class ForwardKinematicsError(HexapodError, RuntimeError):
 
 class CompilerUnavailable(HexapodError, RuntimeError):
     """No working C compiler was found for the compiled path."""
+
+
+class NMPCWorkerError(HexapodError, RuntimeError):
+    """The NMPC's worker process did not start in time, failed, or was asked out of order."""
