@@ -12,7 +12,7 @@ import math
 
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
-from hexapod.controller import ServoGains
+from hexapod.controller.sim import ServoGains
 
 __all__ = ["Axis", "QuickStopRamp"]
 
