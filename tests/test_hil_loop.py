@@ -344,7 +344,7 @@ def test_cli_nmpc_worker_defaults_to_real_time_only(flags, expected):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--fault", "loss:rate=2"], "rate = 2.0: expected 0 < rate <= 1"),
+    (["--fault", "loss:rate=2"], "--fault 'loss:rate=2': rate = 2.0: expected > 0 and <= 1"),
     (["--interface", "nosuchbus"], "hil.interface = 'nosuchbus': unknown python-can interface"),
     (["--node-ids", "1", "2", "3", "4", "5", "5"], "hil.node_ids[5] = 5: node id used twice"),
     (["--fault", "spike:node=7,at=1,counts=5"], "node = 7: expected one of the drives' node ids"),
