@@ -466,9 +466,6 @@ class Cia402Master:
             out.append(t - (ts if ts is not None else 0.0))
         return out
 
-    def nmt_states(self) -> list[str]:
-        return [node.nmt.state for node in self.nodes]
-
     # -- end ---------------------------------------------------------------------------------------
     def shutdown(self) -> None:
         """NMT pre-operational for all nodes (PDOs stop); the bus stays open (the caller owns it)."""
