@@ -171,7 +171,7 @@ def _client(workers: int, scheduler: str | None):
 
 
 TASK_POSES = 8_000_000
-"""Poses per Dask task (about half a second of kernel time): large enough that the scheduler's
+"""Poses per Dask task: large enough that the scheduler's
 few milliseconds per task stay below 1 % of the work, small enough to lose little on a crash."""
 
 

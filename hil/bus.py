@@ -30,10 +30,10 @@ class Frame(can.Message):
 
     python-can's ``virtual`` bus deep-copies each frame once per receiving bus handle, and
     ``Message.__deepcopy__`` rebuilds the message through ``Message.__init__`` and
-    ``copy.deepcopy`` of the data: about 13 us per frame on the development machine, with 20
-    frames per drive cycle the largest single cost of a lockstep cycle. This copy is equivalent
-    (every field copied, the data as a new ``bytearray``) and about ten times faster. On other
-    interfaces nothing changes: they do not copy.
+    ``copy.deepcopy`` of the data: with 20 frames per drive cycle the largest single cost of a
+    lockstep cycle (``benchmarks/bench_hil.py``, docs/hil.md). This copy is equivalent (every
+    field copied, the data as a new ``bytearray``) and much cheaper. On other interfaces nothing
+    changes: they do not copy.
     """
 
     __slots__ = ()

@@ -140,7 +140,7 @@ def test_killed_worker_loses_nothing(reference_run, study, tmp_path):
 def test_ctrl_c_on_the_command_line_then_resume(reference_run, tmp_path):
     ref, _ = reference_run
     study_file = tmp_path / "study.toml"
-    # about 2 s of work on one worker in 8 tasks, so the interrupt lands while tasks remain
+    # 8 tasks on one worker, so that the interrupt lands while tasks remain
     big = {**TINY,
            "design": {"l": [0.30, 0.45, 4], "psi_p": [10, 40, 4], "psi_b": [60, 110, 3], "ratio": [0.4, 0.7, 2]},
            "poses": {"x": [-0.08, 0.08, 9], "y": [-0.08, 0.08, 9], "z": [0.30, 0.50, 5],
