@@ -61,6 +61,7 @@ from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
 
 from .settings import EstimatorSettings
+from .sim.servo import finite_vector
 
 __all__ = ["Estimator", "EstimatorStatus", "REJECT_GATED", "REJECT_NOT_FINITE", "PREDICTION_NOT_FINITE"]
 
@@ -302,12 +303,12 @@ class Estimator:
         if q0 is not None and theta0 is not None:
             raise InputError("give q0 or theta0, not both")
         if theta0 is not None:
-            q = self.model.forward_kinematics(_vector("theta0", theta0)).q
+            q = self.model.forward_kinematics(finite_vector("theta0", theta0).copy()).q
         elif q0 is not None:
-            q = _vector("q0", q0)
+            q = finite_vector("q0", q0).copy()
         else:
             q = np.asarray(self.model.machine.home, dtype=float)
-        dq = np.zeros(6) if dq0 is None else _vector("dq0", dq0)
+        dq = np.zeros(6) if dq0 is None else finite_vector("dq0", dq0).copy()
         s = self.settings
         std = [s.initial_position_std] * 3 + [s.initial_angle_std] * 3
         std += [s.initial_velocity_std] * 3 + [s.initial_rate_std] * 3
@@ -444,13 +445,3 @@ class Estimator:
 
     def _relinearised_theta(self, x: np.ndarray) -> np.ndarray:
         return (self._theta1 + self._H1 @ (x[:, 0] - self._x1)).reshape(6, 1)
-
-
-def _vector(name: str, v: np.ndarray) -> np.ndarray:
-    arr = np.asarray(v, dtype=float)
-    if arr.shape != (6,):
-        raise InputError(f"{name}: expected 6 values, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        i = int(np.argmax(~np.isfinite(arr)))
-        raise InputError(f"{name}[{i}] = {arr[i]}: not finite")
-    return arr.copy()

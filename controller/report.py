@@ -22,7 +22,6 @@ import numpy as np
 
 from hexapod.models import Model
 from hexapod.models.fileio import atomic_write, atomic_write_text
-from hexapod.models.kinematics import rotation_matrix_np
 
 from .loop import LOG_COLUMNS
 from .runtime import stats
@@ -32,16 +31,27 @@ if TYPE_CHECKING:
 
     from .loop import LoopLike
 
-__all__ = ["angle_between", "constraints_figure", "jsonable", "log_csv", "summarise", "to_json", "tracking_figure", "write_files"]
+__all__ = ["angle_between", "constraints_figure", "jsonable", "log_csv", "rotations", "summarise", "to_json", "tracking_figure", "write_files"]
+
+
+def rotations(angles: np.ndarray) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for rows of (roll, pitch, yaw): (n, 3, 3), the batch form of
+    :func:`hexapod.models.kinematics.rotation_matrix_np` (which takes one pose; a summary's
+    thousands of rows row by row would cost more than the rest of it)."""
+    cr, sr = np.cos(angles[:, 0]), np.sin(angles[:, 0])
+    cp, sp = np.cos(angles[:, 1]), np.sin(angles[:, 1])
+    cy, sy = np.cos(angles[:, 2]), np.sin(angles[:, 2])
+    R = np.empty((len(angles), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sp, cp * sr, cp * cr
+    return R
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle between the orientations (roll, pitch, yaw) of the rows of a and b, rad."""
-    out = np.empty(len(a))
-    for i, (x, y) in enumerate(zip(a, b)):
-        R = rotation_matrix_np(x).T @ rotation_matrix_np(y)
-        out[i] = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))
-    return out
+    trace = np.einsum("nji,nji->n", rotations(a), rotations(b))  # trace(Ra^T Rb)
+    return np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0))
 
 
 def summarise(log: np.ndarray, model: Model, loop: LoopLike, saturations: int) -> dict[str, Any]:

@@ -18,29 +18,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from hexapod.controller import Estimator, EstimatorSettings, SetpointGenerator
-from hexapod.controller.loop import LOG_COLUMNS, estimate
+from hexapod.controller.loop import LOG_COLUMNS, Command, estimate
 from hexapod.controller.mpc import MPCStatus
 from hexapod.models import Model
 from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
 
-__all__ = ["PoseCommand", "PoseLoop"]
-
-
-@dataclass
-class PoseCommand:
-    theta: np.ndarray
-    dtheta: np.ndarray
-    Q_ff: np.ndarray
-    stopping: bool
-    mpc: None = None
+__all__ = ["PoseLoop"]
 
 
 def _helpers(model: Model) -> ca.Function:
@@ -85,7 +75,7 @@ class PoseLoop:
     def figures(self) -> dict[str, Any]:
         return {"estimator_rejections": self.estimator_rejections, "bridged_cycles": int(self.bridged)}
 
-    def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> PoseCommand:
+    def step(self, t: float, theta_measured: np.ndarray | None, Q_applied: np.ndarray) -> Command:
         if estimate(self.estimator, theta_measured, Q_applied):
             self.bridged += 1
         while not self.stopping and self._next < len(self.moves) and self.moves[self._next][0] <= t + 1e-12:
@@ -98,9 +88,9 @@ class PoseLoop:
         fn.inputs[0][:] = self.estimator.q
         fn()
         sp = self.setpoints.step()
-        return PoseCommand(sp.theta, sp.dtheta, fn.outputs[0].copy(), self.stopping)
+        return Command(sp.theta, sp.dtheta, fn.outputs[0].copy(), self.stopping, None)
 
-    def log_row(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray, cmd: PoseCommand) -> list[float]:
+    def log_row(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray, cmd: Command) -> list[float]:
         q_true = self.estimator.q if plant_q is None else plant_q
         fn = self._fn
         fn.inputs[0][:] = q_true
