@@ -252,13 +252,15 @@ def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor,
     """The closed loop (module docstring) until the supervisor ends it; returns the cycles run."""
     link.start()
     clock.start()
+    tick, begin, inspect, read, step, order, write = (clock.tick, supervisor.begin, supervisor.inspect, link.read, loop.step,
+                                                     supervisor.order, link.write)
     k = 0
     while True:
-        t = clock.tick(k)
-        supervisor.begin(k, t)
-        reading = supervisor.inspect(t, link.read(k, t))
-        cmd = loop.step(t, reading.theta, reading.Q_applied)
-        Q = link.write(supervisor.order(t, cmd))
+        t = tick(k)
+        begin(k, t)
+        reading = inspect(t, read(k, t))
+        cmd = step(t, reading.theta, reading.Q_applied)
+        Q = write(order(t, cmd))
         clock.worked()
         recorder.record(t, link.pose(), reading.theta_log, Q, cmd)
         clock.done()
