@@ -1,19 +1,18 @@
 """The outputs of a closed-loop run, for ``hexapod simulate`` and ``hexapod hil`` alike.
 
 >>> summary = summarise(log, model, loop, saturations)        # the tracking and constraint figures
->>> paths = write_files(out, [("log.csv", log_csv(loop.columns, log)), ("summary.json", to_json(summary)),
-...                           ("tracking.png", tracking_figure(log, title))])
+>>> with ResultSet(out) as rs:
+...     write_log(rs, "log.csv", loop.columns, log); rs.write_json("summary.json", summary)
+...     save_figure(tracking_figure(log, title), rs.path("tracking.png"))
 
 The summary's constraint figures are re-evaluated on the logged true poses by the model's
-analysis function; tests re-check them with an independent numpy implementation. Every file of
-both commands is written by :func:`write_files`.
+analysis function; tests re-check them with an independent numpy implementation. Both commands
+write their files through one :class:`~hexapod.models.fileio.ResultSet` (all of a run or none).
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -21,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hexapod.models import Model
-from hexapod.models.fileio import atomic_write, atomic_write_text
+from hexapod.models.fileio import ResultSet
 
 from .loop import LOG_COLUMNS
 from .runtime import stats
@@ -31,7 +30,7 @@ if TYPE_CHECKING:
 
     from .loop import LoopLike
 
-__all__ = ["angle_between", "constraints_figure", "jsonable", "log_csv", "rotations", "summarise", "to_json", "tracking_figure", "write_files"]
+__all__ = ["angle_between", "constraints_figure", "rotations", "save_figure", "summarise", "tracking_figure", "write_log"]
 
 
 def rotations(angles: np.ndarray) -> np.ndarray:
@@ -90,55 +89,14 @@ def summarise(log: np.ndarray, model: Model, loop: LoopLike, saturations: int) -
     return out
 
 
-def log_csv(columns: Sequence[str], log: np.ndarray) -> str:
-    """The loop log as CSV: one row per drive cycle, floats round-trip exact (``repr``),
-    mpc_status as an integer, NaN (no NMPC step, no reading, no known pose) empty."""
-    ints = {i for i, c in enumerate(columns) if c == "mpc_status"}
-    lines = [",".join(columns)]
-    for row in log.tolist():
-        lines.append(",".join("" if not math.isfinite(v) else str(int(v)) if i in ints else repr(v) for i, v in enumerate(row)))
-    return "\n".join(lines) + "\n"
+def write_log(rs: ResultSet, name: str, columns: Sequence[str], log: np.ndarray) -> Path:
+    """The loop log as CSV in the result set: one row per drive cycle, floats round-trip exact
+    (``repr``), mpc_status as an integer, NaN (no NMPC step, no reading, no known pose) empty."""
+    return rs.write_csv(name, columns, log, int_columns=("mpc_status",))
 
 
-def _json_default(v: Any) -> Any:
-    if isinstance(v, (np.ndarray, np.generic)):
-        return v.tolist()
-    raise TypeError(f"not JSON: {v!r}")
-
-
-def jsonable(v: Any) -> Any:
-    """JSON values: numpy scalars as Python numbers, NaN and infinities as null."""
-    if isinstance(v, dict):
-        return {str(k): jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [jsonable(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
-
-
-def to_json(obj: Any) -> str:
-    return json.dumps(jsonable(obj), indent=2, allow_nan=False, default=_json_default) + "\n"
-
-
-def write_files(out: Path, files: Sequence[tuple[str, str | Figure | Path]]) -> list[Path]:
-    """Write a run's files into ``out`` in the order given, each atomically: text, a figure (PNG),
-    or a finished temporary file renamed into place (the CAN log). Returns their paths."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, payload in files:
-        path = out / name
-        if isinstance(payload, str):
-            atomic_write_text(path, payload)
-        elif isinstance(payload, Path):
-            os.replace(payload, path)
-        else:
-            atomic_write(path, lambda p, fig=payload: fig.savefig(p, format="png", dpi=90))
-        paths.append(path)
-    return paths
+def save_figure(fig: Figure, path: Path) -> None:
+    fig.savefig(path, format="png", dpi=90)
 
 
 def _figure(rows: int, size: tuple[float, float]) -> tuple[Figure, Any]:

@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from hexapod.models import Model
+from hexapod.models.fileio import ResultSet
 
 from .loop import ControlLoop, CommandLike
-from .report import constraints_figure, log_csv, summarise, to_json, tracking_figure, write_files
+from .report import constraints_figure, save_figure, summarise, tracking_figure, write_log
 from .runtime import Clock, Recorder, Supervisor, run_cycles
 from .scenario import Scenario
 from .sim import DriveServo, Plant
@@ -65,14 +66,17 @@ def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None 
 
 
 def write_outputs(result: SimulationResult, out: Path) -> list[Path]:
-    """log.csv, summary.json, tracking.png, constraints.png in ``out`` (each written atomically)."""
+    """log.csv, summary.json, tracking.png, constraints.png in ``out`` (one result set)."""
     s = result.summary
     title = (f"{s['scenario']} ({s['solver']}): rms position error {s['rms_position_error'] * 1e3:.3f} mm, "
              f"orientation {np.degrees(s['rms_orientation_error']):.3f} deg")
-    return write_files(out, [
-        ("log.csv", log_csv(ControlLoop.columns, result.log)), ("summary.json", to_json(s)),
-        ("tracking.png", tracking_figure(result.log, title)),
-        ("constraints.png", constraints_figure(result.log, result.model, f"{s['scenario']}: limits (red) and the plant's values"))])
+    with ResultSet(out) as rs:
+        write_log(rs, "log.csv", ControlLoop.columns, result.log)
+        rs.write_json("summary.json", s)
+        save_figure(tracking_figure(result.log, title), rs.path("tracking.png"))
+        save_figure(constraints_figure(result.log, result.model, f"{s['scenario']}: limits (red) and the plant's values"),
+                    rs.path("constraints.png"))
+    return [rs.final(n) for n in rs.names]
 
 
 def run_simulation(scenario: Scenario, out: Path, solver: str = "rti", *, duration: float | None = None,

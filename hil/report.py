@@ -4,10 +4,10 @@ and :func:`run_scenario`, which assembles the run of a scenario (what ``hexapod 
 >>> run = run_scenario(load_scenario("figure8"), HilSettings(), out=Path("out/hil"), duration=3.0)
 >>> run.result.events, run.summary["rms_position_error"], run.paths
 
-With ``out``, :func:`run_scenario` runs :func:`~hexapod.hil.runner.run_hil` with a python-can writer on a
-temporary file in ``out`` (the format by the suffix of ``can_log``: ``.log`` candump, ``.asc``,
-``.blf``) and writes the other files afterwards, each atomically; the CAN log is renamed into
-place last. A run that fails leaves none of its files behind (earlier runs' files stay).
+With ``out``, :func:`run_scenario` writes the run's files as one
+:class:`~hexapod.models.fileio.ResultSet`: the python-can writer logs into it during the run
+(the format by the suffix of ``can_log``: ``.log`` candump, ``.asc``, ``.blf``), the other files
+after it. A run that fails leaves none of its files behind (earlier runs' files stay).
 
 The summary has ``cycles``, ``frames`` (sent, received, lost, late, per node, what the injector
 did, what each simulated drive sent and received), ``events`` (time, kind, node, reaction,
@@ -20,8 +20,8 @@ after it is not tracking).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import os
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -32,12 +32,13 @@ import can
 import numpy as np
 
 from hexapod.controller.loop import ControlLoop, LoopLike
-from hexapod.controller.report import jsonable, log_csv, summarise, to_json, tracking_figure, write_files
+from hexapod.controller.report import save_figure, summarise, tracking_figure, write_log
 from hexapod.controller.scenario import Scenario, TabulatedReference
 from hexapod.controller.sim import Plant
 from hexapod.models import Machine, Model
+from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import ResultSet, plain
 
-from .exceptions import HilInputError
 from .faults import Fault
 from .runner import HilResult, run_hil
 from .settings import HilSettings
@@ -51,9 +52,9 @@ CAN_LOG_SUFFIXES = (".log", ".asc", ".blf")
 
 
 def check_can_log(can_log: str) -> None:
-    """A CAN log file name with a suffix python-can writes (HilInputError otherwise)."""
+    """A CAN log file name with a suffix python-can writes (InputError otherwise)."""
     if Path(can_log).suffix not in CAN_LOG_SUFFIXES or Path(can_log).name != can_log:
-        raise HilInputError(f"can log {can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
+        raise InputError(f"can log {can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
 
 
 def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -63,7 +64,7 @@ def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str,
     log = log[log[:, 0] < result.duration - 1e-12]  # tracking over the requested run, not the stop after it
     force = result.plant["force"] if result.plant else np.zeros((0, 6))
     saturations = int(np.sum(np.any(np.abs(force.reshape(-1, 6)) >= machine.limits.force, axis=1)))
-    return jsonable({
+    return plain({
         "mode": result.mode, "interface": s.interface, "drives": s.drives, "node_ids": list(s.node_ids),
         "drive_cycle": machine.drive_cycle, "cycles": result.cycles, "duration": result.cycles * machine.drive_cycle,
         "wall_time": result.wall_time, "faults": [f.describe() for f in result.faults],
@@ -126,27 +127,25 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
             worker.prime(loops[-1].estimator.x, *loops[-1].references(0.0))
         return loops[-1]
 
-    tmp = None if out is None else Path(out) / f".{Path(can_log).stem}.{os.getpid()}.partial{Path(can_log).suffix}"
-    try:
-        if tmp is not None:
-            tmp.parent.mkdir(parents=True, exist_ok=True)
-            run_kwargs["can_writer"] = can.Logger(str(tmp))
+    rs = None if out is None else ResultSet(out)
+    with rs or contextlib.nullcontext():
+        if rs is not None:
+            run_kwargs["can_writer"] = can.Logger(str(rs.path(can_log)))
         try:
             result = run_hil(machine, make, settings, duration=duration, plant=plant, faults=faults, realtime=realtime, **run_kwargs)
         finally:
-            if tmp is not None:
+            if rs is not None:
                 run_kwargs["can_writer"].stop()
             if use_worker:
                 worker.close()
         wall = time.perf_counter() - t0
         summary = summary_of(result, model, loops[0], {"scenario": scenario.name, "solver": solver, "nmpc_worker": use_worker})
-        paths = [] if tmp is None else write_files(out, [
-            ("loop.csv", log_csv(result.columns, result.log)), ("summary.json", to_json(summary)), ("tracking.png", _tracking(result)),
-            ("hil.png", hil_figure(result, machine)), (can_log, tmp)])
-    except BaseException:
-        if tmp is not None:
-            tmp.unlink(missing_ok=True)
-        raise
+        if rs is not None:
+            write_log(rs, "loop.csv", result.columns, result.log)
+            rs.write_json("summary.json", summary)
+            save_figure(_tracking(result), rs.path("tracking.png"))
+            save_figure(hil_figure(result, machine), rs.path("hil.png"))
+    paths = [] if rs is None else [rs.final(n) for n in rs.names]
     return HilRun(result, summary, paths, loops[0], wall)
 
 

@@ -514,21 +514,24 @@ def test_native_stage_call_equals_a_generic_build_bit_for_bit(ocp):
         np.testing.assert_array_equal(generic.output_buffer, ocp._eval.output_buffer)
 
 
-def test_log_csv_round_trips_and_codes_the_status():
+def test_log_csv_round_trips_and_codes_the_status(tmp_path):
     """The loop log CSV read back by the csv module: every float exactly (repr), mpc_status as
     the integer code of MPCStatus, NaN empty."""
     import csv
     import io
 
     from hexapod.controller.loop import LOG_COLUMNS
-    from hexapod.controller.report import log_csv
+    from hexapod.controller.report import write_log
+    from hexapod.models.fileio import ResultSet
 
     rng = np.random.default_rng(3)
     log = rng.normal(0, 1, (5, len(LOG_COLUMNS)))
     st, sol = LOG_COLUMNS.index("mpc_status"), LOG_COLUMNS.index("solve_time")
     log[:, st] = [MPCStatus.SOLVED, MPCStatus.INACCURATE, MPCStatus.FALLBACK, MPCStatus.STOP, MPCStatus.STOPPED]
     log[1, sol] = math.nan
-    rows = list(csv.reader(io.StringIO(log_csv(LOG_COLUMNS, log))))
+    with ResultSet(tmp_path) as rs:
+        path = write_log(rs, "log.csv", LOG_COLUMNS, log)
+    rows = list(csv.reader(io.StringIO(path.read_text())))
     assert rows[0] == LOG_COLUMNS and len(rows) == 6
     assert [r[st] for r in rows[1:]] == ["0", "1", "2", "3", "4"]
     assert rows[2][sol] == ""
