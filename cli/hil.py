@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 from hexapod.models.exceptions import InputError
-from hexapod.models.fileio import read_toml
 
 
 def add_parser(sub: Any) -> None:
@@ -48,28 +47,18 @@ def nmpc_worker(args: argparse.Namespace) -> bool:
 
 def run_hil_command(args: argparse.Namespace) -> int:
     from hexapod.controller.scenario import load_scenario
-    from hexapod.hil.faults import faults_from_config, parse_fault
+    from hexapod.hil.faults import parse_fault
     from hexapod.hil.report import CAN_LOG_SUFFIXES, run_scenario
-    from hexapod.hil.settings import HilSettings
+    from hexapod.hil.settings import read_hil_config
 
     # every input is checked before anything is written or any bus is opened
     scenario = load_scenario(args.scenario)
     duration = scenario.duration if args.duration is None else args.duration
     if not (duration > 0 and duration <= 3600):
         raise InputError(f"--duration = {duration!r} s: expected 0 < duration <= 3600 s")
-    table: dict[str, Any] = {}
-    config_faults: list[Any] = []
-    if args.config:
-        doc = read_toml(args.config, "HIL config", InputError)
-        unknown = [k for k in doc if k not in ("hil", "faults")]
-        if unknown:
-            raise InputError(f"{args.config}: unknown key {unknown[0]!r}: expected hil, faults")
-        table = doc.get("hil", {})
-        config_faults = doc.get("faults", [])
-    overrides = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate, "drives": args.drives,
-                 "node_ids": tuple(args.node_ids) if args.node_ids else None}
-    settings = HilSettings.from_dict(table, **overrides)
-    faults = faults_from_config(config_faults, settings.node_ids) + [parse_fault(s, settings.node_ids) for s in args.fault]
+    settings, faults = read_hil_config(args.config, interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+                                       drives=args.drives, node_ids=tuple(args.node_ids) if args.node_ids else None)
+    faults += [parse_fault(s, settings.node_ids) for s in args.fault]
     machine = scenario.machine
     settings.check_machine(machine.limits, machine.drive_cycle)
     if Path(args.can_log).suffix not in CAN_LOG_SUFFIXES or Path(args.can_log).name != args.can_log:

@@ -21,8 +21,9 @@
 The protocol is documented in docs/hil.md.
 """
 
-from .exceptions import BusError, ConfigurationError, HilError, HilInputError
-from .faults import FAULT_KINDS, Fault, FaultInjector, parse_fault
+from .exceptions import BusError, ConfigurationError, HilError
+from .faultbus import FaultInjector
+from .faults import FAULT_KINDS, Fault, parse_fault
 from .master import Cia402Master, FrameLog
 from .drive import DriveSimulator
 from .protocol import eds_path
@@ -30,6 +31,6 @@ from .runner import HilResult, run_hil
 from .supervisor import Event
 from .settings import HilSettings
 
-__all__ = ["BusError", "ConfigurationError", "HilError", "HilInputError", "FAULT_KINDS", "Fault", "FaultInjector",
+__all__ = ["BusError", "ConfigurationError", "HilError", "FAULT_KINDS", "Fault", "FaultInjector",
            "parse_fault", "Cia402Master", "FrameLog", "DriveSimulator", "eds_path", "Event", "HilResult", "run_hil",
            "HilSettings"]

@@ -4,7 +4,6 @@ They extend the project's hierarchy (:mod:`hexapod.models.exceptions`)::
 
     HexapodError
      +-- InputError (also a ValueError)      bad HIL settings, fault spec, node ids, interface, ...
-     |                                       (HilInputError is another name of InputError)
      +-- HilError (also a RuntimeError)      the HIL run could not go on
           +-- BusError                       the CAN interface could not be opened or failed
           +-- ConfigurationError             a drive refused or answered wrongly during set-up
@@ -19,14 +18,9 @@ log and summary (:class:`hexapod.hil.runner.Event`). Messages name the quantity,
 
 from __future__ import annotations
 
-from hexapod.models.exceptions import HexapodError, InputError
+from hexapod.models.exceptions import HexapodError
 
-__all__ = ["BusError", "ConfigurationError", "HilError", "HilInputError"]
-
-
-HilInputError = InputError
-"""Bad input to the HIL package: the project's one class of bad input (no caller needs to tell
-HIL input apart)."""
+__all__ = ["BusError", "ConfigurationError", "HilError"]
 
 
 class HilError(HexapodError, RuntimeError):

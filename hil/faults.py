@@ -32,9 +32,7 @@ from typing import Any
 from hexapod.models.exceptions import InputError
 from hexapod.models.schema import Key, Table, read_table
 
-from .faultbus import BusOffBus, FaultInjector  # re-exported: the injector and the bus wrappers live in faultbus
-
-__all__ = ["FAULT_KEYS", "FAULT_KINDS", "Fault", "FaultInjector", "BusOffBus", "parse_fault", "faults_from_config"]
+__all__ = ["FAULT_KEYS", "FAULT_KINDS", "Fault", "parse_fault", "faults_from_config"]
 
 _INT32 = 2**31 - 1
 _AT = Key("time", "s", lo=0.0)

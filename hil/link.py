@@ -27,7 +27,8 @@ from hexapod.models import Machine
 
 from .bus import open_bus
 from .drive import DriveSimulator
-from .faults import BusOffBus, Fault, FaultInjector
+from .faultbus import BusOffBus, FaultInjector
+from .faults import Fault
 from .master import Cia402Master, FrameLog
 from .settings import HilSettings
 from .supervisor import Order
@@ -43,7 +44,7 @@ class CanLink:
         self.master, self.sim, self.clock, self.frame_log = master, sim, clock, frame_log
         self.theta0 = theta0
         """The drives' positions read at set-up, m."""
-        self.realtime, self.scale, self.rated = clock.realtime, settings.count_scale, settings.rated_force
+        self.realtime, self.scaling = clock.realtime, master.scaling
         self.overflow, self.window = settings.sync_overflow, settings.receive_window * clock.cycle
         self.Q_applied, self.last_theta = np.zeros(6), np.full(6, np.nan)
 
@@ -98,13 +99,13 @@ class CanLink:
             master.collect()
         f1, f2 = master.fresh()
         master.account(fresh=(f1, f2))
-        Q, rated, torque = self.Q_applied, self.rated, master.torque
+        Q, force, torque = self.Q_applied, self.scaling.force, master.torque
         for leg in range(6):
             if f2[leg]:
-                Q[leg] = torque[leg] * rated / 1000.0
+                Q[leg] = force(torque[leg])
         theta = None
         if all(f1):
-            theta = self.last_theta = np.array([p * self.scale for p in master.position])
+            theta = self.last_theta = np.array([self.scaling.position(p) for p in master.position])
         return Reading(theta, Q.copy(), self.last_theta, (f1, f2))
 
     def write(self, order: Order) -> np.ndarray:

@@ -31,10 +31,11 @@ from hexapod.controller.loop import CommandLike, LoopLike
 from hexapod.controller.runtime import Clock, RealtimeClock, Recorder, run_cycles
 from hexapod.controller.sim import Plant
 from hexapod.models import Machine
+from hexapod.models.exceptions import InputError
 
 from .drive import DriveSimulator
-from .exceptions import HilInputError
-from .faults import Fault, FaultInjector
+from .faultbus import FaultInjector
+from .faults import Fault
 from .link import CanLink
 from .master import Cia402Master, FrameLog
 from .settings import HilSettings
@@ -85,7 +86,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     drives' thread, started in it) to that core; ``rt_priority`` (1..99) runs them SCHED_FIFO at
     that priority (root, Linux); ``switch_interval`` is the interpreter's thread switch interval
     during the run (s). All three are restored afterwards.
-    Raises HilInputError for bad arguments, BusError / ConfigurationError when set-up fails.
+    Raises InputError for bad arguments, BusError / ConfigurationError when set-up fails.
     """
     faults = _checked(machine, settings, duration, plant, faults, realtime, cpu, rt_priority, switch_interval)
     cycle = float(machine.drive_cycle)
@@ -96,7 +97,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log) as link:
         loop = make_loop(link.theta0)
         if abs(loop.cycle - cycle) > 1e-12:
-            raise HilInputError(f"loop cycle = {loop.cycle!r} s: expected the machine's drive cycle {cycle!r} s")
+            raise InputError(f"loop cycle = {loop.cycle!r} s: expected the machine's drive cycle {cycle!r} s")
         for f in faults:
             events.add(f.at, f"injected:{f.kind}", f.node, "injected into the simulated drives" if f.kind != "bus-off"
                        else "injected at the master's bus handle", f.describe(), source="injector")
@@ -127,23 +128,23 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
 
 def _checked(machine: Machine, settings: HilSettings, duration: float, plant: Plant | None, faults: Sequence[Fault],
              realtime: bool, cpu: int | None, rt_priority: int | None, switch_interval: float) -> list[Fault]:
-    """The arguments of :func:`run_hil` checked (HilInputError); returns the faults as a list."""
+    """The arguments of :func:`run_hil` checked (InputError); returns the faults as a list."""
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise HilInputError(f"duration = {duration!r} s: expected > 0 s")
+        raise InputError(f"duration = {duration!r} s: expected > 0 s")
     settings.check_machine(machine.limits, float(machine.drive_cycle))
     simulated = settings.drives == "simulated"
     if simulated and plant is None:
-        raise HilInputError("drives = 'simulated' needs the plant to simulate (plant=Plant(...))")
+        raise InputError("drives = 'simulated' needs the plant to simulate (plant=Plant(...))")
     faults = list(faults)
     if faults and not simulated:
-        raise HilInputError(f"--fault {faults[0].describe()!r}: faults are injected into simulated drives only (drives = 'external')")
+        raise InputError(f"--fault {faults[0].describe()!r}: faults are injected into simulated drives only (drives = 'external')")
     if cpu is not None and (not hasattr(os, "sched_setaffinity") or cpu not in os.sched_getaffinity(0)):
-        raise HilInputError(f"cpu = {cpu!r}: expected one of the cores this process may run on"
+        raise InputError(f"cpu = {cpu!r}: expected one of the cores this process may run on"
                             f" ({sorted(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else 'none'})")
     if rt_priority is not None and (not realtime or not hasattr(os, "SCHED_FIFO") or not 1 <= int(rt_priority) <= 99):
-        raise HilInputError(f"rt_priority = {rt_priority!r}: expected 1..99, real time only, on Linux")
+        raise InputError(f"rt_priority = {rt_priority!r}: expected 1..99, real time only, on Linux")
     if not (isinstance(switch_interval, (int, float)) and 1e-6 <= switch_interval <= 1.0):
-        raise HilInputError(f"switch_interval = {switch_interval!r} s: expected 1e-6 .. 1 s")
+        raise InputError(f"switch_interval = {switch_interval!r} s: expected 1e-6 .. 1 s")
     return faults
 
 
@@ -165,7 +166,7 @@ def _cyclic_phase(realtime: bool, cpu: int | None, rt_priority: int | None, swit
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(rt_priority)))
             except OSError as err:
                 old_sched = None
-                raise HilInputError(f"rt_priority = {rt_priority}: SCHED_FIFO refused ({err})") from err
+                raise InputError(f"rt_priority = {rt_priority}: SCHED_FIFO refused ({err})") from err
         if realtime:
             sys.setswitchinterval(switch_interval)
             gc.disable()

@@ -30,12 +30,11 @@ from typing import Any
 from .exceptions import InputError
 
 
-def read_toml(path: str | Path, *_old: object) -> dict[str, Any]:
+def read_toml(path: str | Path) -> dict[str, Any]:
     """The one reader of input files: a TOML document in UTF-8 (a byte-order mark is accepted).
 
     A file that is missing, a folder, not UTF-8 or not TOML raises :class:`InputError` with one
-    line ``file: why``. (Extra positional arguments, the description and error class of the
-    former signature, are ignored.)
+    line ``file: why``.
     """
     name = str(path)
     try:
@@ -132,14 +131,14 @@ def write_csv(path: Path, columns: Sequence[str], rows: Iterable[Sequence[Any]],
     atomic_write_text(path, csv_text(columns, rows, int_columns=int_columns))
 
 
-def _plain(v: Any) -> Any:
-    """``v`` with numpy values as Python ones and NaN/inf as None (JSON null)."""
+def plain(v: Any) -> Any:
+    """``v`` as JSON holds it: keys as strings, numpy values as Python ones, NaN/inf as None (null)."""
     if isinstance(v, dict):
-        return {_plain(k): _plain(x) for k, x in v.items()}
+        return {str(k): plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
+        return [plain(x) for x in v]
     if hasattr(v, "tolist") and not isinstance(v, (str, bytes)):  # numpy arrays and scalars
-        return _plain(v.tolist())
+        return plain(v.tolist())
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
@@ -147,7 +146,7 @@ def _plain(v: Any) -> Any:
 
 def json_text(obj: Any) -> str:
     """The JSON text of ``obj`` (see the module); a value JSON cannot hold raises TypeError."""
-    return json.dumps(_plain(obj), indent=2, allow_nan=False) + "\n"
+    return json.dumps(plain(obj), indent=2, allow_nan=False) + "\n"
 
 
 def write_json(path: Path, obj: Any) -> None:

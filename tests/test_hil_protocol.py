@@ -8,7 +8,8 @@ import struct
 import canopen
 import pytest
 
-from hexapod.hil import HilInputError, HilSettings, parse_fault
+from hexapod.hil import HilSettings, parse_fault
+from hexapod.models.exceptions import InputError
 from hexapod.hil.cia402 import StateMachine
 from hexapod.hil.protocol import eds_path
 from hexapod.hil.protocol import DriveState, frame_bits, state_from_statusword
@@ -126,13 +127,13 @@ def test_settings_defaults_and_file_units():
     ({"bogus": 1}, r"hil.bogus = 1: unknown key; expected one of interface, channel"),
 ])
 def test_bad_settings_name_key_value_and_limit(table, message):
-    with pytest.raises(HilInputError, match=message):
+    with pytest.raises(InputError, match=message):
         HilSettings.from_dict(table)
 
 
 def test_scale_too_fine_for_int32_counts(machine):
     s = HilSettings(count_scale=1e-11)
-    with pytest.raises(HilInputError, match=r"hil.count_scale = 1e-11 m: stroke 0.3 is 3e\+10 counts, more than the int32 limit"):
+    with pytest.raises(InputError, match=r"hil.count_scale = 1e-11 m: stroke 0.3 is 3e\+10 counts, more than the int32 limit"):
         s.check_machine(machine.limits, machine.drive_cycle)
 
 
@@ -158,7 +159,7 @@ def test_fault_specs():
     ("delay:cycles=2,cycles=3", r"key 'cycles' given twice"),
 ])
 def test_bad_fault_specs(spec, message):
-    with pytest.raises(HilInputError, match=message):
+    with pytest.raises(InputError, match=message):
         parse_fault(spec)
 
 

@@ -17,7 +17,7 @@ from hexapod.controller.async_nmpc import AsyncNMPC
 from hexapod.controller.simulate import simulate
 from hexapod.controller.loop import LOG_COLUMNS, ControlLoop
 from hexapod.controller.scenario import TabulatedReference, load_scenario
-from hexapod.hil import HilInputError, HilSettings, run_hil
+from hexapod.hil import HilSettings, run_hil
 from hexapod.hil.bus import frame
 from hexapod.hil.drive import DriveSimulator
 from hexapod.hil.master import FrameLog
@@ -94,7 +94,7 @@ def test_deferred_plant_step_is_the_same_motion():
 ])
 def test_bad_realtime_options(kwargs, message):
     m = load_machine()
-    with pytest.raises(HilInputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
         run_hil(m, lambda th: None, HilSettings(), duration=0.1, plant=Plant(m), **kwargs)
 
 
