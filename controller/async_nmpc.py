@@ -253,8 +253,8 @@ class AsyncNMPC:
         model = Model(scenario.machine) if model is None else model
         self._gc = FastFunction(model.sym.gravity_compensation, backend=backend)
         if start_method == "auto":
-            # fork starts in milliseconds with everything imported (spawn re-imports casadi & co.,
-            # ~1 s); it is safe only while this process has no other thread
+            # fork starts without re-importing anything (spawn re-imports casadi & co.); it is
+            # safe only while this process has no other thread
             start_method = "fork" if "fork" in mp.get_all_start_methods() and threading.active_count() == 1 else "spawn"
         self.start_method = start_method
         ctx = mp.get_context(start_method)

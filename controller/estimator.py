@@ -32,19 +32,19 @@ The Jacobian A. ``M_q ddq = J_theta^T Q - dV/dq - c(q, dq)`` with the Coriolis a
 forces c = dM_q/dt dq - d(dq^T M_q dq / 2)/dq built from ``mass_matrix_pose``, so
 d ddq/dq = M_q^-1 d(J_theta^T Q - dV/dq - c - M_q v)/dq at v = ddq; d ddq/d dq is CasADi's
 Jacobian of ``forward_dynamics``. Both are tested against the full CasADi Jacobian of
-``forward_dynamics``; that one is ~70k instructions and takes a minute to compile with -O1,
-this route ~40k (about 20 s, once: the compiled code is cached on disk).
+``forward_dynamics``; that one is ~70k instructions, this route ~40k, so it compiles in about
+half the time (once: the compiled code is cached on disk).
 
 Two engines compute the same filter (tested to agree to 1e-12):
 
 - ``"compiled"`` (default): the whole step (RK4 mean, F, Q_d, P^-, gate, iterated update,
   Joseph form) is one CasADi function compiled to C (:func:`step_function`) and evaluated with
   preallocated buffers (:class:`~hexapod.models.codegen.FastFunction`): one foreign call per
-  step, ~75 us on the reference machine (of which ~55 us in C).
+  step (times: benchmarks.mpc, docs/controller.md).
 - ``"filterpy"``: the compiled model gives x^-, F, Q_d, IK and H (:func:`prediction_function`)
   and ``filterpy.kalman.ExtendedKalmanFilter`` does the covariance algebra (:attr:`filter`):
-  the readable reference, ~190-230 us per step, of which filterpy's ``predict`` and ``update``
-  (numpy and scipy calls on 6x6 and 12x12 matrices, scipy's ``inv``, copies) take ~150 us.
+  the readable reference; most of its step is filterpy's ``predict`` and ``update`` (numpy and
+  scipy calls on 6x6 and 12x12 matrices, scipy's ``inv``, copies), not the model.
 """
 
 from __future__ import annotations
@@ -76,8 +76,8 @@ REJECT_GATED = "gated"
 PREDICTION_NOT_FINITE = "prediction_not_finite"
 """Status reason: the prediction left the model's domain; the estimate was kept, re-initialise."""
 
-#: -O1: the ~60k-instruction step compiles in ~23 s on the reference machine; -O0 compiles in a
-#: few seconds but runs the dynamics Jacobian ~3x slower, -O2 doubles the compile time.
+#: -O1: the ~60k-instruction step; -O0 runs the dynamics Jacobian several times slower, -O2
+#: compiles much longer for no gain.
 #: -ftree-vectorize (no change of the floating-point operations: no reassociation without
 #: -ffast-math) makes the step about as fast as -O3 at -O1's compile time
 ESTIMATOR_FLAGS = ("-O1", "-ftree-vectorize", "-fPIC", "-shared")
@@ -235,9 +235,8 @@ class Estimator:
     generated C function (:func:`step_function`); ``engine="filterpy"`` propagates the mean with
     the compiled model (:func:`prediction_function`) and leaves the covariance algebra to
     ``filterpy.kalman.ExtendedKalmanFilter`` (:attr:`filter`). Both compute the same filter; the
-    filterpy engine is the readable reference, about 4x slower per step on the reference
-    machine (filterpy's numpy and scipy calls on 6x6 and 12x12 matrices cost more than the
-    dynamics).
+    filterpy engine is the readable reference and the slower one (filterpy's numpy and scipy
+    calls on 6x6 and 12x12 matrices cost more than the dynamics).
     """
 
     def __init__(

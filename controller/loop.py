@@ -71,7 +71,7 @@ back up to gain speed, which near a stroke end fed a downward oscillation (seen 
 
 
 ESTIMATOR_RESET_AFTER = 20
-"""Consecutive rejected readings (20 ms) after which the estimator restarts from the reading."""
+"""Consecutive rejected readings (drive cycles) after which the estimator restarts from the reading."""
 
 
 class CommandLike(Protocol):

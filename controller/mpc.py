@@ -54,8 +54,8 @@ OSQP_OPTIONS = dict(verbose=False, warm_starting=True, polishing=False, check_te
 alpha = 1.2 (OSQP's default over-relaxation is 1.6): the shifted warm start is so close to the
 solution that less over-relaxation converges sooner. A termination check computes the
 residuals (three matrix-vector products); at the default tolerances (2e-3, rows rescaled each
-step) the loop converges in 5 iterations on figure8 (``benchmarks.mpc`` prints the counts), so
-the check comes every 5 (docs/controller.md)."""
+step) the ADMM loop needs only a few iterations; the check comes every 5, matched to the counts
+``benchmarks.mpc`` prints (docs/controller.md)."""
 
 _OSQP_SOLVED, _OSQP_SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE
 
@@ -208,7 +208,7 @@ class RTISolver:
                       max_iter=s.max_iter, eps_abs=s.eps_abs, eps_rel=s.eps_rel)
         # Each step talks to the extension's solver object directly: the wrapper's update and
         # solve clip the bounds again, keep copies for derivatives and build an info namespace
-        # on every call (about a tenth of an RTI step). Its exit codes are checked here.
+        # on every call. Its exit codes are checked here.
         self._osqp = getattr(self.qp, "_solver", None)
         if self._osqp is None:
             raise RuntimeError(f"osqp {osqp.__version__}: its Python wrapper has no solver object (_solver); "

@@ -200,8 +200,8 @@ class MPCSettings(Settings):
     eps_abs: float = 2e-3
     """OSQP absolute tolerance, in the QP's scaled units (variables in their cost units, rows
     divided by their largest entry). With the rows rescaled at every step, 1e-3 tracks as well
-    as 1e-4 in fewer ADMM iterations; 2e-3 converges in 5 on figure8 (with a check every 5),
-    where 1e-3 needed 6 (with a check every 6; docs/controller.md)."""
+    as 1e-4 in fewer ADMM iterations, and 2e-3 in fewer still (iteration counts: benchmarks.mpc,
+    docs/controller.md)."""
     eps_rel: float = 2e-3
     """OSQP relative tolerance."""
     failure_limit: int = 5

@@ -49,8 +49,8 @@ from .servo import finite_vector
 
 __all__ = ["Plant", "PlantError", "PlantStatus", "disturbance_wrench_function"]
 
-#: optimisation flags of the generated plant step (measured on the development machine: -O1 and
-#: -O2 both compile it in ~4 s and run it in ~13 us; -O0 would run the right-hand side ~3x slower)
+#: optimisation flags of the generated plant step: -O1 and -O2 compile it equally fast and run it
+#: equally fast; -O0 runs the right-hand side several times slower
 PLANT_FLAGS = ("-O2", "-fPIC", "-shared")
 
 Disturbance = Callable[[float], tuple[np.ndarray, np.ndarray]]
