@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
-from hexapod.models.exceptions import InputError
+from .main import checked_run
 
 
 def add_parser(sub: Any) -> None:
@@ -16,7 +15,7 @@ def add_parser(sub: Any) -> None:
     from hexapod.hil.report import CAN_LOG_SUFFIXES
     from hexapod.hil.settings import DRIVES
 
-    p = sub.add_parser("hil", help="hardware in the loop: NMPC + estimator + CiA 402 drives over CAN")
+    p = sub.add_parser("hil")
     p.add_argument("scenario", nargs="?", default="figure8", metavar="SCENARIO",
                    help=f"scenario TOML, or a shipped one: {', '.join(SHIPPED)} (default figure8)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="HIL time, s (default: the scenario's)")
@@ -48,24 +47,19 @@ def nmpc_worker(args: argparse.Namespace) -> bool:
 def run_hil_command(args: argparse.Namespace) -> int:
     from hexapod.controller.scenario import load_scenario
     from hexapod.hil.faults import parse_fault
-    from hexapod.hil.report import CAN_LOG_SUFFIXES, run_scenario
+    from hexapod.hil.report import check_can_log, run_scenario
     from hexapod.hil.settings import read_hil_config
 
     # every input is checked before anything is written or any bus is opened
     scenario = load_scenario(args.scenario)
     duration = scenario.duration if args.duration is None else args.duration
-    if not (duration > 0 and duration <= 3600):
-        raise InputError(f"--duration = {duration!r} s: expected 0 < duration <= 3600 s")
+    out = checked_run(duration, args.out)
     settings, faults = read_hil_config(args.config, interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                                        drives=args.drives, node_ids=tuple(args.node_ids) if args.node_ids else None)
     faults += [parse_fault(s, settings.node_ids) for s in args.fault]
     machine = scenario.machine
     settings.check_machine(machine.limits, machine.drive_cycle)
-    if Path(args.can_log).suffix not in CAN_LOG_SUFFIXES or Path(args.can_log).name != args.can_log:
-        raise InputError(f"--can-log {args.can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {str(out)!r}: exists and is not a folder")
+    check_can_log(args.can_log, "--can-log")
     run = run_scenario(scenario, settings, out=out, solver=args.solver, duration=duration, realtime=args.realtime,
                        nmpc_worker=nmpc_worker(args), faults=faults, can_log=args.can_log)
     s, t = run.summary, run.summary["timing"]

@@ -14,6 +14,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 from hexapod import __version__
 
@@ -30,6 +31,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "hil": ("hil", "hardware in the loop: NMPC + estimator + CiA 402 drives over CAN"),
 }
 """command: (module of hexapod.cli that adds its parser, help line)."""
+
+
+def checked_run(duration: float | None, out: str) -> Path:
+    """The output folder of a closed-loop run (``simulate``, ``hil``), its duration checked."""
+    from hexapod.models.exceptions import InputError
+
+    if duration is not None and not (duration > 0 and duration <= 3600):
+        raise InputError(f"--duration = {duration!r} s: expected 0 < duration <= 3600 s")
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"--out {str(path)!r}: exists and is not a folder")
+    return path
 
 
 class _Formatter(argparse.HelpFormatter):
@@ -82,12 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return int(args.run(args))
-    except InputError as err:
-        print(f"hexapod: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except HexapodError as err:
         print(f"hexapod: error: {err}", file=sys.stderr)
-        return 1
+        return EXIT_BAD_INPUT if isinstance(err, InputError) else 1
     except BrokenPipeError:  # e.g. piped into head
         return EXIT_OK
 

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 from hexapod.controller.mpc import METHODS
 from hexapod.controller.scenario import SHIPPED, load_scenario
 from hexapod.controller.simulate import run_simulation
-from hexapod.models.exceptions import InputError
+
+from .main import checked_run
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("simulate", help="closed-loop NMPC simulation of a scenario (no CAN)")
+    p = sub.add_parser("simulate")
     p.add_argument("scenario", metavar="SCENARIO", help=f"scenario TOML, or a shipped one: {', '.join(SHIPPED)}")
     p.add_argument("--solver", choices=METHODS, default="rti", help="rti (OSQP, default) or ipopt (to convergence)")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (overrides the scenario's)")
@@ -25,11 +25,7 @@ def add_parser(sub: Any) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, machine=args.machine)
-    if args.duration is not None and not (args.duration > 0 and args.duration <= 3600):
-        raise InputError(f"--duration = {args.duration!r} s: expected 0 < duration <= 3600 s")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {str(out)!r}: exists and is not a folder")
+    out = checked_run(args.duration, args.out)
     progress = None
     if sys.stderr.isatty():
         from tqdm import tqdm

@@ -51,10 +51,10 @@ __all__ = ["CAN_LOG_SUFFIXES", "HilRun", "check_can_log", "run_scenario", "setpo
 CAN_LOG_SUFFIXES = (".log", ".asc", ".blf")
 
 
-def check_can_log(can_log: str) -> None:
+def check_can_log(can_log: str, what: str = "can log") -> None:
     """A CAN log file name with a suffix python-can writes (InputError otherwise)."""
     if Path(can_log).suffix not in CAN_LOG_SUFFIXES or Path(can_log).name != can_log:
-        raise InputError(f"can log {can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
+        raise InputError(f"{what} {can_log!r}: expected a file name ending in {', '.join(CAN_LOG_SUFFIXES)}")
 
 
 def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str, Any] | None = None) -> dict[str, Any]:
