@@ -98,7 +98,7 @@ class CanLink:
                 sim.tick()
             master.collect()
         f1, f2 = master.fresh()
-        master.account(fresh=(f1, f2))
+        master.account((f1, f2))
         Q, force, torque = self.Q_applied, self.scaling.force, master.torque
         for leg in range(6):
             if f2[leg]:

@@ -427,14 +427,11 @@ class Cia402Master:
         f2 = [c == e and not r for c, r in zip(self.counter2, rep)]
         return f1, f2
 
-    def account(self, expected: Any = None, fresh: tuple[list[bool], list[bool]] | None = None) -> None:
-        """Count this cycle's lost feedback: each expected (leg) TPDO not received fresh.
-        ``expected``: a mask of the legs (default all six); ``fresh``: :meth:`fresh` if known."""
-        f1, f2 = self.fresh() if fresh is None else fresh
+    def account(self, fresh: tuple[list[bool], list[bool]]) -> None:
+        """Count this cycle's lost feedback: each TPDO not received fresh (``fresh``: :meth:`fresh`)."""
+        f1, f2 = fresh
         ids, lost, late_frames, late = self._ids, self.lost, self.late_frames, self.late
         for leg in range(6):
-            if expected is not None and not expected[leg]:
-                continue
             if f1[leg] and f2[leg] and not late[leg]:
                 continue
             nid = ids[leg]

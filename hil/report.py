@@ -9,11 +9,8 @@ With ``out``, :func:`run_scenario` writes the run's files as one
 (the format by the suffix of ``can_log``: ``.log`` candump, ``.asc``, ``.blf``), the other files
 after it. A run that fails leaves none of its files behind (earlier runs' files stay).
 
-The summary has ``cycles``, ``frames`` (sent, received, lost, late, per node, what the injector
-did, what each simulated drive sent and received), ``events`` (time, kind, node, reaction,
-source, detail), ``timing`` (period mean/min/max, jitter p99, deadline misses), ``bus_load``,
-``stop``, ``setpoints`` (largest velocity, acceleration and jerk of the commanded stream by
-finite differences, against the limits) and the figures of ``hexapod simulate``
+The summary (its keys: docs/hil.md) has the frames, events, timing, bus load, stop and
+setpoint figures of the run, and those of ``hexapod simulate``
 (:func:`hexapod.controller.report.summarise`) over the requested duration (the controlled stop
 after it is not tracking).
 """

@@ -1,16 +1,12 @@
 """File handling shared by every package: TOML input (:func:`read_toml`, the one reader), and the output toolkit.
 
-Output (see docs/outputs.md for the files and the units of their columns):
+Output (the files, their columns' units and the guarantees: docs/outputs.md):
 
-- :func:`write_csv` / :func:`csv_text`: a header line, then one line per row; floats as
-  ``repr`` (the shortest text that reads back to the same float), NaN and infinities as empty
-  cells, the columns named in ``int_columns`` as integers, strings as given.
-- :func:`write_json` / :func:`json_text`: indent 2, a trailing newline; numpy scalars and
-  arrays as numbers and lists, NaN and infinities as ``null``.
-- :func:`atomic_write`: one file, written under a temporary name in its folder, fsynced and
-  renamed into place; created with the process umask (``0o666 & ~umask``, 0644 typically).
-- :class:`ResultSet`: the files of one run, staged and renamed into the output folder together
-  once every one of them is written, or none of them on error.
+- :func:`write_csv` / :func:`csv_text`: floats as ``repr`` (round-trip exact), NaN and
+  infinities empty, the ``int_columns`` as integers, strings as given.
+- :func:`write_json` / :func:`json_text`: indent 2; numpy values as numbers and lists, NaN as null.
+- :func:`atomic_write`: one file, fsynced and renamed into place, mode ``0o666 & ~umask``.
+- :class:`ResultSet`: the files of one run, replaced together, or none of them on error.
 """
 
 from __future__ import annotations
@@ -162,19 +158,11 @@ class ResultSet:
     ...     fig.savefig(rs.path("tracking.png"))
     ...     rs.write_json("summary.json", summary)
 
-    Every file is written into a staging folder ``out/.staging.TOKEN`` (inside ``out``, so on
-    its file system and writable wherever ``out`` is). On leaving the block without an error,
-    each staged file is fsynced, and only then is each renamed over its name in ``out``
-    (each rename atomic), ``out`` fsynced and the staging folder removed. On an error nothing
-    in ``out`` is replaced or removed, the staging folder is deleted, and ``out`` itself is
-    (and the folders above it) removed again if this result set created them and they are empty.
-
-    What this guarantees: a reader never sees a partly written file; after an error ``out``
-    holds exactly what it held before; after success it holds every file of this run. POSIX
-    has no rename of several files at once, so a crash of the machine or a kill during the
-    commit's renames (after every file is written and synced) can leave some files of this run
-    beside older ones, each whole; the files not yet moved are then left in the staging folder.
-    Files of ``out`` that this run does not write are never touched.
+    The files are staged in ``out/.staging.TOKEN`` (on ``out``'s file system); leaving the
+    block without an error fsyncs each, then renames each over its name in ``out``. On an error
+    nothing in ``out`` is replaced, and the folders this result set created are removed again
+    if empty. A crash during the renames themselves can leave some new files beside older ones,
+    each whole (POSIX renames one file at a time; docs/outputs.md).
     """
 
     def __init__(self, out: str | Path):

@@ -150,7 +150,6 @@ class Plant:
                 f"plant.{key} = {getattr(s, key):g}: a noisy plant needs a seeded generator, "
                 "pass rng=np.random.default_rng(seed)"
             )
-        self.nominal_machine = machine
         self.machine = _mismatched(machine, s)
         """The machine the plant simulates (the nominal one unless a mismatch is set)."""
         self.model = Model(self.machine, backend=backend)
