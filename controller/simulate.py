@@ -6,10 +6,8 @@
 >>> result, paths = run_simulation(scenario, Path("out/figure8"))   # both: what ``hexapod simulate`` runs
 
 Per 1 kHz drive cycle, the one loop of :mod:`.runtime` over the direct link
-(:class:`~hexapod.controller.sim.link.DirectLink`): the encoders are read (quantised, noisy), the
-:class:`ControlLoop` estimates, runs the NMPC when due and gives the setpoint and feed-forward,
-the six drives' servo closes the position loop with force saturation, and the plant integrates
-the model's forward dynamics (RK4) with those forces, the disturbance and the mismatch.
+(:class:`~hexapod.controller.sim.link.DirectLink`: encoders, the drives' servo, the plant) with
+the :class:`ControlLoop` (estimator, NMPC when due, setpoint and feed-forward).
 """
 
 from __future__ import annotations

@@ -8,22 +8,15 @@
 >>> master.collect()                  # TPDOs, heartbeats, EMCYs received since
 >>> master.send_setpoints(controlword, theta, force)  # RPDO1 of every drive
 
-What canopen does here (``canopen.Network`` on the given bus, one ``RemoteNode`` per drive with
-the shipped EDS): the NMT commands, the boot-up wait, every SDO transfer of the set-up (device
-type check, mode of operation, heartbeat producer/consumer times, following error window,
-software position limits, quick-stop ramp, scaling, and the PDO communication and mapping
-parameters through canopen's ``PdoMap.save``), the heartbeat consumer (``NmtMaster.on_heartbeat``
-keeps each node's state and the time it was last heard) and the EMCY consumer
-(``EmcyConsumer.on_emcy``, with a callback).
+canopen (``canopen.Network`` on the bus, one ``RemoteNode`` per drive with the shipped EDS) does
+the NMT commands, the boot-up wait, every SDO transfer of the set-up (the PDO mapping through
+``PdoMap.save``), and consumes heartbeats and EMCYs.
 
-What goes past canopen: SYNC, the RPDOs and the TPDOs of every drive cycle are packed and
-unpacked with :mod:`struct` (the layouts of :mod:`.protocol`, which ``setup`` writes into the
-drives' mapping objects) and sent and read on the python-can bus directly. canopen's PDO path
-costs several times more per frame than the drive cycle leaves (measured by
-``benchmarks/bench_hil.py``, see docs/hil.md). Every frame, sent or received, goes to the CAN
-log. Heartbeat and EMCY frames are read on the same path and handed to canopen with
-``Network.notify``, stamped with HIL time, so that the supervision is judged on the run's clock
-(simulated time in lockstep).
+SYNC, RPDOs and TPDOs go past canopen: packed with :mod:`struct` (the layouts of :mod:`.protocol`)
+on the python-can bus directly, since canopen's PDO path costs several times more per frame than
+the drive cycle leaves (``benchmarks/bench_hil.py``, docs/hil.md). Every frame goes to the CAN
+log. Heartbeats and EMCYs read on that path are handed to canopen with ``Network.notify``,
+stamped with HIL time, so that supervision runs on the run's clock (simulated in lockstep).
 """
 
 from __future__ import annotations
