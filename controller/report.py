@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
     from .loop import LoopLike
 
-__all__ = ["angle_between", "constraints_figure", "rotations", "save_figure", "summarise", "tracking_figure", "write_log"]
+__all__ = ["angle_between", "constraints_figure", "rotations", "save_figure", "subplots", "summarise", "tracking_figure", "write_log"]
 
 
 def rotations(angles: np.ndarray) -> np.ndarray:
@@ -99,7 +99,7 @@ def save_figure(fig: Figure, path: Path) -> None:
     fig.savefig(path, format="png", dpi=90)
 
 
-def _figure(rows: int, size: tuple[float, float]) -> tuple[Figure, Any]:
+def subplots(rows: int, size: tuple[float, float]) -> tuple[Figure, Any]:
     """A figure without pyplot (no global backend is chosen)."""
     from matplotlib.figure import Figure
 
@@ -111,7 +111,7 @@ def tracking_figure(log: np.ndarray, title: str) -> Figure:
     """Reference, plant and estimate per axis from a log with :data:`LOG_COLUMNS`."""
     c = LOG_COLUMNS.index
     t = log[:, 0]
-    fig, axes = _figure(6, (9, 11))
+    fig, axes = subplots(6, (9, 11))
     labels = [("x", "mm", 1e3), ("y", "mm", 1e3), ("z", "mm", 1e3),
               ("roll", "deg", 180 / math.pi), ("pitch", "deg", 180 / math.pi), ("yaw", "deg", 180 / math.pi)]
     for ax, (name, unit, f) in zip(axes, labels):
@@ -133,7 +133,7 @@ def constraints_figure(log: np.ndarray, model: Model, title: str) -> Figure:
     t = log[:, 0]
     lim = model.machine.limits
     sigma = np.sign(np.nanmedian(log[:, c("det_E")])) or 1.0
-    fig, axes = _figure(3, (9, 8))
+    fig, axes = subplots(3, (9, 8))
     axes[0].plot(t, sigma * log[:, c("det_E")], "C0", lw=1, label="sigma det(E)")
     axes[0].axhline(lim.eps_star, color="r", ls="--", lw=1, label="eps*")
     axes[0].set_ylabel("sigma det(E) (m^3)")

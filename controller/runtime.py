@@ -3,11 +3,10 @@ and the benchmarks: a controller, a link to the machine, a clock, a supervisor a
 
 >>> run_cycles(loop, DirectLink(plant, servo, Q0), Clock(cycle), Supervisor(cycles), recorder := Recorder(loop))
 
-Drive cycle k: the clock gives t = k * cycle (lockstep: at once; real time: when due); the
-supervisor begins it (the HIL: the stop at the end of the run); the link reads the machine and
-the supervisor inspects the reading (events, stop requests); the controller steps; the
-supervisor turns its command into the order the link writes; the recorder keeps the log row;
-``on_cycle(k, cycles, cmd)``; the supervisor says whether the run is over. The links are
+Drive cycle k (:func:`run_cycles`): the clock gives t = k * cycle (lockstep: at once; real time:
+when due); the link reads the machine, the supervisor inspects the reading (events, stop
+requests), the controller steps, the supervisor turns its command into the order the link
+writes, and the recorder keeps the log row. The links are
 :class:`hexapod.controller.sim.link.DirectLink` (in process) and :class:`hexapod.hil.link.CanLink`.
 """
 

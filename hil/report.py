@@ -29,7 +29,7 @@ import can
 import numpy as np
 
 from hexapod.controller.loop import ControlLoop, LoopLike
-from hexapod.controller.report import save_figure, summarise, tracking_figure, write_log
+from hexapod.controller.report import save_figure, subplots, summarise, tracking_figure, write_log
 from hexapod.controller.scenario import Scenario, TabulatedReference
 from hexapod.controller.sim import Plant
 from hexapod.models import Machine, Model
@@ -69,10 +69,6 @@ def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str,
         "event_counts": dict(Counter(e.kind for e in result.events)),
         "timing": result.timing, "bus_load": result.bus_load, "stop": result.stop,
         "setpoints": setpoint_figures(result, machine), **summarise(log, model, loop, saturations), **(extra or {})})
-
-
-def _tracking(result: HilResult) -> Figure:
-    return tracking_figure(result.log, f"HIL {result.mode} over {result.settings.interface}: reference, plant, estimate")
 
 
 @dataclasses.dataclass
@@ -140,7 +136,8 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
         if rs is not None:
             write_log(rs, "loop.csv", result.columns, result.log)
             rs.write_json("summary.json", summary)
-            save_figure(_tracking(result), rs.path("tracking.png"))
+            title = f"HIL {result.mode} over {result.settings.interface}: reference, plant, estimate"
+            save_figure(tracking_figure(result.log, title), rs.path("tracking.png"))
             save_figure(hil_figure(result, machine), rs.path("hil.png"))
     paths = [] if rs is None else [rs.final(n) for n in rs.names]
     return HilRun(result, summary, paths, loops[0], wall)
@@ -179,11 +176,8 @@ def setpoint_figures(result: HilResult, machine: Machine) -> dict[str, Any]:
 
 def hil_figure(result: HilResult, machine: Machine) -> Figure:
     """Setpoints sent against the stroke, the forces the drives applied, and the events."""
-    from matplotlib.figure import Figure
-
     sp, lim = result.setpoints, machine.limits
-    fig = Figure(figsize=(9, 9))
-    axes = fig.subplots(3, 1, sharex=True)
+    fig, axes = subplots(3, (9, 9))
     for i in range(6):
         axes[0].plot(sp["t"], sp["sent"][:, i] * 1e3, lw=1, label=f"node {result.settings.node_ids[i]}")
     for v in (lim.stroke_min, lim.stroke_max):
