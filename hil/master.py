@@ -448,14 +448,6 @@ class Cia402Master:
             log(msg, rx=False)
             sent[nid] += 1
 
-    def heartbeat_age(self, t: float) -> list[float]:
-        """Seconds since each drive's heartbeat was last heard (at HIL time t)."""
-        out = []
-        for node in self.nodes:
-            ts = node.nmt.timestamp
-            out.append(t - (ts if ts is not None else 0.0))
-        return out
-
     # -- end ---------------------------------------------------------------------------------------
     def shutdown(self) -> None:
         """NMT pre-operational for all nodes (PDOs stop); the bus stays open (the caller owns it)."""

@@ -187,7 +187,7 @@ class HilSupervisor(Supervisor):
 
     def _heartbeats(self, t: float) -> None:
         timeout, ids = self.s.heartbeat_timeout, self.s.node_ids
-        ages = self.master.heartbeat_age(t)
+        ages = [t - (node.nmt.timestamp or 0.0) for node in self.master.nodes]  # s since last heard
         for leg in range(6):
             if ages[leg] > timeout + 1e-9 and not self._hb_lost[leg]:
                 self._hb_lost[leg] = True
