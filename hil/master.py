@@ -65,7 +65,6 @@ class FrameLog:
         self._setup: list[tuple[float, can.Message]] | None = []
         self.time = 0.0
         self._step = 0
-        self.frames = 0
         self.bits = [0, 0]
         """(nominal, worst case) bits of the frames logged since the first SYNC."""
 
@@ -85,7 +84,6 @@ class FrameLog:
         self._step = 0
 
     def log(self, msg: can.Message, rx: bool) -> None:
-        self.frames += 1
         if self._setup is None:
             nominal, worst = _BITS[min(len(msg.data), 8)]
             bits = self.bits

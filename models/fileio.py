@@ -18,6 +18,7 @@ import math
 import os
 import secrets
 import shutil
+import tempfile
 import tomllib
 from collections.abc import Callable, Collection, Iterable, Sequence
 from pathlib import Path
@@ -174,13 +175,7 @@ class ResultSet:
     def __enter__(self) -> ResultSet:
         self._created = [p for p in (self.out, *self.out.parents) if not p.exists()]
         self.out.mkdir(parents=True, exist_ok=True)
-        while self.staging is None:
-            staging = self.out / f".staging.{secrets.token_hex(4)}"
-            try:
-                staging.mkdir()
-                self.staging = staging
-            except FileExistsError:
-                continue
+        self.staging = Path(tempfile.mkdtemp(prefix=".staging.", dir=self.out))
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
