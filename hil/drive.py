@@ -45,13 +45,10 @@ class DriveSimulator:
 
     def __init__(self, machine: Machine, settings: HilSettings, bus: can.BusABC, *, plant: Plant,
                  injector: FaultInjector | None = None, gains: ServoGains | None = None):
-        self.machine = machine
-        self.settings = settings
         self.plant = plant
         self.injector = injector
-        self.gains = ServoGains() if gains is None else gains
+        gains = ServoGains() if gains is None else gains
         self.cycle = float(machine.drive_cycle)
-        self.force_limit = float(machine.limits.force)
         self.network = canopen.Network(bus)  # fed by pump(): no notifier thread of its own
         self.frame_cycle = -1
         """The drive cycle the frames on the bus belong to: k during tick k, the next one between
@@ -65,7 +62,7 @@ class DriveSimulator:
         encoder = plant.measure()
         self.drives = []
         for leg, nid in enumerate(settings.node_ids):
-            axis = Axis(self.cycle, self.gains, self.force_limit, float(encoder[leg]))
+            axis = Axis(self.cycle, gains, float(machine.limits.force), float(encoder[leg]))
             drive = SimulatedDrive(nid, leg, canopen.import_od(str(eds_path()), nid), self, axis)
             self.network.add_node(drive.node)
             self.drives.append(drive)
