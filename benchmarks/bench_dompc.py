@@ -59,7 +59,7 @@ from hexapod.controller.sim import Plant, PlantError
 from hexapod.controller.mpc import NMPC, MPCStatus
 from hexapod.controller.scenario import Scenario, load_scenario
 from hexapod.models import Model
-from hexapod.models.kinematics import rotation_matrix_np
+from hexapod.models.kinematics import angle_between
 
 
 # -- do-mpc: model and controller ---------------------------------------------------------------
@@ -191,11 +191,6 @@ class LoopResult:
     """Time of the largest position error, s."""
 
 
-def _angle_error(a: np.ndarray, b: np.ndarray) -> float:
-    R = rotation_matrix_np(a).T @ rotation_matrix_np(b)
-    return math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))
-
-
 def closed_loop(name: str, sc: Scenario, seconds: float, controller) -> LoopResult:
     """State feedback at the NMPC rate: ``controller(t, x) -> (Q, seconds, ok, iterations)``
     every interval, Q held for the drive cycles of one interval; the tracking error of the
@@ -220,7 +215,7 @@ def closed_loop(name: str, sc: Scenario, seconds: float, controller) -> LoopResu
             res.pos_err.append(float(np.linalg.norm(q[:3] - q_ref[:3])))
             if res.pos_err[-1] >= worst:
                 worst, res.t_max_err = res.pos_err[-1], plant.t
-            res.ang_err.append(_angle_error(q[3:], q_ref[3:]))
+            res.ang_err.append(float(angle_between(q[3:], q_ref[3:])))
             try:
                 plant.step(Q)
             except PlantError as err:

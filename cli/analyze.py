@@ -9,10 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from hexapod.models import Model, load_machine
+from hexapod.models import POSE_NAMES, Model, load_machine
 from hexapod.models.exceptions import PoseInputError
 from hexapod.models.posefile import read_pose_csv
 from hexapod.models.report import analyze_poses
+
+
+_METAVARS = tuple(n.upper() for n in POSE_NAMES)
 
 
 def add_parser(sub: Any) -> None:
@@ -22,7 +25,7 @@ def add_parser(sub: Any) -> None:
         "Poses are x y z in metres and roll pitch yaw in degrees; JSON output is SI (m, rad).",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--pose", nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"), help="one pose (m, deg)")
+    src.add_argument("--pose", nargs=6, metavar=_METAVARS, help="one pose (m, deg)")
     src.add_argument("--poses", metavar="FILE.csv", help="CSV with header x,y,z,roll,pitch,yaw (m, deg)")
     p.add_argument("--json", action="store_true", help="print JSON (always the case with --poses)")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (default: the reference machine)")
@@ -30,9 +33,8 @@ def add_parser(sub: Any) -> None:
 
 
 def parse_pose(values: list[str]) -> np.ndarray:
-    names = ("X", "Y", "Z", "ROLL", "PITCH", "YAW")
     out = []
-    for name, text in zip(names, values):
+    for name, text in zip(_METAVARS, values):
         try:
             v = float(text)
         except ValueError:

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from hexapod.models import Model, load_machine
+from hexapod.models import POSE_NAMES, Model, load_machine
 from hexapod.models.exceptions import InputError
 from hexapod.models.fileio import ResultSet
 from hexapod.models.report import analyze_poses
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-COLUMNS = ["x", "y", "z", "roll", "pitch", "yaw", "reachable", "feasible", "limit", "sigma_det_E", "alpha_max", "theta_min", "theta_max"]
+COLUMNS = [*POSE_NAMES, "reachable", "feasible", "limit", "sigma_det_E", "alpha_max", "theta_min", "theta_max"]
 
 
 def _rows(w: WorkspaceMap) -> list[list[Any]]:

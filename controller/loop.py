@@ -43,7 +43,7 @@ from typing import Any, Protocol
 import casadi as ca
 import numpy as np
 
-from hexapod.models import Model
+from hexapod.models import POSE_NAMES, Model
 from hexapod.models.codegen import FastFunction
 from hexapod.models.exceptions import InputError
 
@@ -55,9 +55,8 @@ from .scenario import Scenario, TabulatedReference
 
 __all__ = ["ControlLoop", "Command", "CommandLike", "LOG_COLUMNS", "LoopLike"]
 
-_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 LOG_COLUMNS = (
-    ["t"] + [f"ref_{a}" for a in _AXES] + list(_AXES) + [f"est_{a}" for a in _AXES]
+    ["t"] + [f"ref_{a}" for a in POSE_NAMES] + list(POSE_NAMES) + [f"est_{a}" for a in POSE_NAMES]
     + [f"theta{i}" for i in range(1, 7)] + [f"Q{i}" for i in range(1, 7)]
     + ["det_E", "alpha_max", "mpc_status", "solve_time", "slack"]
 )

@@ -22,6 +22,8 @@ import numpy as np
 
 from hexapod.models import Model
 from hexapod.models.fileio import atomic_write, atomic_write_text
+from hexapod.models.kinematics import angle_between
+from hexapod.models.limits import POSE_CHECKS
 
 from .loop import LOG_COLUMNS
 from .runtime import stats
@@ -31,27 +33,7 @@ if TYPE_CHECKING:
 
     from .loop import LoopLike
 
-__all__ = ["angle_between", "constraints_figure", "jsonable", "log_csv", "rotations", "summarise", "to_json", "tracking_figure", "write_files"]
-
-
-def rotations(angles: np.ndarray) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) for rows of (roll, pitch, yaw): (n, 3, 3), the batch form of
-    :func:`hexapod.models.kinematics.rotation_matrix_np` (which takes one pose; a summary's
-    thousands of rows row by row would cost more than the rest of it)."""
-    cr, sr = np.cos(angles[:, 0]), np.sin(angles[:, 0])
-    cp, sp = np.cos(angles[:, 1]), np.sin(angles[:, 1])
-    cy, sy = np.cos(angles[:, 2]), np.sin(angles[:, 2])
-    R = np.empty((len(angles), 3, 3))
-    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sp, cp * sr, cp * cr
-    return R
-
-
-def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle between the orientations (roll, pitch, yaw) of the rows of a and b, rad."""
-    trace = np.einsum("nji,nji->n", rotations(a), rotations(b))  # trace(Ra^T Rb)
-    return np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0))
+__all__ = ["constraints_figure", "jsonable", "log_csv", "summarise", "to_json", "tracking_figure", "write_files"]
 
 
 def summarise(log: np.ndarray, model: Model, loop: LoopLike, saturations: int) -> dict[str, Any]:
@@ -71,15 +53,14 @@ def summarise(log: np.ndarray, model: Model, loop: LoopLike, saturations: int) -
         pos = np.linalg.norm(true[:, :3] - ref[:, :3], axis=1)
         ang = angle_between(true[:, 3:], ref[:, 3:])
         an = model.num.analysis(true)
-        theta = an["theta"]
+        ex = {c.key: c.excess(c.value(an, model.sigma), lim) for c in POSE_CHECKS}
         out.update({
             "rms_position_error": float(np.sqrt(np.mean(pos**2))), "max_position_error": float(np.max(pos)),
             "rms_orientation_error": float(np.sqrt(np.mean(ang**2))), "max_orientation_error": float(np.max(ang)),
             "max_estimation_error": {"position": float(np.max(np.linalg.norm(est[:, :3] - true[:, :3], axis=1))),
                                      "orientation": float(np.max(angle_between(est[:, 3:], true[:, 3:])))},
-            "max_violation": {"stroke": float(np.max(np.maximum(theta - lim.stroke_max, lim.stroke_min - theta))),
-                              "eps": float(np.max(lim.eps_star - model.sigma * an["det_E"])),
-                              "alpha": float(np.max(an["alpha"]) - lim.alpha_kp)}})
+            "max_violation": {"stroke": float(np.max(np.maximum(ex["stroke_max"], ex["stroke_min"]))),
+                              "eps": float(np.max(ex["sigma_det_E"])), "alpha": float(np.max(ex["alpha"]))}})
     solve = log[:, c("solve_time")]
     out.update({
         "limits": {"stroke": [lim.stroke_min, lim.stroke_max], "eps_star": lim.eps_star, "alpha_kp": lim.alpha_kp},

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from hexapod.models import Machine, load_machine
+from hexapod.models import POSE_NAMES, Machine, load_machine
 from hexapod.models.exceptions import InputError
 from hexapod.models.machine import LIMIT_KEYS, REFERENCE, machine_path
 from hexapod.models.schema import Key, Table, load_file, read_table
@@ -44,7 +44,7 @@ from .settings import EstimatorSettings, MPCSettings, PlantSettings
 
 __all__ = ["Scenario", "Reference", "TabulatedReference", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]
 
-AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+AXES = POSE_NAMES
 SHIPPED = ("figure8", "constraints", "singularity", "stroke", "disturbance", "mismatch")
 
 

@@ -36,15 +36,15 @@ from typing import Any
 
 import numpy as np
 
-from hexapod.models import Design, Machine, load_machine
+from hexapod.models import ANGLE_NAMES, POSE_NAMES, Design, Machine, load_machine
 from hexapod.models.exceptions import InputError
 from hexapod.models.machine import REFERENCE, machine_path
 from hexapod.models.schema import Key, Table, load_file, read_table
 
 
 DESIGN_AXES = ("l", "psi_p", "psi_b", "ratio")
-POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
-_ANGLES = {"psi_p", "psi_b", "roll", "pitch", "yaw"}
+POSE_AXES = POSE_NAMES
+_ANGLES = {"psi_p", "psi_b", *ANGLE_NAMES}
 _DEG = math.pi / 180.0
 
 

@@ -23,9 +23,10 @@ from .exceptions import (
 )
 from .geometry import N_LEGS, Design, Geometry, joint_layout
 from .machine import Limits, Machine, MassProperties, load_machine, machine_from_dict, machine_path, reference_machine_path
-from .model import POSE_NAMES, FKResult, Model, NumericFunction, SymbolicModel, decoupling_from_wrenches
+from .model import ANGLE_NAMES, POSE_NAMES, FKResult, Model, NumericFunction, SymbolicModel, decoupling_from_wrenches
 
 __all__ = [
+    "ANGLE_NAMES",
     "CompilerUnavailable",
     "Design",
     "FKResult",

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import InputError
-from .geometry import N_LEGS, Design, Geometry
+from .geometry import Design, Geometry
 from .schema import Key, Table, load_file, read_table
 
 REFERENCE = "reference"
@@ -185,20 +185,13 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
 def _check_home(machine: Machine) -> None:
     """The home pose must be reachable and inside the stroke (a plain numpy check, no CasADi)."""
     from .kinematics import rotation_matrix_np
+    from .limits import POSE_CHECKS, describe, pose_violations
 
     q = machine.home
     A = q[:3] + machine.geometry.a @ rotation_matrix_np(q[3:]).T
-    g2 = np.sum((A[:, :2] - machine.geometry.b[:, :2]) ** 2, axis=1)
-    margin = machine.geometry.l**2 - g2
-    lim = machine.limits
-    for i in range(N_LEGS):
-        if margin[i] <= 0:
-            raise InputError(
-                f"home.pose: leg {i + 1} cannot reach (l^2 - g^2 = {margin[i]:.6g} m^2, expected > 0)"
-            )
-        theta = A[i, 2] - np.sqrt(margin[i])
-        if not lim.stroke_min <= theta <= lim.stroke_max:
-            raise InputError(
-                f"home.pose: leg {i + 1} at theta = {theta:.6g} m, outside the stroke "
-                f"[{lim.stroke_min:g}, {lim.stroke_max:g}] m"
-            )
+    margin = machine.geometry.l**2 - np.sum((A[:, :2] - machine.geometry.b[:, :2]) ** 2, axis=1)
+    with np.errstate(invalid="ignore"):
+        res = {"reach_margin": margin[None], "theta": (A[:, 2] - np.sqrt(margin))[None]}
+    violations = pose_violations(res, machine.limits, checks=POSE_CHECKS[:3])[0]
+    if violations:
+        raise InputError(f"home.pose: {describe(violations[0], machine.limits)}")

@@ -53,6 +53,9 @@ from .kinematics import leg_heights, platform_points, rotation_matrix, slider_po
 from .machine import Machine
 
 POSE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
+"""The axes of a pose in order (m, m, m, rad, rad, rad): the one list every file and column uses."""
+ANGLE_NAMES = frozenset(POSE_NAMES[3:])
+"""The angles of a pose (degrees in files and on the command line, rad inside)."""
 BACKENDS = ("auto", "compiled", "vm")
 
 def _rows_to_sx(rows: list[list[ca.SX]]) -> ca.SX:

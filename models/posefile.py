@@ -14,12 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from .exceptions import PoseInputError
-
-POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
-ANGLE_COLUMNS = frozenset({"roll", "pitch", "yaw"})
+from .model import ANGLE_NAMES, POSE_NAMES
 
 
-def read_pose_csv(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> np.ndarray:
+def read_pose_csv(path: str | Path, columns: tuple[str, ...] = POSE_NAMES) -> np.ndarray:
     """Read the named columns (any order in the file, no others) as an (N, len(columns)) SI array.
 
     Angle columns are converted from degrees to radians.
@@ -63,7 +61,7 @@ def read_pose_csv(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> 
                 ) from None
             if not math.isfinite(v):
                 raise PoseInputError(f"pose file {str(path)!r} row {line}, column {col}: {cell!r} is not finite")
-            values.append(math.radians(v) if col in ANGLE_COLUMNS else v)
+            values.append(math.radians(v) if col in ANGLE_NAMES else v)
         rows.append(values)
     if not rows:
         raise PoseInputError(f"pose file {str(path)!r}: no data rows after the header")

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from .limits import pose_violations
 from .model import Model
 from .singularity import singular_twists
 
@@ -48,26 +49,16 @@ def analyze_poses(model: Model, poses: np.ndarray) -> list[dict[str, Any]]:
     res = model.num.analysis(Q)
     E_all = model.num.wrench(Q)["E"]
     reports = []
-    for k in range(Q.shape[0]):
+    for k, violations in enumerate(pose_violations(res, lim, sigma)):
         margin = res["reach_margin"][k]
         reach = margin > 0
         reachable = bool(np.all(reach))
-        theta = res["theta"][k]
-        violations: list[dict[str, Any]] = []
-        for i in np.flatnonzero(~reach):
-            violations.append({"quantity": "reach", "leg": int(i) + 1, "value": float(margin[i]), "limit": 0.0})
-        for i in np.flatnonzero(reach):
-            if theta[i] < lim.stroke_min:
-                violations.append({"quantity": "stroke", "leg": int(i) + 1, "value": float(theta[i]), "limit": lim.stroke_min})
-            elif theta[i] > lim.stroke_max:
-                violations.append({"quantity": "stroke", "leg": int(i) + 1, "value": float(theta[i]), "limit": lim.stroke_max})
-        within_stroke = reachable and not any(v["quantity"] == "stroke" for v in violations)
         report: dict[str, Any] = {
             "pose": _list(Q[k]),
             "reachable": reachable,
-            "theta": [float(t) if ok else None for t, ok in zip(theta, reach)],
+            "theta": [float(t) if ok else None for t, ok in zip(res["theta"][k], reach)],
             "reach_margin": _list(margin),
-            "within_stroke": within_stroke,
+            "within_stroke": reachable and not any(v["quantity"] == "stroke" for v in violations),
             "E": None,
             "det_E": None,
             "sigma_det_E": None,
@@ -80,22 +71,14 @@ def analyze_poses(model: Model, poses: np.ndarray) -> list[dict[str, Any]]:
         }
         if reachable:
             det = float(res["det_E"][k])
-            sdet = sigma * det
-            alpha, e_z = res["alpha"][k], res["e_z"][k]
             report.update(
                 E=[_list(row) for row in E_all[k]],
                 det_E=det,
-                sigma_det_E=sdet,
-                alpha=_list(alpha),
-                e_z=_list(e_z),
-                singular=bool(sdet < lim.eps_star),
+                sigma_det_E=sigma * det,
+                alpha=_list(res["alpha"][k]),
+                e_z=_list(res["e_z"][k]),
+                singular=any(v["quantity"] == "sigma_det_E" for v in violations),
             )
-            if sdet < lim.eps_star:
-                violations.append({"quantity": "sigma_det_E", "leg": None, "value": sdet, "limit": lim.eps_star})
-            for i in np.flatnonzero(alpha > lim.alpha_kp):
-                violations.append({"quantity": "alpha", "leg": int(i) + 1, "value": float(alpha[i]), "limit": lim.alpha_kp})
-            for i in np.flatnonzero(e_z < lim.e_z_min):
-                violations.append({"quantity": "e_z", "leg": int(i) + 1, "value": float(e_z[i]), "limit": lim.e_z_min})
             if abs(det) < lim.eps_star:
                 grad = model.numeric("det_gradient_ik")(Q[k])["grad"]
                 report["det_gradient"] = _list(grad)

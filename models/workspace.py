@@ -1,8 +1,8 @@
 """Workspace maps: which platform positions satisfy every limit, and by how much.
 
 A map evaluates the compiled analysis function on a grid of (x, y) at a fixed height and
-orientation and classifies each point against the machine's limits (reach, stroke,
-sigma * det(E) >= eps_star, alpha_i <= alpha_KP, e_z >= e_z_min).
+orientation and classifies each point against the machine's limits (:mod:`hexapod.models.limits`: reach,
+stroke, sigma * det(E) >= eps_star, alpha_i <= alpha_KP, e_z >= e_z_min).
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exceptions import InputError
+from .limits import QUANTITIES, first_broken
 from .model import Model
 
 
@@ -41,25 +42,8 @@ class WorkspaceMap:
     """(ny, nx) highest slider, m."""
 
 
-LIMIT_CODES = ("feasible", "reach", "stroke", "sigma_det_E", "alpha", "e_z")
-"""Codes of :func:`limiting`: index 0 = every limit holds, else the first broken limit in this order."""
-
-
-def limiting(model: Model, res: dict[str, np.ndarray]) -> np.ndarray:
-    """Per pose, the index in :data:`LIMIT_CODES` of the first broken limit (0 if none)."""
-    lim = model.machine.limits
-    with np.errstate(invalid="ignore"):
-        broken = [
-            ~np.all(res["reach_margin"] > 0, axis=-1),
-            ~np.all((res["theta"] >= lim.stroke_min) & (res["theta"] <= lim.stroke_max), axis=-1),
-            ~(model.sigma * res["det_E"] >= lim.eps_star),
-            ~np.all(res["alpha"] <= lim.alpha_kp, axis=-1),
-            ~np.all(res["e_z"] >= lim.e_z_min, axis=-1),
-        ]
-    code = np.zeros(broken[0].shape, dtype=np.int8)
-    for k in range(len(broken), 0, -1):
-        code[broken[k - 1]] = k
-    return code
+LIMIT_CODES = ("feasible", *QUANTITIES)
+"""Codes of a map's ``limit``: index 0 = every limit holds, else the first broken limit in this order."""
 
 
 def workspace_map(
@@ -80,7 +64,7 @@ def workspace_map(
     X, Y = np.meshgrid(x, y)
     Q = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z), np.tile(np.asarray(orientation, float), (X.size, 1))])
     res = model.num.analysis(Q)
-    code = limiting(model, res)
+    code = first_broken(res, model.machine.limits, model.sigma)
     reachable, feasible = code != 1, code == 0
     shape = X.shape
     with np.errstate(invalid="ignore"):

@@ -72,6 +72,7 @@ import numpy as np
 
 from hexapod.models import POSE_NAMES, Model
 from hexapod.models.exceptions import InputError
+from hexapod.models.limits import describe, pose_violations
 
 T_MIN = 0.05
 """Shortest segment duration the solver may choose, s."""
@@ -338,34 +339,9 @@ def _check_arguments(waypoints, sample_rate, intervals) -> tuple[np.ndarray, flo
 def _check_waypoints_feasible(model: Model, w: np.ndarray) -> None:
     """Raise InputError naming the first waypoint, leg, quantity, value and limit that is broken."""
     lim = model.machine.limits
-    res = model.num.analysis(w)
-    for k in range(w.shape[0]):
-        where = f"waypoints[{k}]"
-        reach = res["reach_margin"][k]
-        if np.any(reach <= 0):
-            i = int(np.argmin(reach))
-            raise InputError(f"{where}: leg {i + 1} cannot reach (l² - g² = {reach[i]:.4g} m², expected > 0)")
-        th = res["theta"][k]
-        for i in range(6):
-            if not lim.stroke_min <= th[i] <= lim.stroke_max:
-                raise InputError(
-                    f"{where}: leg {i + 1} at theta = {th[i]:.6g} m, outside the stroke "
-                    f"[{lim.stroke_min:g}, {lim.stroke_max:g}] m"
-                )
-        sdet = model.sigma * float(res["det_E"][k])
-        if sdet < lim.eps_star:
-            raise InputError(f"{where}: sigma*det(E) = {sdet:.4g} m³ < eps_star = {lim.eps_star:g} m³")
-        al = res["alpha"][k]
-        if np.any(al > lim.alpha_kp):
-            i = int(np.argmax(al))
-            raise InputError(
-                f"{where}: leg {i + 1} pressure angle alpha = {np.degrees(al[i]):.3f} deg > "
-                f"alpha_KP = {np.degrees(lim.alpha_kp):.3f} deg"
-            )
-        ez = res["e_z"][k]
-        if np.any(ez < lim.e_z_min):
-            i = int(np.argmin(ez))
-            raise InputError(f"{where}: leg {i + 1} e_z = {ez[i]:.4g} < e_z_min = {lim.e_z_min:g}")
+    for k, violations in enumerate(pose_violations(model.num.analysis(w), lim, model.sigma)):
+        if violations:
+            raise InputError(f"waypoints[{k}]: {describe(violations[0], lim)}")
 
 
 # -- the segment problem ------------------------------------------------------------------------------

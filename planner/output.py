@@ -8,13 +8,14 @@ from typing import Any
 
 import numpy as np
 
+from hexapod.models import POSE_NAMES
 from hexapod.models.fileio import ResultSet, csv_text
 
 from .plan import Plan
 
 PROFILE_COLUMNS = (
     ["t"] + [f"theta{i}" for i in range(1, 7)] + [f"dtheta{i}" for i in range(1, 7)]
-    + [f"ddtheta{i}" for i in range(1, 7)] + ["x", "y", "z", "roll", "pitch", "yaw"]
+    + [f"ddtheta{i}" for i in range(1, 7)] + list(POSE_NAMES)
 )
 
 

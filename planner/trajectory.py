@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from hexapod.models import Machine, load_machine
+from hexapod.models import POSE_NAMES, Machine, load_machine
 from hexapod.models.exceptions import InputError
 from hexapod.models.machine import REFERENCE, machine_path
 from hexapod.models.schema import Key, Table, load_file, read_table
@@ -96,7 +96,7 @@ def trajectory_from_dict(data: dict[str, Any], base: Path = Path("."), machine: 
 
 def load_timed_samples(path: str | Path) -> TimedSamples:
     """Read a CSV of timed platform samples (t in s, x y z in m, angles in deg)."""
-    arr = read_pose_csv(path, columns=("t", "x", "y", "z", "roll", "pitch", "yaw"))
+    arr = read_pose_csv(path, columns=("t", *POSE_NAMES))
     t = arr[:, 0]
     if len(t) < 2:
         raise InputError(f"pose file {str(path)!r}: expected at least two samples")

@@ -1,7 +1,7 @@
 """Validation of a profile against every limit, sample by sample.
 
-Platform side (through the model at every sample's pose): reach, stroke, sigma * det(E) >=
-eps_star, alpha_i <= alpha_KP, e_z >= e_z_min. Actuator side: |dtheta| <= v_max,
+Platform side (through the model at every sample's pose, :data:`~hexapod.models.limits.POSE_CHECKS`):
+reach, stroke, sigma * det(E) >= eps_star, alpha_i <= alpha_KP, e_z >= e_z_min. Actuator side: |dtheta| <= v_max,
 |ddtheta| <= a_max, |dddtheta| <= j_max.
 
 Each contiguous run of samples that breaks one limit on one leg is one violation: ``time`` and
@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from hexapod.models import Model
+from hexapod.models.limits import POSE_CHECKS, Check
 
 from .profile import Profile
 
@@ -33,48 +34,34 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
+ACTUATOR_CHECKS = tuple(Check(name, name, True, lambda r, s, d=d: np.abs(r[d]), name, "max")
+                        for name, d in (("velocity", "dtheta"), ("acceleration", "ddtheta"), ("jerk", "dddtheta")))
+"""|dtheta| <= v_max, |ddtheta| <= a_max, |dddtheta| <= j_max, on the profile's rates."""
+
+
 def validate(model: Model, p: Profile) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """(violations sorted by time, maxima of every limited quantity beside its limit)."""
     lim = model.machine.limits
-    res = model.num.analysis(p.q)
-    sdet = model.sigma * res["det_E"]
-    checks: list[tuple[str, np.ndarray, float, str, bool]] = [
-        # quantity, values (N, 6) or (N,), limit, sense, per-leg
-        ("reach", res["reach_margin"], 0.0, "min", True),
-    ]
-    reach_ok = np.all(res["reach_margin"] > 0, axis=1)
-    with np.errstate(invalid="ignore"):
-        theta = np.where(reach_ok[:, None], res["theta"], np.nan)
-        checks += [
-            ("stroke", theta, lim.stroke_min, "min", True),
-            ("stroke", theta, lim.stroke_max, "max", True),
-            ("sigma_det_E", np.where(reach_ok, sdet, np.nan), lim.eps_star, "min", False),
-            ("alpha", np.where(reach_ok[:, None], res["alpha"], np.nan), lim.alpha_kp, "max", True),
-            ("e_z", np.where(reach_ok[:, None], res["e_z"], np.nan), lim.e_z_min, "min", True),
-            ("velocity", np.abs(p.dtheta), lim.velocity, "max", True),
-            ("acceleration", np.abs(p.ddtheta), lim.acceleration, "max", True),
-            ("jerk", np.abs(p.dddtheta), lim.jerk, "max", True),
-        ]
+    res = {**model.num.analysis(p.q), "dtheta": p.dtheta, "ddtheta": p.ddtheta, "dddtheta": p.dddtheta}
+    checks = POSE_CHECKS + ACTUATOR_CHECKS
+    values = {c.key: c.value(res, model.sigma) for c in checks}
     violations = []
-    for quantity, values, limit, sense, per_leg in checks:
-        cols = values.T if per_leg else values[None, :]
-        for leg, col in enumerate(cols):
-            tol = RTOL * abs(limit)
-            with np.errstate(invalid="ignore"):
-                bad = col < limit - tol if sense == "min" else col > limit + tol
-                if quantity == "reach":
-                    bad = col <= limit
+    for c in checks:
+        cols = values[c.key].T if c.per_leg else values[c.key][None, :]
+        bads = c.broken(cols, lim, RTOL)
+        for leg, (col, bad) in enumerate(zip(cols, bads)):
             for a, b in _runs(bad):
                 run = col[a:b]
-                w = a + int(np.nanargmin(run) if sense == "min" else np.nanargmax(run))
+                w = a + int(np.nanargmin(run) if c.sense == "min" else np.nanargmax(run))
                 violations.append({
                     "time": float(p.t[a]), "sample": int(a), "segment": int(p.segment[a]),
-                    "leg": leg + 1 if per_leg else None, "quantity": quantity,
-                    "value": float(col[w]), "limit": float(limit),
+                    "leg": leg + 1 if c.per_leg else None, "quantity": c.quantity,
+                    "value": float(col[w]), "limit": float(c.bound(lim)),
                     "worst_time": float(p.t[w]), "until": float(p.t[b - 1]),
                 })
     violations.sort(key=lambda v: (v["sample"], v["quantity"], v["leg"] or 0))
-    maxima = _maxima(p, res, sdet, reach_ok, lim)
+    order = ACTUATOR_CHECKS + POSE_CHECKS[1:] + POSE_CHECKS[:1]
+    maxima = {c.key: _extreme(values[c.key], p.t, c.sense, c.bound(lim)) for c in order}
     return violations, maxima
 
 
@@ -87,20 +74,3 @@ def _extreme(values: np.ndarray, t: np.ndarray, sense: str, limit: float) -> dic
     idx = np.unravel_index(flat, v.shape)
     return {"value": float(v[idx]), "limit": limit, "time": float(t[idx[0]]),
             "leg": int(idx[1]) + 1 if v.ndim == 2 else None}
-
-
-def _maxima(p: Profile, res, sdet, reach_ok, lim) -> dict[str, Any]:
-    t = p.t
-    with np.errstate(invalid="ignore"):
-        theta = np.where(reach_ok[:, None], res["theta"], np.nan)
-        return {
-            "velocity": _extreme(np.abs(p.dtheta), t, "max", lim.velocity),
-            "acceleration": _extreme(np.abs(p.ddtheta), t, "max", lim.acceleration),
-            "jerk": _extreme(np.abs(p.dddtheta), t, "max", lim.jerk),
-            "stroke_min": _extreme(theta, t, "min", lim.stroke_min),
-            "stroke_max": _extreme(theta, t, "max", lim.stroke_max),
-            "sigma_det_E": _extreme(np.where(reach_ok, sdet, np.nan), t, "min", lim.eps_star),
-            "alpha": _extreme(np.where(reach_ok[:, None], res["alpha"], np.nan), t, "max", lim.alpha_kp),
-            "e_z": _extreme(np.where(reach_ok[:, None], res["e_z"], np.nan), t, "min", lim.e_z_min),
-            "reach_margin": _extreme(res["reach_margin"], t, "min", 0.0),
-        }

@@ -359,8 +359,7 @@ def test_simulate_cli_bad_scenario_exits_2_and_writes_nothing(tmp_path, capsys):
 
 
 def test_angle_error_against_rotation_matrices():
-    from hexapod.controller.report import angle_between, rotations
-    from hexapod.models.kinematics import rotation_matrix_np
+    from hexapod.models.kinematics import angle_between, rotation_matrix_np
 
     rng = np.random.default_rng(9)
     a, b = rng.normal(0, 0.5, (20, 3)), rng.normal(0, 0.5, (20, 3))
@@ -369,7 +368,7 @@ def test_angle_error_against_rotation_matrices():
         R = rn.rotation(x).T @ rn.rotation(y)
         expected.append(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
     np.testing.assert_allclose(angle_between(a, b), expected, atol=1e-12)
-    np.testing.assert_allclose(rotations(a), [rotation_matrix_np(x) for x in a], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(rotation_matrix_np(a), [rn.rotation(x) for x in a], rtol=0, atol=1e-15)
 
 
 def test_simulate_machine_override_keeps_scenario_limits(tmp_path):
