@@ -15,9 +15,6 @@ from hexapod.models.posefile import read_pose_csv
 from hexapod.models.report import analyze_poses
 
 
-_METAVARS = tuple(n.upper() for n in POSE_NAMES)
-
-
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "analyze",
@@ -25,7 +22,7 @@ def add_parser(sub: Any) -> None:
         "Poses are x y z in metres and roll pitch yaw in degrees; JSON output is SI (m, rad).",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--pose", nargs=6, metavar=_METAVARS, help="one pose (m, deg)")
+    src.add_argument("--pose", nargs=6, metavar=tuple(n.upper() for n in POSE_NAMES), help="one pose (m, deg)")
     src.add_argument("--poses", metavar="FILE.csv", help="CSV with header x,y,z,roll,pitch,yaw (m, deg)")
     p.add_argument("--json", action="store_true", help="print JSON (always the case with --poses)")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (default: the reference machine)")
@@ -34,13 +31,13 @@ def add_parser(sub: Any) -> None:
 
 def parse_pose(values: list[str]) -> np.ndarray:
     out = []
-    for name, text in zip(_METAVARS, values):
+    for name, text in zip(POSE_NAMES, values):
         try:
             v = float(text)
         except ValueError:
-            raise PoseInputError(f"--pose {name} = {text!r}: not a number") from None
+            raise PoseInputError(f"--pose {name.upper()} = {text!r}: not a number") from None
         if not math.isfinite(v):
-            raise PoseInputError(f"--pose {name} = {text!r}: not finite")
+            raise PoseInputError(f"--pose {name.upper()} = {text!r}: not finite")
         out.append(v)
     q = np.array(out)
     q[3:] = np.radians(q[3:])

@@ -31,31 +31,24 @@ def rotation_matrix(angles: ca.SX) -> ca.SX:
     )
 
 
-def rotation_matrix_np(angles: np.ndarray) -> np.ndarray:
-    """Plain numpy R = Rz(yaw) Ry(pitch) Rx(roll): angles (3,) -> (3, 3), or rows (n, 3) -> (n, 3, 3).
+def _matrices(*rows: tuple[np.ndarray, ...]) -> np.ndarray:
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
-    Each row's R has the same bits whether it is given alone or in a batch.
-    """
+
+def rotation_matrix_np(angles: np.ndarray) -> np.ndarray:
+    """Plain numpy R = Rz(yaw) Ry(pitch) Rx(roll): angles (3,) -> (3, 3), or rows (n, 3) -> (n, 3, 3)
+    (each row's R has the same bits alone or in a batch)."""
     a = np.asarray(angles, dtype=float)
     (cr, cp, cy), (sr, sp, sy) = ([f(a[..., k]) for k in range(3)] for f in (np.cos, np.sin))
     o, z = np.ones_like(cr), np.zeros_like(cr)
-
-    def m(*rows):
-        return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-    Rx = m((o, z, z), (z, cr, -sr), (z, sr, cr))
-    Ry = m((cp, z, sp), (z, o, z), (-sp, z, cp))
-    Rz = m((cy, -sy, z), (sy, cy, z), (z, z, o))
-    return Rz @ Ry @ Rx
+    Rx, Ry = _matrices((o, z, z), (z, cr, -sr), (z, sr, cr)), _matrices((cp, z, sp), (z, o, z), (-sp, z, cp))
+    return _matrices((cy, -sy, z), (sy, cy, z), (z, z, o)) @ Ry @ Rx
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle (rad, in [0, pi]) between the orientations (roll, pitch, yaw) a and b: (3,) or
-    rows (n, 3).
-
-    With M = Ra^T Rb: atan2(|vee(M - M^T)| / 2, (trace(M) - 1) / 2), accurate to rounding at every
-    angle (the arccos of the trace alone loses half the digits near 0 and near pi).
-    """
+    """Rotation angle (rad, in [0, pi]) between orientations (roll, pitch, yaw), (3,) or rows (n, 3):
+    atan2(|vee(M - M^T)| / 2, (trace(M) - 1) / 2) with M = Ra^T Rb, accurate to rounding at every
+    angle (the arccos of the trace alone loses half the digits near 0 and near pi)."""
     Ra, Rb = rotation_matrix_np(a), rotation_matrix_np(b)
     M = np.swapaxes(Ra, -1, -2) @ Rb
     vee = np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], axis=-1)

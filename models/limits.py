@@ -71,6 +71,7 @@ POSE_CHECKS: tuple[Check, ...] = (
     Check("e_z", "e_z", True, _where_reachable("e_z"), "e_z_min", "min", "leg {leg} e_z = {value:.4g} < e_z_min = {limit:g}"),
 )
 """Every limit of a pose (reach and stroke first: they need only theta and reach_margin)."""
+BY_KEY = {c.key: c for c in POSE_CHECKS}
 QUANTITIES = tuple(dict.fromkeys(c.quantity for c in POSE_CHECKS))
 """The limited quantities of a pose, in report order: reach, stroke, sigma_det_E, alpha, e_z."""
 
@@ -93,10 +94,9 @@ def pose_violations(res: dict[str, np.ndarray], limits: Limits, sigma: float = 1
 
 def describe(violation: dict[str, Any], limits: Limits) -> str:
     """A violation in words, e.g. "leg 2 cannot reach (l^2 - g^2 = -0.01 m^2, expected > 0)"."""
-    check = next(c for c in POSE_CHECKS if c.quantity == violation["quantity"])
     value, limit = violation["value"], violation["limit"]
-    return check.message.format(leg=violation["leg"], value=value, limit=limit, lim=limits,
-                                value_deg=math.degrees(value), limit_deg=math.degrees(limit))
+    return next(c for c in POSE_CHECKS if c.quantity == violation["quantity"]).message.format(
+        leg=violation["leg"], value=value, limit=limit, lim=limits, value_deg=math.degrees(value), limit_deg=math.degrees(limit))
 
 
 def first_broken(res: dict[str, np.ndarray], limits: Limits, sigma: float = 1.0) -> np.ndarray:

@@ -53,9 +53,8 @@ from .kinematics import leg_heights, platform_points, rotation_matrix, slider_po
 from .machine import Machine
 
 POSE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
-"""The axes of a pose in order (m, m, m, rad, rad, rad): the one list every file and column uses."""
+"""The axes of a pose (m, m, m, rad, rad, rad) and, in ANGLE_NAMES, its angles (deg in files)."""
 ANGLE_NAMES = frozenset(POSE_NAMES[3:])
-"""The angles of a pose (degrees in files and on the command line, rad inside)."""
 BACKENDS = ("auto", "compiled", "vm")
 
 def _rows_to_sx(rows: list[list[ca.SX]]) -> ca.SX:

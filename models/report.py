@@ -20,9 +20,8 @@ returns one plain dict per pose (the JSON object of ``hexapod analyze``). Keys, 
 ``singular_twists`` five twists (rows) orthogonal to the gradient, when |det(E)| < eps_star
 =================  =================================================================
 
-Quantities in ``violations``: ``reach`` (value = margin, limit 0), ``stroke`` (value = theta,
-limit = the bound crossed), ``sigma_det_E`` (limit eps_star), ``alpha`` (limit alpha_KP, rad),
-``e_z`` (limit e_z_min). Where a value cannot be computed (unreachable pose) it is ``None``,
+``violations`` are those of :func:`hexapod.models.limits.pose_violations` (stroke: limit = the
+bound crossed; alpha in rad). Where a value cannot be computed (unreachable pose) it is ``None``,
 and ``det_gradient`` / ``singular_twists`` are ``None`` when |det(E)| >= eps_star.
 """
 
@@ -59,12 +58,7 @@ def analyze_poses(model: Model, poses: np.ndarray) -> list[dict[str, Any]]:
             "theta": [float(t) if ok else None for t, ok in zip(res["theta"][k], reach)],
             "reach_margin": _list(margin),
             "within_stroke": reachable and not any(v["quantity"] == "stroke" for v in violations),
-            "E": None,
-            "det_E": None,
-            "sigma_det_E": None,
-            "alpha": None,
-            "e_z": None,
-            "singular": None,
+            **dict.fromkeys(("E", "det_E", "sigma_det_E", "alpha", "e_z", "singular")),  # None if unreachable
             "violations": violations,
             "det_gradient": None,
             "singular_twists": None,

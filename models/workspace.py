@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exceptions import InputError
-from .limits import QUANTITIES, first_broken
+from .limits import BY_KEY, QUANTITIES, first_broken
 from .model import Model
 
 
@@ -64,22 +64,18 @@ def workspace_map(
     X, Y = np.meshgrid(x, y)
     Q = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z), np.tile(np.asarray(orientation, float), (X.size, 1))])
     res = model.num.analysis(Q)
-    code = first_broken(res, model.machine.limits, model.sigma)
-    reachable, feasible = code != 1, code == 0
-    shape = X.shape
-    with np.errstate(invalid="ignore"):
-        sdet = np.where(reachable, model.sigma * res["det_E"], np.nan)
-        amax = np.where(reachable, np.max(res["alpha"], axis=-1), np.nan)
+    code, shape = first_broken(res, model.machine.limits, model.sigma), X.shape
+    sdet, alpha = (BY_KEY[k].value(res, model.sigma) for k in ("sigma_det_E", "alpha"))  # NaN where unreachable
     return WorkspaceMap(
         x=x,
         y=y,
         orientation=np.asarray(orientation, float),
         z=float(z),
-        reachable=reachable.reshape(shape),
-        feasible=feasible.reshape(shape),
+        reachable=(code != 1).reshape(shape),
+        feasible=(code == 0).reshape(shape),
         limit=code.reshape(shape),
         sigma_det_E=sdet.reshape(shape),
-        alpha_max=amax.reshape(shape),
+        alpha_max=np.max(alpha, axis=-1).reshape(shape),
         theta_min=np.min(res["theta"], axis=-1).reshape(shape),
         theta_max=np.max(res["theta"], axis=-1).reshape(shape),
     )
