@@ -1,7 +1,7 @@
 """Validation of a profile against every limit, sample by sample.
 
-Platform side (through the model at every sample's pose, :data:`~hexapod.models.limits.POSE_CHECKS`):
-reach, stroke, sigma * det(E) >= eps_star, alpha_i <= alpha_KP, e_z >= e_z_min. Actuator side: |dtheta| <= v_max,
+Platform side (:data:`~hexapod.models.limits.POSE_CHECKS` at every sample's pose): reach, stroke,
+sigma * det(E) >= eps_star, alpha_i <= alpha_KP, e_z >= e_z_min. Actuator side: |dtheta| <= v_max,
 |ddtheta| <= a_max, |dddtheta| <= j_max.
 
 Each contiguous run of samples that breaks one limit on one leg is one violation: ``time`` and
