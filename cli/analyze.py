@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from hexapod.models import Model, load_machine
+from hexapod.models import POSE_NAMES, Model, load_machine
 from hexapod.models.exceptions import PoseInputError
 from hexapod.models.posefile import read_pose_csv
 from hexapod.models.report import analyze_poses
@@ -22,7 +22,7 @@ def add_parser(sub: Any) -> None:
         "Poses are x y z in metres and roll pitch yaw in degrees; JSON output is SI (m, rad).",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--pose", nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"), help="one pose (m, deg)")
+    src.add_argument("--pose", nargs=6, metavar=tuple(n.upper() for n in POSE_NAMES), help="one pose (m, deg)")
     src.add_argument("--poses", metavar="FILE.csv", help="CSV with header x,y,z,roll,pitch,yaw (m, deg)")
     p.add_argument("--json", action="store_true", help="print JSON (always the case with --poses)")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (default: the reference machine)")
@@ -30,15 +30,14 @@ def add_parser(sub: Any) -> None:
 
 
 def parse_pose(values: list[str]) -> np.ndarray:
-    names = ("X", "Y", "Z", "ROLL", "PITCH", "YAW")
     out = []
-    for name, text in zip(names, values):
+    for name, text in zip(POSE_NAMES, values):
         try:
             v = float(text)
         except ValueError:
-            raise PoseInputError(f"--pose {name} = {text!r}: not a number") from None
+            raise PoseInputError(f"--pose {name.upper()} = {text!r}: not a number") from None
         if not math.isfinite(v):
-            raise PoseInputError(f"--pose {name} = {text!r}: not finite")
+            raise PoseInputError(f"--pose {name.upper()} = {text!r}: not finite")
         out.append(v)
     q = np.array(out)
     q[3:] = np.radians(q[3:])
