@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from functools import cache
 from typing import TYPE_CHECKING
 
@@ -67,14 +68,20 @@ from .sim.servo import finite_vector
 if TYPE_CHECKING:
     from filterpy.kalman import ExtendedKalmanFilter
 
-__all__ = ["Estimator", "EstimatorStatus", "REJECT_GATED", "REJECT_NOT_FINITE", "PREDICTION_NOT_FINITE"]
+__all__ = ["Estimator", "EstimatorStatus", "Rejection", "REJECT_GATED", "REJECT_NOT_FINITE", "PREDICTION_NOT_FINITE"]
 
-REJECT_NOT_FINITE = "not_finite"
-"""Status reason: the measurement had a NaN or inf; not fused."""
-REJECT_GATED = "gated"
-"""Status reason: the Mahalanobis distance exceeded the gate; not fused."""
-PREDICTION_NOT_FINITE = "prediction_not_finite"
-"""Status reason: the prediction left the model's domain; the estimate was kept, re-initialise."""
+class Rejection(StrEnum):
+    """Why a step did not fuse its measurement (:attr:`EstimatorStatus.reason`)."""
+
+    NOT_FINITE = "not_finite"
+    """The measurement had a NaN or inf."""
+    GATED = "gated"
+    """The Mahalanobis distance exceeded the gate."""
+    PREDICTION_NOT_FINITE = "prediction_not_finite"
+    """The prediction left the model's domain; the estimate was kept, re-initialise."""
+
+
+REJECT_NOT_FINITE, REJECT_GATED, PREDICTION_NOT_FINITE = Rejection
 
 #: -O1: the ~60k-instruction step; -O0 runs the dynamics Jacobian several times slower, -O2
 #: compiles much longer for no gain.
@@ -91,8 +98,8 @@ class EstimatorStatus:
 
     accepted: bool
     """The measurement was fused."""
-    reason: str | None
-    """None when accepted, else REJECT_NOT_FINITE, REJECT_GATED or PREDICTION_NOT_FINITE."""
+    reason: Rejection | None
+    """None when accepted."""
     nis: float
     """Normalised innovation squared d^2 = y^T S^-1 y (NaN when it could not be computed)."""
 

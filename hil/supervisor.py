@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -33,7 +34,17 @@ from .master import Cia402Master
 from .protocol import SW_FOLLOWING_ERROR, Controlword, DriveState, state_from_statusword
 from .settings import HilSettings
 
-__all__ = ["Event", "Events", "HilSupervisor", "Order"]
+__all__ = ["Event", "Events", "HilSupervisor", "Order", "Phase"]
+
+
+class Phase(StrEnum):
+    """The phases of a HIL run (module docstring)."""
+
+    RUN = "run"
+    STOPPING = "stopping"
+    HALTED = "halted"
+    OFF = "off"
+    """The bus failed: the master no longer transmits."""
 
 
 @dataclass(frozen=True)
@@ -88,7 +99,7 @@ class HilSupervisor(Supervisor):
         self.s, self.master, self.loop, self.events = settings, master, loop, events
         lim = machine.limits
         self.stroke, self.vmax = (lim.stroke_min, lim.stroke_max), lim.velocity
-        self.phase, self.normal_end = "run", False
+        self.phase, self.normal_end = Phase.RUN, False
         self.stop_reason: str | None = None
         self.stop_time = self.rest_time = self.end_time = None
         self.bridged = self.clipped = self._emcy_seen = self._gated = 0
@@ -101,15 +112,15 @@ class HilSupervisor(Supervisor):
 
     def request_stop(self, t: float, reason: str) -> str:
         """Controlled stop of all drives (once); returns the reaction text for the event."""
-        if self.phase == "run":
-            self.phase = "stopping"
+        if self.phase == Phase.RUN:
+            self.phase = Phase.STOPPING
             self.stop_reason, self.stop_time = reason, t
             self.loop.stop(t, reason)
             return "controlled stop of all drives (jerk-limited to rest, then quick stop)"
         return f"already stopping ({self.stop_reason})"
 
     def begin(self, k: int, t: float) -> None:
-        if self.phase == "run" and k >= self.cycles:
+        if self.phase == Phase.RUN and k >= self.cycles:
             self.normal_end = True
             self.request_stop(t, "end of run")
 
@@ -128,7 +139,7 @@ class HilSupervisor(Supervisor):
         if not quiet:
             for leg in range(6):
                 self._leg(t, leg, f1[leg])
-        if self.phase != "off":
+        if self.phase != Phase.OFF:
             self._heartbeats(t)
         if self._emcy_seen < len(m.emcys):
             self._emcys(t)
@@ -143,7 +154,7 @@ class HilSupervisor(Supervisor):
         reaction = self.request_stop(t, f"bus failure: {why}")
         self.events.add(t, "bus_off", None, "master stops transmitting (the drives stop on the master heartbeat timeout); "
                         + reaction, why)
-        self.phase = "off"
+        self.phase = Phase.OFF
         self.end_time = t + self.s.stop_tail
 
     def _leg(self, t: float, leg: int, fresh: bool) -> None:
@@ -160,7 +171,7 @@ class HilSupervisor(Supervisor):
             st = state_from_statusword(sw)
             if st != self._states[leg]:
                 name = getattr(st, "name", st)
-                if self.phase == "run" and st != DriveState.OPERATION_ENABLED:
+                if self.phase == Phase.RUN and st != DriveState.OPERATION_ENABLED:
                     reaction = self.request_stop(t, f"node {nid} in {name}")
                 else:
                     reaction = "noted"
@@ -174,7 +185,7 @@ class HilSupervisor(Supervisor):
             if gap == 0:
                 self._gap_start[leg] = t
             gap = self._gap[leg] = gap + 1
-            if gap == s.max_gap + 1 and self.phase != "off":
+            if gap == s.max_gap + 1 and self.phase != Phase.OFF:
                 reaction = self.request_stop(t, f"no fresh feedback from node {nid} for {gap} cycles")
                 ev.add(t, "feedback_gap_limit", nid, reaction, f"{gap} cycles > max_gap = {s.max_gap}")
         if m.late[leg] and not self._late[leg]:
@@ -226,13 +237,13 @@ class HilSupervisor(Supervisor):
             self.events.add(t, "measurement_rejected", None, "rejected by the estimator (prediction used)",
                             f"{gated - self._gated} reading(s) gated")
             self._gated = gated
-        if self.phase == "stopping" and cmd.stopping and float(np.max(np.abs(cmd.dtheta))) <= 1e-9:
-            self.phase = "halted"
+        if self.phase == Phase.STOPPING and cmd.stopping and float(np.max(np.abs(cmd.dtheta))) <= 1e-9:
+            self.phase = Phase.HALTED
             self.rest_time = t
             self.end_time = t + (3 * self.dt if self.normal_end else self.s.stop_tail)
             self.events.add(t, "at_rest", None, "disable operation" if self.normal_end else "quick stop command to all drives",
                             f"setpoints at rest {t - self.stop_time:.3f} s after the stop request")
-        if self.phase in ("run", "stopping"):
+        if self.phase in (Phase.RUN, Phase.STOPPING):
             cw = Controlword.ENABLE_OPERATION
         else:
             cw = Controlword.DISABLE_OPERATION if self.normal_end else Controlword.QUICK_STOP
@@ -246,7 +257,7 @@ class HilSupervisor(Supervisor):
                             f"max excess {float(np.max(np.abs(target - cmd.theta))) * 1e3:.4f} mm")
         self.sent.append(target)
         self.controlwords.append(int(cw))
-        return Order(cw, sent, cmd.Q_ff.tolist(), self.phase != "off")
+        return Order(cw, sent, cmd.Q_ff.tolist(), self.phase != Phase.OFF)
 
     def finished(self, k: int, t: float) -> bool:
         if self.end_time is not None and t >= self.end_time - 1e-12:
