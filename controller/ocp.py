@@ -552,10 +552,6 @@ class OCP:
         w_ref += self.q_slack
         return w_ref
 
-    def objective(self, w: np.ndarray, qvec: np.ndarray) -> float:
-        """1/2 w^T P w + q^T w (the cost without its constant)."""
-        return float(0.5 * np.dot(self.P @ w, w) + np.dot(qvec, w))
-
     def linearise(self, w_bar: np.ndarray, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Constraint matrix values (CSC order) and bounds of the QP linearised at w_bar, unscaled."""
         Ax, b = self.linearised_values(w_bar)
@@ -631,11 +627,6 @@ class OCP:
         kin = float(np.max(np.abs(q[1:] - q[:-1] - 0.5 * self.dt * (dq[:-1] + dq[1:]))))
         init = float(np.max(np.abs(w[self.stages[0].x] - x_hat)))
         return {"dynamics": dyn, "kinematics": kin, "initial": init}
-
-    def accelerations(self, w: np.ndarray) -> np.ndarray:
-        """Pose accelerations a_k = (dq_{k+1} - dq_k) / dt of the plan, (N, 6)."""
-        dq = w[self.idq]
-        return (dq[1:] - dq[:-1]) / self.dt
 
     def first_slack(self, w: np.ndarray) -> np.ndarray:
         """Row 0 of :meth:`slacks` (stage 1's slack of each group), without the other stages."""
