@@ -19,6 +19,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("scenario", nargs="?", default="figure8", metavar="SCENARIO",
                    help=f"scenario TOML, or a shipped one: {', '.join(SHIPPED)} (default figure8)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="HIL time, s (default: the scenario's)")
+    p.add_argument("--reference", metavar="PROFILE.csv", default=None,
+                   help="profile CSV (what `hexapod plan` writes) to follow instead of the scenario's reference")
     p.add_argument("--realtime", action="store_true", help="pace the drive cycle by the wall clock (default: lockstep)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help=f"inject a fault, repeatable: KIND:key=value,... with KIND one of {', '.join(FAULT_KINDS)}")
@@ -51,7 +53,7 @@ def run_hil_command(args: argparse.Namespace) -> int:
     from hexapod.hil.settings import read_hil_config
 
     # every input is checked before anything is written or any bus is opened
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, reference=args.reference)
     duration = scenario.duration if args.duration is None else args.duration
     out = checked_run(duration, args.out)
     settings, faults = read_hil_config(args.config, interface=args.interface, channel=args.channel, bitrate=args.bitrate,

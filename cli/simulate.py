@@ -18,13 +18,15 @@ def add_parser(sub: Any) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help=f"scenario TOML, or a shipped one: {', '.join(SHIPPED)}")
     p.add_argument("--solver", choices=METHODS, default="rti", help="rti (OSQP, default) or ipopt (to convergence)")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (overrides the scenario's)")
+    p.add_argument("--reference", metavar="PROFILE.csv", default=None,
+                   help="profile CSV (what `hexapod plan` writes) to follow instead of the scenario's reference")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time, s (default: the scenario's)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(run=run_simulate)
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario, machine=args.machine)
+    scenario = load_scenario(args.scenario, machine=args.machine, reference=args.reference)
     out = checked_run(args.duration, args.out)
     progress = None
     if sys.stderr.isatty():

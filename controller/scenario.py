@@ -7,12 +7,13 @@ A scenario file (TOML; angles in degrees, as everywhere at the boundary)::
     duration = 10.0                # s
     seed = 1                       # for the plant's noise
     [reference]
-    kind = "figure8"               # figure8 | ramp | hold
+    kind = "figure8"               # figure8 | ramp | hold | profile
     centre = [0.0, 0.0, 0.40, 0.0, 0.0, 0.0]      # x y z (m), roll pitch yaw (deg)
     amplitude = [0.04, 0.03, 0.0, 4.0, 4.0, 0.0]  # figure8: per axis, m and deg
     period = 5.0                   # figure8: s per loop
     ramp_in = 1.0                  # figure8: s to reach full speed (smooth)
     # ramp: axis = "roll", target = 60.0 (deg or m), start = 0.5 (s), rate = 20.0 (deg/s or m/s)
+    # profile: path = "out/plan/profile.csv" (what ``hexapod plan`` writes; relative to this file)
     [limits]                       # overrides of the machine's limits (same keys and units)
     alpha_kp = 80
     [mpc]                          # MPCSettings
@@ -42,7 +43,7 @@ from hexapod.models.schema import Key, Table, load_file, read_table
 from .sim.servo import ServoGains
 from .settings import EstimatorSettings, MPCSettings, PlantSettings
 
-__all__ = ["Scenario", "Reference", "TabulatedReference", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]
+__all__ = ["Scenario", "Reference", "ProfileReference", "TabulatedReference", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]
 
 AXES = POSE_NAMES
 SHIPPED = ("figure8", "constraints", "singularity", "stroke", "disturbance", "mismatch")
@@ -95,6 +96,56 @@ class Reference:
             s, ds = _smoothstep((t_arr - self.start) / T)
             q[:, self.axis] = self.centre[self.axis] + span * s
             dq[:, self.axis] = span * ds / T
+        if np.ndim(t) == 0:
+            return q[0], dq[0]
+        return q, dq
+
+
+class ProfileReference:
+    """A reference read from a profile CSV (``hexapod plan``, ``hexapod move --out``: columns t and
+    x, y, z, roll, pitch, yaw in SI, rad; others ignored): the pose interpolated linearly between
+    the samples, its rate the samples' finite-difference rate (``np.gradient``) interpolated the
+    same way; after the last sample the last pose is held at rest."""
+
+    kind = "profile"
+
+    def __init__(self, t: np.ndarray, q: np.ndarray, path: str = ""):
+        self.t, self.q, self.path = np.asarray(t, dtype=float), np.asarray(q, dtype=float), str(path)
+        self.dq = np.gradient(self.q, self.t, axis=0)
+        self.centre = self.q[0]
+
+    @classmethod
+    def read(cls, path: str | Path) -> ProfileReference:
+        """The profile at ``path``; a bad file raises :class:`~hexapod.models.exceptions.PoseInputError`
+        naming the file, the row (header = row 1) and the column."""
+        from hexapod.models.exceptions import PoseInputError
+        from hexapod.models.posefile import read_pose_csv
+
+        what = "profile file"
+        arr = read_pose_csv(path, ("t", *AXES), degrees=False, others=True, what=what)
+        name = f"{what} {str(path)!r}"
+        if len(arr) < 2:
+            raise PoseInputError(f"{name}: {len(arr)} data row; expected at least 2")
+        t = arr[:, 0]
+        if t[0] != 0.0:
+            raise PoseInputError(f"{name} row 2, column t: {float(t[0])!r} s; expected the profile to start at t = 0")
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            i = int(bad[0]) + 1
+            raise PoseInputError(f"{name} row {i + 2}, column t: {float(t[i])!r} s after {float(t[i - 1])!r} s; "
+                                 "expected strictly increasing times")
+        return cls(t, arr[:, 1:], str(path))
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def __call__(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) at times t: arrays (len(t), 6) (or (6,) for a scalar t); before 0 the first pose."""
+        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
+        q = np.column_stack([np.interp(t_arr, self.t, self.q[:, i]) for i in range(6)])
+        dq = np.column_stack([np.interp(t_arr, self.t, self.dq[:, i]) for i in range(6)])
+        dq[(t_arr >= self.t[-1]) | (t_arr < 0.0)] = 0.0
         if np.ndim(t) == 0:
             return q[0], dq[0]
         return q, dq
@@ -193,7 +244,7 @@ class Scenario:
 
     name: str
     machine: Machine
-    reference: Reference
+    reference: Reference | ProfileReference
     duration: float = 10.0
     seed: int = 1
     mpc: MPCSettings = field(default_factory=MPCSettings)
@@ -204,7 +255,7 @@ class Scenario:
 
 _REF_KINDS = {"figure8": ("kind", "centre", "amplitude", "period", "ramp_in"),
               "ramp": ("kind", "centre", "axis", "target", "start", "rate"),
-              "hold": ("kind", "centre")}
+              "hold": ("kind", "centre"), "profile": ("kind", "path")}
 REFERENCE_KEYS: dict[str, Key | Table] = {
     "kind": Key("choice", choices=tuple(_REF_KINDS)),
     "centre": Key("pose", length=6),
@@ -215,6 +266,7 @@ REFERENCE_KEYS: dict[str, Key | Table] = {
     "target": Key("length", "m", required=True),
     "start": Key("time", "s", lo=0.0),
     "rate": Key("velocity", "m/s", lo=0.0, lo_open=True),
+    "path": Key("str", required=True),
 }
 """The [reference] keys; ``target`` and ``rate`` of a ramp of roll, pitch or yaw are in deg and deg/s."""
 _ANGULAR_RAMP = {"target": Key("angle", "deg", required=True), "rate": Key("angular_rate", "deg/s", lo=0.0, lo_open=True)}
@@ -229,7 +281,7 @@ SCENARIO_KEYS: dict[str, Key | Table] = {
 """Every key of a scenario file (``docs/files.md``)."""
 
 
-def _reference(table: dict[str, Any], machine: Machine) -> Reference:
+def _reference(table: dict[str, Any], machine: Machine, base: Path | None = None) -> Reference | ProfileReference:
     kind = REFERENCE_KEYS["kind"].read("reference.kind", table.get("kind", "hold"))
     for key in table:
         if key not in _REF_KINDS[kind]:
@@ -240,6 +292,8 @@ def _reference(table: dict[str, Any], machine: Machine) -> Reference:
         keys.update(_ANGULAR_RAMP)
     defaults = {k: v for k, v in _REF_DEFAULTS.items() if k in keys}
     v = read_table({**defaults, **table}, keys, "reference")
+    if kind == "profile":
+        return ProfileReference.read(Path(base or ".") / v["path"])
     centre = np.array(v["centre"]) if "centre" in v else np.asarray(machine.home, dtype=float)
     if kind == "figure8":
         return Reference("figure8", centre, np.array(v["amplitude"]), v["period"], v["ramp_in"])
@@ -257,7 +311,7 @@ def scenario_from_dict(data: dict, name: str = "scenario", base: Path | None = N
     limits = read_table(top.get("limits", {}), LIMIT_KEYS, "limits")
     if limits:
         machine = dataclasses.replace(machine, limits=dataclasses.replace(machine.limits, **limits))
-    reference = _reference(top.get("reference", {"kind": "hold"}), machine)
+    reference = _reference(top.get("reference", {"kind": "hold"}), machine, base)
     mpc = MPCSettings.from_dict(top.get("mpc", {}), "mpc")
     plant = PlantSettings.from_dict(top.get("plant", {}), "plant")
     estimator = EstimatorSettings.from_dict(top.get("estimator", {}), "estimator")
@@ -278,9 +332,10 @@ def examples_dir() -> Path:
     return Path(str(resources.files("hexapod.examples")))
 
 
-def load_scenario(source: str | Path, machine: str | Path | None = None) -> Scenario:
+def load_scenario(source: str | Path, machine: str | Path | None = None, reference: str | Path | None = None) -> Scenario:
     """A scenario from a TOML file, or a shipped one by name (``"figure8"``); ``machine`` (a
-    machine file) replaces the scenario's machine, the scenario's [limits] still apply."""
+    machine file) replaces the scenario's machine, the scenario's [limits] still apply;
+    ``reference`` (a profile CSV, :class:`ProfileReference`) replaces its reference."""
     path = Path(source)
     if not path.exists() and str(source) in SHIPPED:
         path = examples_dir() / f"{source}.toml"
@@ -290,4 +345,7 @@ def load_scenario(source: str | Path, machine: str | Path | None = None) -> Scen
             data["machine"] = str(Path(machine).resolve())
         return scenario_from_dict(data, name=path.stem, base=base)
 
-    return load_file(path, build)
+    scenario = load_file(path, build)
+    if reference is not None:
+        scenario = dataclasses.replace(scenario, reference=ProfileReference.read(reference))
+    return scenario

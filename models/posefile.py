@@ -17,26 +17,29 @@ from .exceptions import PoseInputError
 from .model import ANGLE_NAMES, POSE_NAMES
 
 
-def read_pose_csv(path: str | Path, columns: tuple[str, ...] = POSE_NAMES) -> np.ndarray:
-    """Read the named columns (any order in the file, no others) as an (N, len(columns)) SI array.
+def read_pose_csv(path: str | Path, columns: tuple[str, ...] = POSE_NAMES, *, degrees: bool = True,
+                  others: bool = False, what: str = "pose file") -> np.ndarray:
+    """Read the named columns (any order in the file; others ignored with ``others=True``, else
+    refused) as an (N, len(columns)) SI array.
 
-    Angle columns are converted from degrees to radians.
+    Angle columns are converted from degrees to radians (``degrees=False``: they are in rad).
     """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8-sig")
-    except OSError as err:
-        raise PoseInputError(f"pose file {str(path)!r}: cannot be read ({err.strerror})") from err
+    except (OSError, UnicodeDecodeError) as err:
+        why = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
+        raise PoseInputError(f"{what} {str(path)!r}: cannot be read ({why})") from err
     reader = csv.reader(text.splitlines())
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
-        raise PoseInputError(f"pose file {str(path)!r}: empty; expected a header row {','.join(columns)}") from None
+        raise PoseInputError(f"{what} {str(path)!r}: empty; expected a header row {','.join(columns)}") from None
     missing = [c for c in columns if c not in header]
-    extra = [h for h in header if h not in columns]
+    extra = [] if others else [h for h in header if h not in columns]
     if missing or extra or len(header) != len(set(header)):
         raise PoseInputError(
-            f"pose file {str(path)!r} row 1: header {','.join(header)!r} — expected the columns "
+            f"{what} {str(path)!r} row 1: header {','.join(header)!r} — expected the columns "
             f"{','.join(columns)}"
             + (f" (missing {', '.join(missing)})" if missing else "")
             + (f" (unknown {', '.join(extra)})" if extra else "")
@@ -48,21 +51,23 @@ def read_pose_csv(path: str | Path, columns: tuple[str, ...] = POSE_NAMES) -> np
             continue
         if len(row) != len(header):
             raise PoseInputError(
-                f"pose file {str(path)!r} row {line}: expected {len(header)} values, got {len(row)}"
+                f"{what} {str(path)!r} row {line}: expected {len(header)} values, got {len(row)}"
             )
         values = []
         for col, idx in zip(columns, order):
             cell = row[idx].strip()
             try:
+                if "_" in cell:  # float() would read 0_4 as 4.0
+                    raise ValueError(cell)
                 v = float(cell)
             except ValueError:
                 raise PoseInputError(
-                    f"pose file {str(path)!r} row {line}, column {col}: {cell!r} is not a number"
+                    f"{what} {str(path)!r} row {line}, column {col}: {cell!r} is not a number"
                 ) from None
             if not math.isfinite(v):
-                raise PoseInputError(f"pose file {str(path)!r} row {line}, column {col}: {cell!r} is not finite")
-            values.append(math.radians(v) if col in ANGLE_NAMES else v)
+                raise PoseInputError(f"{what} {str(path)!r} row {line}, column {col}: {cell!r} is not finite")
+            values.append(math.radians(v) if degrees and col in ANGLE_NAMES else v)
         rows.append(values)
     if not rows:
-        raise PoseInputError(f"pose file {str(path)!r}: no data rows after the header")
+        raise PoseInputError(f"{what} {str(path)!r}: no data rows after the header")
     return np.array(rows, dtype=float)

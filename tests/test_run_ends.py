@@ -1,0 +1,104 @@
+"""A closed loop's two ends: a profile from the planner as its reference, and how a run ends
+(normal end, a stop, Ctrl-C) in exit status, console line and files (README, docs/controller.md)."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexapod.cli.main import main
+from hexapod.controller.scenario import ProfileReference, load_scenario
+from hexapod.models import POSE_NAMES
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    rows = list(csv.reader(io.StringIO(path.read_text())))
+    return rows[0], np.array([[float(c) if c else np.nan for c in r] for r in rows[1:]])
+
+
+@pytest.fixture(scope="module")
+def profile(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("plan") / "plan"
+    assert main(["plan", str(ROOT / "examples" / "plan_two_moves.toml"), "--out", str(out)]) == 0
+    return out / "profile.csv"
+
+
+def test_planned_profile_is_the_loops_reference(profile, tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert main(["simulate", "figure8", "--reference", str(profile), "--duration", "0.3", "--out", str(out)]) == 0
+    head, prof = read_csv(profile)
+    cols = [head.index(c) for c in ("t", *POSE_NAMES)]
+    t_file, q_file = prof[:, cols[0]], prof[:, cols[1:]]
+    lh, log = read_csv(out / "log.csv")
+    ref = log[:, [lh.index(f"ref_{c}") for c in POSE_NAMES]]
+    # the log's reference at its cycle times: the file's samples (both on the 1 ms grid) ...
+    i = np.searchsorted(t_file, log[:, 0])
+    assert np.allclose(t_file[i], log[:, 0], atol=1e-12)
+    assert np.allclose(ref, q_file[i], rtol=0, atol=1e-12)
+    # ... and the plant followed it
+    plant = log[:, [lh.index(c) for c in POSE_NAMES[:3]]]
+    assert np.max(np.linalg.norm(plant - ref[:, :3], axis=1)) < 1e-3
+
+
+def test_profile_reference_interpolates_and_holds(profile):
+    reference = ProfileReference.read(profile)
+    head, prof = read_csv(profile)
+    t_file = prof[:, head.index("t")]
+    q_file = prof[:, [head.index(c) for c in POSE_NAMES]]
+    q, _ = reference(t_file)
+    assert np.array_equal(q, q_file)
+    mid = 0.5 * (t_file[:-1] + t_file[1:]) + 0.1 * np.diff(t_file)
+    q, dq = reference(mid)
+    for a in range(6):
+        assert np.allclose(q[:, a], np.interp(mid, t_file, q_file[:, a]), rtol=0, atol=1e-15)
+    # the rate at interior samples: the central difference of the file's poses
+    _, dq = reference(t_file[1:-1])
+    central = (q_file[2:] - q_file[:-2]) / (t_file[2:] - t_file[:-2])[:, None]
+    assert np.allclose(dq, central, rtol=0, atol=1e-9)
+    # after the end: the last pose, at rest
+    q, dq = reference(t_file[-1] + 5.0)
+    assert np.array_equal(q, q_file[-1]) and not dq.any()
+
+
+def test_scenario_profile_path_is_relative_to_the_scenario(profile, tmp_path):
+    (tmp_path / "p.csv").write_text(profile.read_text())
+    (tmp_path / "s.toml").write_text('duration = 0.5\n[reference]\nkind = "profile"\npath = "p.csv"\n')
+    scenario = load_scenario(tmp_path / "s.toml")
+    assert isinstance(scenario.reference, ProfileReference)
+    assert np.array_equal(scenario.reference.q, ProfileReference.read(profile).q)
+
+
+GOOD = "t,x,y,z,roll,pitch,yaw\n0,0,0,0.4,0,0,0\n0.001,0,0,0.4,0,0,0\n0.002,0,0,0.4,0,0,0\n"
+
+
+@pytest.mark.parametrize("text, words", [
+    ("t,x,y,z,roll,pitch\n0,0,0,0.4,0,0\n0.001,0,0,0.4,0,0\n", ["row 1", "missing yaw"]),
+    (GOOD.replace("0.001,0,0,0.4", "0.001,abc,0,0.4"), ["row 3", "column x", "'abc' is not a number"]),
+    (GOOD.replace("0.002,0,0,0.4,0,0,0", "0.002,0,0,0.4,0,nan,0"), ["row 4", "column pitch", "not finite"]),
+    (GOOD.replace("0.002,0,0,0.4,0,0,0", "0.002,0,0,0.4,0,0,inf"), ["row 4", "column yaw", "not finite"]),
+    (GOOD.replace("0.002,", "0.001,"), ["row 4", "column t", "strictly increasing"]),
+    (GOOD.replace("0.002,", "0.0005,"), ["row 4", "column t", "strictly increasing"]),
+    (GOOD.replace("\n0,", "\n0.5,", 1), ["row 2", "column t", "start at t = 0"]),
+    ("t,x,y,z,roll,pitch,yaw\n0,0,0,0.4,0,0,0\n", ["1 data row", "at least 2"]),
+    ("t,x,y,z,roll,pitch,yaw\n", ["no data rows"]),
+    ("", ["empty"]),
+    (GOOD.replace("0.001,0,0,0.4", "0.001,0_1,0,0.4"), ["row 3", "column x", "not a number"]),
+    (GOOD.replace("0.001,0,0,0.4,0,0,0", "0.001,0,0,0.4,0,0"), ["row 3", "expected 7 values"]),
+])
+@pytest.mark.parametrize("command", ["simulate", "hil"])
+def test_bad_profile_exits_2_naming_file_row_and_column(tmp_path, capsys, text, words, command):
+    bad = tmp_path / "bad.csv"
+    bad.write_text(text)
+    out = tmp_path / "out"
+    code = main([command, "figure8", "--reference", str(bad), "--duration", "0.1", "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 2 and err.count("\n") == 1 and str(bad) in err, err
+    for w in words:
+        assert w in err, err
+    assert not out.exists()
