@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from .main import checked_run
+from .main import checked_run, run_ending
 
 
 def add_parser(sub: Any) -> None:
@@ -71,9 +71,10 @@ def run_hil_command(args: argparse.Namespace) -> int:
           f"rms position error {(float('nan') if rms is None else rms) * 1e3:.3f} mm")
     print(f"  timing: period mean {t['period_mean'] * 1e3:.3f} ms (min {t['period_min'] * 1e3:.3f}, max {t['period_max'] * 1e3:.3f}), "
           f"jitter p99 {t['jitter_p99'] * 1e6:.0f} us, deadline misses {t['deadline_misses']}")
-    if s["stop"]["reason"] and not s["stop"]["normal_end"]:
-        print(f"  controlled stop at t = {s['stop']['time']:.3f} s: {s['stop']['reason']}")
     print(f"report: {out}")
     for path in run.paths:
         print(f"  wrote {path}")
-    return 0
+    stop = s["stop"]
+    ending = run.result.ending
+    return run_ending((stop["time"], stop["reason"]) if stop["reason"] and not stop["normal_end"] else None,
+                      ending is not None and ending.kind == "interrupted")

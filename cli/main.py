@@ -20,6 +20,7 @@ from hexapod import __version__
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("analyze", "inverse kinematics, det(E), pressure angles and every limit at given poses"),
@@ -31,6 +32,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "hil": ("hil", "hardware in the loop: NMPC + estimator + CiA 402 drives over CAN"),
 }
 """command: (module of hexapod.cli that adds its parser, help line)."""
+
+
+def run_ending(stop: tuple[float, str] | None, interrupted: bool) -> int:
+    """The exit status of a closed-loop run whose files are written: 130 and one line on stderr
+    when Ctrl-C ended it, 1 and ``STOPPED at t = ... s: reason`` when the supervisor or the
+    controller stopped it before its end, else 0."""
+    if interrupted:
+        print(f"interrupted at t = {stop[0] if stop else 0.0:.3f} s", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if stop is not None:
+        print(f"STOPPED at t = {stop[0]:.3f} s: {stop[1]}")
+        return 1
+    return EXIT_OK
 
 
 def checked_run(duration: float | None, out: str) -> Path:
@@ -100,6 +114,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT if isinstance(err, InputError) else 1
     except BrokenPipeError:  # e.g. piped into head
         return EXIT_OK
+    except KeyboardInterrupt:  # outside a run's cycles (those end the run and save it: run_ending)
+        print("hexapod: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ from hexapod.controller.mpc import METHODS
 from hexapod.controller.scenario import SHIPPED, load_scenario
 from hexapod.controller.simulate import run_simulation
 
-from .main import checked_run
+from .main import checked_run, run_ending
 
 
 def add_parser(sub: Any) -> None:
@@ -40,9 +40,11 @@ def run_simulate(args: argparse.Namespace) -> int:
                 bar.update(k + 1 - bar.n)
     result, paths = run_simulation(scenario, out, args.solver, duration=args.duration, on_cycle=progress)
     s = result.summary
-    print(f"{s['scenario']} ({s['solver']}): {s['cycles']} cycles, rms position error "
-          f"{s['rms_position_error'] * 1e3:.3f} mm, max violation stroke {s['max_violation']['stroke']:.3g} m "
-          f"eps {s['max_violation']['eps']:.3g} m^3 alpha {s['max_violation']['alpha']:.3g} rad, "
-          f"NMPC median {s['solve_time']['median'] * 1e3:.2f} ms, fallbacks {s['fallbacks']}")
+    if s["cycles"]:
+        median = s["solve_time"]["median"]
+        print(f"{s['scenario']} ({s['solver']}): {s['cycles']} cycles, rms position error "
+              f"{s['rms_position_error'] * 1e3:.3f} mm, max violation stroke {s['max_violation']['stroke']:.3g} m "
+              f"eps {s['max_violation']['eps']:.3g} m^3 alpha {s['max_violation']['alpha']:.3g} rad, "
+              f"NMPC median {float('nan') if median is None else median * 1e3:.2f} ms, fallbacks {s['fallbacks']}")
     print(f"wrote {', '.join(str(p) for p in paths)}")
-    return 0
+    return run_ending(result.stop, result.ending is not None and result.ending.kind == "interrupted")

@@ -23,7 +23,7 @@ import numpy as np
 if TYPE_CHECKING:
     from .loop import CommandLike, LoopLike
 
-__all__ = ["Clock", "Link", "Reading", "RealtimeClock", "Recorder", "Supervisor", "run_cycles", "stats"]
+__all__ = ["Clock", "Ending", "Link", "Reading", "RealtimeClock", "Recorder", "Supervisor", "run_cycles", "stats"]
 
 
 def stats(x: Sequence[float] | np.ndarray, keys: Sequence[str] = ("median", "p99", "max")) -> dict[str, float | None]:
@@ -85,6 +85,9 @@ class Supervisor:
 
     def finished(self, k: int, t: float) -> bool:  # after k cycles, the last at t
         return k >= self.cycles
+
+    def abort(self, t: float, reason: str) -> None:
+        """The cycles end at t before their end (:class:`Ending`); the HIL's quick-stops the drives."""
 
 
 SLEEP_MARGIN, SLEEP_MARGIN_FIFO = 200e-6, 60e-6
@@ -216,6 +219,17 @@ def _split(w: np.ndarray, mpc_cycles: Sequence[bool], dt: float) -> dict[str, An
     return out
 
 
+@dataclass(frozen=True)
+class Ending:
+    """Why the cycles ended before the supervisor ended them: ``interrupted`` (KeyboardInterrupt,
+    Ctrl-C) or ``failed`` (the controller or the simulated machine raised: a solver failure, the
+    plant leaving its model's domain); at the cycle of time ``time``, whose row is not logged."""
+
+    kind: str
+    time: float
+    reason: str
+
+
 class Recorder:
     """The loop's log rows, whether each cycle took an NMPC step, and (``setpoints=True``) the
     setpoints commanded."""
@@ -224,6 +238,8 @@ class Recorder:
         self.loop = loop
         self.rows: list[list[float]] = []
         self.mpc: list[bool] = []
+        self.ending: Ending | None = None
+        """Set by :func:`run_cycles` when the cycles ended early (None: the supervisor ended them)."""
         self._sp: tuple[list, list, list, list] | None = ([], [], [], []) if setpoints else None
 
     def record(self, t: float, plant_q: np.ndarray | None, theta: np.ndarray, Q: np.ndarray, cmd: CommandLike) -> None:
@@ -248,26 +264,40 @@ class Recorder:
 
 def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor, recorder: Recorder,
                on_cycle: Callable[[int, int, CommandLike], None] | None = None) -> int:
-    """The closed loop (module docstring) until the supervisor ends it; returns the cycles run."""
+    """The closed loop (module docstring) until the supervisor ends it; returns the cycles run.
+
+    A KeyboardInterrupt or a :class:`~hexapod.models.exceptions.HexapodError` in a cycle ends the
+    cycles there (``recorder.ending``; the loop stops with that reason, the supervisor aborts);
+    the rows before that cycle stay in the recorder."""
+    from hexapod.models.exceptions import HexapodError
+
     link.start()
     clock.start()
     tick, begin, inspect, read, step, order, write = (clock.tick, supervisor.begin, supervisor.inspect, link.read, loop.step,
                                                      supervisor.order, link.write)
-    k = 0
-    while True:
-        t = tick(k)
-        begin(k, t)
-        reading = inspect(t, read(k, t))
-        cmd = step(t, reading.theta, reading.Q_applied)
-        Q = write(order(t, cmd))
-        clock.worked()
-        recorder.record(t, link.pose(), reading.theta_log, Q, cmd)
-        clock.done()
-        if on_cycle is not None:
-            on_cycle(k, supervisor.cycles, cmd)
-        k += 1
-        if supervisor.finished(k, t):
-            break
-    clock.stop()
-    link.finish()
+    k, t = 0, 0.0
+    try:
+        while True:
+            t = tick(k)
+            begin(k, t)
+            reading = inspect(t, read(k, t))
+            cmd = step(t, reading.theta, reading.Q_applied)
+            Q = write(order(t, cmd))
+            clock.worked()
+            recorder.record(t, link.pose(), reading.theta_log, Q, cmd)
+            clock.done()
+            if on_cycle is not None:
+                on_cycle(k, supervisor.cycles, cmd)
+            k += 1
+            if supervisor.finished(k, t):
+                break
+    except (KeyboardInterrupt, HexapodError) as err:
+        interrupted = isinstance(err, KeyboardInterrupt)
+        recorder.ending = Ending("interrupted" if interrupted else "failed", float(t), "interrupted" if interrupted else str(err))
+        k = len(recorder.rows)
+        loop.stop(t, recorder.ending.reason)
+        supervisor.abort(t, recorder.ending.reason)
+    finally:
+        clock.stop()
+        link.finish()
     return k

@@ -23,7 +23,7 @@ from hexapod.models.fileio import ResultSet
 
 from .loop import ControlLoop, CommandLike
 from .report import constraints_figure, save_figure, summarise, tracking_figure, write_log
-from .runtime import Clock, Recorder, Supervisor, run_cycles
+from .runtime import Clock, Ending, Recorder, Supervisor, run_cycles
 from .scenario import Scenario
 from .sim import DriveServo, Plant
 from .sim.link import DirectLink
@@ -39,6 +39,16 @@ class SimulationResult:
     """(cycles, len(LOG_COLUMNS)); solve_time is NaN between NMPC steps."""
     summary: dict
     model: Model
+    ending: Ending | None = None
+    """Why the cycles ended early (Ctrl-C, a solver failure, the plant leaving its model's
+    domain; the log ends before that cycle), None when they ran to the end."""
+
+    @property
+    def stop(self) -> tuple[float, str] | None:
+        """(time, reason) of a run that did not run to its end normally (the controller's
+        controlled stop, a failure, an interruption), else None."""
+        s = self.summary
+        return (s["stop_time"], s["stop_reason"]) if s["stopped"] else None
 
 
 def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None = None, backend: str = "auto",
@@ -58,16 +68,18 @@ def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None 
     clock, recorder = Clock(machine.drive_cycle), Recorder(loop)
     run_cycles(loop, link, clock, Supervisor(int(round(T / machine.drive_cycle))), recorder, on_cycle)
     log = recorder.log()
-    summary = {"duration": float(log[-1, 0] - log[0, 0] + loop.cycle), "cycles": int(len(log)),
+    summary = {"duration": float(log[-1, 0] - log[0, 0] + loop.cycle) if len(log) else 0.0, "cycles": int(len(log)),
                **summarise(log, model, loop, link.saturations), "wall_time": clock.wall}
-    return SimulationResult(scenario, solver, log, summary, model)
+    if recorder.ending is not None:
+        summary["ending"] = recorder.ending.kind
+    return SimulationResult(scenario, solver, log, summary, model, recorder.ending)
 
 
 def write_outputs(result: SimulationResult, out: Path) -> list[Path]:
     """log.csv, summary.json, tracking.png, constraints.png in ``out`` (one result set)."""
     s = result.summary
     title = (f"{s['scenario']} ({s['solver']}): rms position error {s['rms_position_error'] * 1e3:.3f} mm, "
-             f"orientation {np.degrees(s['rms_orientation_error']):.3f} deg")
+             f"orientation {np.degrees(s['rms_orientation_error']):.3f} deg") if s["cycles"] else f"{s['scenario']}: no cycles"
     with ResultSet(out) as rs:
         write_log(rs, "log.csv", ControlLoop.columns, result.log)
         rs.write_json("summary.json", s)

@@ -68,7 +68,8 @@ def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str,
         "frames": result.frames, "events": [e.as_dict() for e in result.events],
         "event_counts": dict(Counter(e.kind for e in result.events)),
         "timing": result.timing, "bus_load": result.bus_load, "stop": result.stop,
-        "setpoints": setpoint_figures(result, machine), **summarise(log, model, loop, saturations), **(extra or {})})
+        "setpoints": setpoint_figures(result, machine), **summarise(log, model, loop, saturations), **(extra or {}),
+        **({"ending": result.ending.kind} if result.ending is not None else {})})
 
 
 @dataclasses.dataclass

@@ -28,7 +28,7 @@ import can
 import numpy as np
 
 from hexapod.controller.loop import CommandLike, LoopLike
-from hexapod.controller.runtime import Clock, RealtimeClock, Recorder, run_cycles
+from hexapod.controller.runtime import Clock, Ending, RealtimeClock, Recorder, run_cycles
 from hexapod.controller.sim import Plant
 from hexapod.models import Machine
 from hexapod.models.exceptions import InputError
@@ -69,6 +69,8 @@ class HilResult:
     duration: float = 0.0
     """The requested run, s (the cycles after it are the stop at the end)."""
     extra: dict[str, Any] = field(default_factory=dict)
+    ending: Ending | None = None
+    """Why the cycles ended early (Ctrl-C, an error), None when the supervisor ended them."""
 
 
 def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], settings: HilSettings, *,
@@ -107,9 +109,11 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
             cycles = run_cycles(loop, link, clock, supervisor, recorder, on_cycle)
         frames, bus_load = _frames(link.master, settings), _bus_load(frame_log, cycles, cycle, settings.bitrate)
     sp = recorder.setpoints()
-    sp.update(sent=np.array(supervisor.sent), controlword=np.array(supervisor.controlwords))
+    n = len(sp["t"])  # an aborted cycle sent its order but logged no row
+    sp.update(sent=np.array(supervisor.sent[:n]), controlword=np.array(supervisor.controlwords[:n]))
     result = HilResult("realtime" if realtime else "lockstep", settings, faults, list(loop.columns), recorder.log(), [],
                        frames, clock.timing(recorder.mpc), sp, supervisor.stop_record(), bus_load, None, cycles=cycles,
+                       ending=recorder.ending,
                        wall_time=clock.wall,
                        duration=float(duration))
     result.extra["cycle_times"] = {"work": np.array(clock.works), "busy": np.array(clock.busy), "jitter": np.array(clock.jitter),

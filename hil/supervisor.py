@@ -266,6 +266,18 @@ class HilSupervisor(Supervisor):
             raise HilError(f"the controlled stop did not come to rest within 30 s after the end of the run (phase {self.phase})")
         return False
 
+    def abort(self, t: float, reason: str) -> None:
+        """The cycles ended at t (Ctrl-C, an error): a quick stop to every drive if the bus still
+        takes frames; the run's stop is this one."""
+        self.stop_reason, self.stop_time, self.normal_end = reason, t, False
+        if self.phase != Phase.OFF and self.sent:
+            try:
+                self.master.send_setpoints(int(Controlword.QUICK_STOP), self.sent[-1].tolist(), [0.0] * 6)
+                self.events.add(t, "aborted", None, "quick stop command to all drives", reason)
+            except Exception as err:  # noqa: BLE001 - the bus may be gone; the run's files are still written
+                self.events.add(t, "aborted", None, "quick stop could not be sent", f"{reason}; {err}")
+        self.phase = Phase.OFF
+
     def stop_record(self) -> dict[str, Any]:
         return {"reason": self.stop_reason, "time": self.stop_time, "at_rest": self.rest_time, "normal_end": self.normal_end,
                 "bridged_cycles": self.bridged, "setpoints_clipped": self.clipped}

@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -102,3 +107,103 @@ def test_bad_profile_exits_2_naming_file_row_and_column(tmp_path, capsys, text, 
     for w in words:
         assert w in err, err
     assert not out.exists()
+
+
+# -- how a run ends --------------------------------------------------------------------------
+
+
+def test_normal_run_exits_0_without_stop_line(tmp_path, capsys):
+    assert main(["simulate", "figure8", "--duration", "0.2", "--out", str(tmp_path / "o")]) == 0
+    out, err = capsys.readouterr()
+    assert "STOPPED" not in out and err == ""
+    assert "ending" not in (tmp_path / "o" / "summary.json").read_text()
+
+
+def failing_after(monkeypatch, calls: int) -> None:
+    """Every NMPC solve after the first ``calls`` fails (the RTI's QP reports no solution)."""
+    from hexapod.controller import mpc
+
+    real = mpc.RTISolver.solve
+    count = {"n": 0}
+
+    def solve(self, *args, **kwargs):
+        count["n"] += 1
+        if count["n"] > calls:
+            return mpc.SolveOutcome(None, False, False, "patched failure", 0)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(mpc.RTISolver, "solve", solve)
+
+
+def test_repeated_solver_failures_stop_the_run_exit_1(tmp_path, capsys, monkeypatch):
+    failing_after(monkeypatch, 20)  # NMPC steps every 10 ms: failures from t = 0.2 s
+    out_dir = tmp_path / "o"
+    code = main(["simulate", "figure8", "--duration", "0.6", "--out", str(out_dir)])
+    out, _ = capsys.readouterr()
+    assert code == 1
+    line = next(x for x in out.splitlines() if x.startswith("STOPPED at t = "))
+    assert "repeated solver failures" in line
+    summary = json.loads((out_dir / "summary.json").read_text())
+    t_stop = float(line.split("t = ")[1].split(" s")[0])
+    assert summary["stopped"] and abs(summary["stop_time"] - t_stop) < 1e-3
+    assert 0.2 < t_stop < 0.6
+    for name in ("log.csv", "tracking.png", "constraints.png"):
+        assert (out_dir / name).stat().st_size > 0
+    head, log = read_csv(out_dir / "log.csv")
+    status = log[:, head.index("mpc_status")]
+    assert np.all(status[log[:, 0] > t_stop + 1e-9] == 4)  # in the controlled stop after it
+
+
+def test_plant_leaving_its_domain_ends_the_log_there_exit_1(tmp_path, capsys, monkeypatch):
+    from hexapod.controller.sim import plant as plant_mod
+
+    real = plant_mod.Plant.step
+
+    def step(self, Q, dt=None):
+        if self.t >= 0.25 - 1e-9:
+            raise plant_mod.PlantError(f"plant at t = {self.t:.6f} s: left the model's domain (patched)")
+        return real(self, Q, dt)
+
+    monkeypatch.setattr(plant_mod.Plant, "step", step)
+    out_dir = tmp_path / "o"
+    code = main(["simulate", "figure8", "--duration", "0.5", "--out", str(out_dir)])
+    out, err = capsys.readouterr()
+    assert code == 1 and "Traceback" not in err
+    assert "STOPPED at t = 0.250 s: plant at t = 0.250000 s: left the model's domain" in out
+    _, log = read_csv(out_dir / "log.csv")
+    assert len(log) == 250 and np.allclose(log[:, 0], np.arange(250) * 1e-3)
+    assert json.loads((out_dir / "summary.json").read_text())["ending"] == "failed"
+
+
+def test_hil_fault_that_stops_exits_1_and_writes_its_files(tmp_path, capsys):
+    out_dir = tmp_path / "o"
+    code = main(["hil", "figure8", "--duration", "0.4", "--fault", "drive-fault:node=3,at=0.2", "--out", str(out_dir)])
+    out, _ = capsys.readouterr()
+    assert code == 1, out
+    line = next(x for x in out.splitlines() if x.startswith("STOPPED at t = "))
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert not summary["stop"]["normal_end"] and summary["stop"]["reason"] in line
+    assert 0.2 <= summary["stop"]["time"] < 0.4
+    for name in ("loop.csv", "can.log", "tracking.png", "hil.png"):
+        assert (out_dir / name).stat().st_size > 0
+
+
+def test_sigint_mid_run_exits_130_with_the_log_up_to_then(tmp_path):
+    out_dir = tmp_path / "o"
+    exe = Path(sys.executable).with_name("hexapod")
+    child = subprocess.Popen([str(exe), "simulate", "figure8", "--duration", "60", "--out", str(out_dir)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)  # imports, the compiled functions from the cache, then cycles
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=120)
+    assert child.returncode == 130, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("interrupted at t = "), err
+    t_int = float(lines[0].split("t = ")[1].split(" s")[0])
+    assert 0 < t_int < 60
+    _, log = read_csv(out_dir / "log.csv")
+    assert len(log) > 0 and np.allclose(log[:, 0], np.arange(len(log)) * 1e-3)
+    assert abs(log[-1, 0] + 1e-3 - t_int) < 1.5e-3  # the rows end at the interruption
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["ending"] == "interrupted" and summary["cycles"] == len(log)
+    assert (out_dir / "tracking.png").exists()
