@@ -188,22 +188,42 @@ def test_hil_fault_that_stops_exits_1_and_writes_its_files(tmp_path, capsys):
         assert (out_dir / name).stat().st_size > 0
 
 
-def test_sigint_mid_run_exits_130_with_the_log_up_to_then(tmp_path):
+@pytest.mark.parametrize("command, log_name", [("simulate", "log.csv"), ("hil", "loop.csv")])
+def test_sigint_mid_run_exits_130_with_the_log_up_to_then(tmp_path, command, log_name):
     out_dir = tmp_path / "o"
     exe = Path(sys.executable).with_name("hexapod")
-    child = subprocess.Popen([str(exe), "simulate", "figure8", "--duration", "60", "--out", str(out_dir)],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)  # imports, the compiled functions from the cache, then cycles
-    child.send_signal(signal.SIGINT)
-    out, err = child.communicate(timeout=120)
+    # the compiled functions into the suite's cache, which the child shares: its set-up is short
+    assert main([command, "figure8", "--duration", "0.05", "--out", str(tmp_path / "warm")]) == 0
+    # SIGINT once the cycles run: the HIL's CAN log (written during the run) past 100 kB;
+    # simulate shows nothing until its end, so a fixed wait, longer again if it hit the set-up
+    for wait in (6.0, 15.0, 40.0):
+        child = subprocess.Popen([str(exe), command, "figure8", "--duration", "60", "--out", str(out_dir)],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        start = time.monotonic()
+        while time.monotonic() - start < (120 if command == "hil" else wait) and child.poll() is None:
+            time.sleep(0.1)
+            if command == "hil" and any(p.stat().st_size > 100_000 for p in tmp_path.rglob("*can*.log")
+                                           if "warm" not in p.parts):
+                break
+        child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=120)
+        if "interrupted at t" in err:
+            break
     assert child.returncode == 130, (out, err)
+    assert "Traceback" not in err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("interrupted at t = "), err
     t_int = float(lines[0].split("t = ")[1].split(" s")[0])
     assert 0 < t_int < 60
-    _, log = read_csv(out_dir / "log.csv")
+    _, log = read_csv(out_dir / log_name)
     assert len(log) > 0 and np.allclose(log[:, 0], np.arange(len(log)) * 1e-3)
     assert abs(log[-1, 0] + 1e-3 - t_int) < 1.5e-3  # the rows end at the interruption
     summary = json.loads((out_dir / "summary.json").read_text())
     assert summary["ending"] == "interrupted" and summary["cycles"] == len(log)
     assert (out_dir / "tracking.png").exists()
+    if command == "hil":
+        # the drives' last RPDO1s: controlword 0x0002 (quick stop), then NMT pre-operational
+        frames = (out_dir / "can.log").read_text().splitlines()[-7:]
+        rpdo = [f.split()[2] for f in frames[:6]]
+        assert sorted(r.split("#")[0] for r in rpdo) == [f"{0x200 + n:03X}" for n in range(1, 7)]
+        assert all(r.split("#")[1].startswith("0200") for r in rpdo) and frames[-1].split()[2] == "000#8000"
