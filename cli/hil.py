@@ -47,6 +47,7 @@ def nmpc_worker(args: argparse.Namespace) -> bool:
 
 
 def run_hil_command(args: argparse.Namespace) -> int:
+    from hexapod.controller.runtime import EndKind
     from hexapod.controller.scenario import load_scenario
     from hexapod.hil.faults import parse_fault
     from hexapod.hil.report import check_can_log, run_scenario
@@ -77,4 +78,4 @@ def run_hil_command(args: argparse.Namespace) -> int:
     stop = s["stop"]
     ending = run.result.ending
     return run_ending((stop["time"], stop["reason"]) if stop["reason"] and not stop["normal_end"] else None,
-                      ending is not None and ending.kind == "interrupted")
+                      ending is not None and ending.kind is EndKind.INTERRUPTED)

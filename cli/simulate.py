@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from hexapod.controller.mpc import METHODS
+from hexapod.controller.runtime import EndKind
 from hexapod.controller.scenario import SHIPPED, load_scenario
 from hexapod.controller.simulate import run_simulation
 
@@ -47,4 +48,4 @@ def run_simulate(args: argparse.Namespace) -> int:
               f"eps {s['max_violation']['eps']:.3g} m^3 alpha {s['max_violation']['alpha']:.3g} rad, "
               f"NMPC median {float('nan') if median is None else median * 1e3:.2f} ms, fallbacks {s['fallbacks']}")
     print(f"wrote {', '.join(str(p) for p in paths)}")
-    return run_ending(result.stop, result.ending is not None and result.ending.kind == "interrupted")
+    return run_ending(result.stop, result.ending is not None and result.ending.kind is EndKind.INTERRUPTED)

@@ -16,6 +16,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from enum import Enum
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -23,7 +24,7 @@ import numpy as np
 if TYPE_CHECKING:
     from .loop import CommandLike, LoopLike
 
-__all__ = ["Clock", "Ending", "Link", "Reading", "RealtimeClock", "Recorder", "Supervisor", "run_cycles", "stats"]
+__all__ = ["Clock", "EndKind", "Ending", "Link", "Reading", "RealtimeClock", "Recorder", "Supervisor", "run_cycles", "stats"]
 
 
 def stats(x: Sequence[float] | np.ndarray, keys: Sequence[str] = ("median", "p99", "max")) -> dict[str, float | None]:
@@ -219,13 +220,21 @@ def _split(w: np.ndarray, mpc_cycles: Sequence[bool], dt: float) -> dict[str, An
     return out
 
 
+class EndKind(Enum):
+    INTERRUPTED = "interrupted"
+    """KeyboardInterrupt (Ctrl-C)."""
+    FAILED = "failed"
+    """The controller or the simulated machine raised (a solver failure, the plant leaving its
+    model's domain)."""
+
+
 @dataclass(frozen=True)
 class Ending:
-    """Why the cycles ended before the supervisor ended them: ``interrupted`` (KeyboardInterrupt,
-    Ctrl-C) or ``failed`` (the controller or the simulated machine raised: a solver failure, the
-    plant leaving its model's domain); at the cycle of time ``time``, whose row is not logged."""
+    """Why the cycles ended before the supervisor ended them, in the cycle of time ``time`` (its
+    row not logged when it raised in the cycle's work; an interruption between cycles can leave it
+    logged)."""
 
-    kind: str
+    kind: EndKind
     time: float
     reason: str
 
@@ -293,7 +302,8 @@ def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor,
                 break
     except (KeyboardInterrupt, HexapodError) as err:
         interrupted = isinstance(err, KeyboardInterrupt)
-        recorder.ending = Ending("interrupted" if interrupted else "failed", float(t), "interrupted" if interrupted else str(err))
+        recorder.ending = Ending(EndKind.INTERRUPTED if interrupted else EndKind.FAILED, float(t),
+                                 "interrupted" if interrupted else str(err))
         k = len(recorder.rows)
         loop.stop(t, recorder.ending.reason)
         supervisor.abort(t, recorder.ending.reason)

@@ -71,7 +71,7 @@ def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None 
     summary = {"duration": float(log[-1, 0] - log[0, 0] + loop.cycle) if len(log) else 0.0, "cycles": int(len(log)),
                **summarise(log, model, loop, link.saturations), "wall_time": clock.wall}
     if recorder.ending is not None:
-        summary["ending"] = recorder.ending.kind
+        summary["ending"] = recorder.ending.kind.value
     return SimulationResult(scenario, solver, log, summary, model, recorder.ending)
 
 

@@ -69,7 +69,7 @@ def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str,
         "event_counts": dict(Counter(e.kind for e in result.events)),
         "timing": result.timing, "bus_load": result.bus_load, "stop": result.stop,
         "setpoints": setpoint_figures(result, machine), **summarise(log, model, loop, saturations), **(extra or {}),
-        **({"ending": result.ending.kind} if result.ending is not None else {})})
+        **({"ending": result.ending.kind.value} if result.ending is not None else {})})
 
 
 @dataclasses.dataclass
