@@ -132,7 +132,6 @@ class Clock:
     def tick(self, k: int) -> float:
         t = k * self.cycle
         self.started = time.perf_counter()
-        self.starts.append(self.started)
         self.t = self.stamp = t
         return t
 

@@ -86,7 +86,7 @@ def write_outputs(result: SimulationResult, out: Path) -> list[Path]:
         save_figure(tracking_figure(result.log, title), rs.path("tracking.png"))
         save_figure(constraints_figure(result.log, result.model, f"{s['scenario']}: limits (red) and the plant's values"),
                     rs.path("constraints.png"))
-    return [rs.final(n) for n in rs.names]
+    return rs.paths
 
 
 def run_simulation(scenario: Scenario, out: Path, solver: str = "rti", *, duration: float | None = None,

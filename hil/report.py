@@ -140,7 +140,7 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
             title = f"HIL {result.mode} over {result.settings.interface}: reference, plant, estimate"
             save_figure(tracking_figure(result.log, title), rs.path("tracking.png"))
             save_figure(hil_figure(result, machine), rs.path("hil.png"))
-    paths = [] if rs is None else [rs.final(n) for n in rs.names]
+    paths = [] if rs is None else rs.paths
     return HilRun(result, summary, paths, loops[0], wall)
 
 

@@ -169,6 +169,8 @@ class ResultSet:
     def __init__(self, out: str | Path):
         self.out = Path(out)
         self.names: list[str] = []
+        self.paths: list[Path] = []
+        """The final paths of the files, in the order written (set by :meth:`commit`)."""
         self.staging: Path | None = None
         self._created: list[Path] = []
 
@@ -227,7 +229,8 @@ class ResultSet:
         _fsync(self.out, directory=True)
         shutil.rmtree(self.staging, ignore_errors=True)
         self.staging = None
-        return [self.out / n for n in self.names]
+        self.paths = [self.out / n for n in self.names]
+        return self.paths
 
     def abort(self) -> None:
         """Delete the staged files; ``out`` is left as it was before the run."""

@@ -29,7 +29,7 @@ def write_plan(plan: Plan, report: dict[str, Any], out: Path, model) -> list[Pat
         rs.write_text("profile.csv", profile_csv(plan))
         rs.write_json("report.json", report)
         plot_profile(plan, model, rs.path("profile.png"))
-    return [rs.final(n) for n in rs.names]
+    return rs.paths
 
 
 def plot_profile(plan: Plan, model, path: Path) -> None:
