@@ -272,7 +272,8 @@ REFERENCE_KEYS: dict[str, Key | Table] = {
 _ANGULAR_RAMP = {"target": Key("angle", "deg", required=True), "rate": Key("angular_rate", "deg/s", lo=0.0, lo_open=True)}
 _REF_DEFAULTS = {"amplitude": [0.04, 0.03, 0.0, 4.0, 4.0, 0.0], "period": 5.0, "ramp_in": 1.0, "axis": "roll",
                  "start": 0.0, "rate": 20.0}
-SERVO_KEYS: dict[str, Key | Table] = {"kp": Key("stiffness", "N/m", lo=0.0), "kd": Key("damping", "N*s/m", lo=0.0)}
+SERVO_KEYS: dict[str, Key | Table] = {"kp": Key("stiffness", "N/m", lo=0.0), "kd": Key("damping", "N*s/m", lo=0.0),
+                                      "period": Key("time", "s", lo=0.0, lo_open=True)}
 SCENARIO_KEYS: dict[str, Key | Table] = {
     "name": Key("str"), "machine": Key("str"), "duration": Key("time", "s", lo=0.0, lo_open=True), "seed": Key("int", lo=0),
     "reference": Table(REFERENCE_KEYS), "limits": Table(LIMIT_KEYS), "mpc": Table(MPCSettings.KEYS),

@@ -63,21 +63,31 @@ def test_stop_comes_to_rest_within_the_jerk_limit(machine):
     assert max(s.theta.max() for s in sps) <= lim.stroke_max
 
 
-def test_servo_closes_the_loop_on_the_plant(machine):
-    """Setpoints -> CSP servo with gravity feed-forward -> plant: follows within 1 mm, settles."""
+@pytest.mark.parametrize("period", [1e-3, 5e-4])
+def test_servo_closes_the_loop_on_the_plant(machine, period):
+    """Setpoints -> CSP servo with gravity feed-forward -> plant, through the direct link (the
+    servo in its own periods, the setpoint interpolated across the drive cycle): follows within
+    1 mm of the setpoint at the end of each cycle, settles on the goal (numpy IK)."""
+    from hexapod.controller.sim.link import DirectLink
+    from hexapod.controller.sim.servo import ServoGains
+
     model = Model(machine)
     plant = Plant(machine)
     q_goal = machine.home + np.array([0.02, -0.01, 0.02, np.radians(3), 0, 0])
     target = rn.ik(q_goal, REF.a, REF.b, REF.l)[0]
     gen = SetpointGenerator(machine.limits, machine.drive_cycle, plant.measure())
-    servo = DriveServo(machine.limits, machine.drive_cycle)
+    servo = DriveServo(machine.limits, machine.drive_cycle, ServoGains(period=period))
+    assert servo.substeps == round(machine.drive_cycle / period)
+    link = DirectLink(plant, servo, np.zeros(6))
     gen.set_target(target)
     errors = []
-    for _ in range(800):
+    for k in range(int(round(0.8 / machine.drive_cycle))):
+        link.read(k, k * machine.drive_cycle)
         sp = gen.step()
-        Q = servo.step(sp, plant.measure(), model.num.gravity_compensation(plant.q)["Q"])
+        cmd = type("Cmd", (), {"theta": sp.theta, "dtheta": sp.dtheta,
+                               "Q_ff": model.num.gravity_compensation(plant.q)["Q"]})()
+        Q = link.write(cmd)
         assert np.all(np.isfinite(Q)) and np.all(np.abs(Q) <= machine.limits.force)
-        plant.step(Q)
         errors.append(np.max(np.abs(plant.theta - sp.theta)))
     assert max(errors) < 1e-3
     assert servo.saturations == 0

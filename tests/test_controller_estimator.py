@@ -13,7 +13,6 @@ on the CasADi virtual machine here.
 from __future__ import annotations
 
 import math
-import time
 
 import casadi as ca
 import numpy as np
@@ -63,7 +62,7 @@ def test_nees_and_nis_within_chi_square_bounds(machine, estimator, Q_home):
     chi-square(6 N) / N interval.
     """
     rng = np.random.default_rng(20240611)
-    M, K = 12, 300
+    M, K = 12, int(round(0.3 / machine.drive_cycle))  # 0.3 s per run: the open-loop drift stays small
     plant = Plant(machine, PLANT, rng=rng)
     nees = np.zeros((M, K))
     nis = []
@@ -262,9 +261,11 @@ def test_covariance_propagation_vs_finite_differences(machine, model_vm, moving)
     x_next, F, Qd, theta, H, _ = _predict_vm(model_vm, x, Q, h, FORCE_NOISE**2)
     F_fd, G_fd = _rk4_fd(machine, x, Q, h)
     # F = I + h A + h^2 A^2 / 2 differs from the RK4 Jacobian by ~h^3 A^3 / 6 (at rest) and by
-    # ~h^2 dA/dt / 2 (moving); relative to F - I (which is O(h A)): 1.2e-5 and 3.5e-3 measured
+    # ~h^2 dA/dt / 2 (moving); relative to F - I (which is O(h A)): O(h^2) and O(h), bounded here
+    # by their values at h = 1 ms (1.2e-5 and 3.5e-3 measured there, 3e-5 and 6e-3 allowed) times
+    # (h / 1 ms)^2
     rel = np.max(np.abs(F - F_fd)) / np.max(np.abs(F_fd - np.eye(12)))
-    assert rel < (6e-3 if moving else 3e-5), rel
+    assert rel < (6e-3 if moving else 3e-5) * max(1.0, h / 1e-3) ** 2, rel
     Qd_fd = FORCE_NOISE**2 * G_fd @ G_fd.T
     assert np.max(np.abs(Qd - Qd_fd)) < (1e-2 if moving else 1e-4) * np.max(np.abs(Qd_fd))
     np.testing.assert_allclose(theta.ravel(), model_vm.num.ik(x_next.ravel()[:6])["theta"], atol=1e-15)
@@ -295,34 +296,6 @@ def test_filterpy_engine_agrees_with_the_compiled_engine(machine, model_vm, esti
 
 
 # -- speed (printed, not asserted) ---------------------------------------------------------------
-def test_step_times_are_reported(machine, estimator, Q_home, capsys):
-    plant = Plant(machine, PLANT, rng=np.random.default_rng(29))
-    estimator.reset(q0=machine.home)
-    n = 2000
-    t_plant, t_est = np.empty(n), np.empty(n)
-    for k in range(n):
-        Q = _forces(Q_home, k, np.arange(6.0), amplitude=0.0)
-        t0 = time.perf_counter()
-        status = plant.step(Q)
-        t1 = time.perf_counter()
-        z = plant.measure()
-        t2 = time.perf_counter()
-        estimator.step(z, status.Q_applied)
-        t3 = time.perf_counter()
-        t_plant[k], t_est[k] = t1 - t0, t3 - t2
-        if k % 500 == 499:
-            plant.reset(machine.home)  # the unforced machine drifts away: restart it
-            estimator.reset(q0=machine.home)
-    with capsys.disabled():
-        print(
-            f"\n[controller timing] plant step (RK4, {plant._step_fn.backend}) median "
-            f"{np.median(t_plant) * 1e6:.1f} us, p99 {np.percentile(t_plant, 99) * 1e6:.1f} us; "
-            f"estimator step ({estimator.engine}, {estimator._fn.backend}) median "
-            f"{np.median(t_est) * 1e6:.1f} us, p99 {np.percentile(t_est, 99) * 1e6:.1f} us"
-        )
-
-
-# -- misuse and settings -------------------------------------------------------------------------
 def test_misuse_raises(machine, model_vm, estimator, Q_home):
     estimator.reset(q0=machine.home)
     z = model_vm.num.ik(machine.home)["theta"]

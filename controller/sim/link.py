@@ -3,9 +3,11 @@
 >>> link = DirectLink(plant, DriveServo(machine.limits, machine.drive_cycle, scenario.servo), Q0)
 
 Per cycle: ``read`` takes the encoder reading (quantised, noisy) and the plant's pose;
-``write(cmd)`` closes each drive's position loop on that reading (setpoint, velocity setpoint,
-force feed-forward; saturated) and integrates the plant over the cycle with those forces. The
-loop logs the servo's force command.
+``write(cmd)`` runs each drive's position loop over the cycle in the servo's own periods
+(:attr:`ServoGains.period`): the setpoint and velocity setpoint interpolated linearly from the
+last cycle's to this one's, the force feed-forward held, the encoder read each period, the force
+saturated, the plant integrated over each period. The loop logs the mean servo force of the
+cycle.
 """
 
 from __future__ import annotations
@@ -27,6 +29,13 @@ class FeedForward(ServoSetpoint, Protocol):
     Q_ff: np.ndarray
 
 
+class _Interpolated:
+    __slots__ = ("theta", "dtheta")
+
+    def __init__(self, theta: np.ndarray, dtheta: np.ndarray):
+        self.theta, self.dtheta = theta, dtheta
+
+
 class DirectLink:
     """Servo, plant and encoders in process (see the module docstring)."""
 
@@ -37,6 +46,8 @@ class DirectLink:
         """The forces the plant applied over the last cycle (before the first: ``Q_applied``)."""
         self._theta = np.zeros(6)
         self._q: np.ndarray | None = None
+        self._previous: tuple[np.ndarray, np.ndarray] | None = None
+        """The last cycle's setpoint (theta, dtheta): where this cycle's interpolation starts."""
 
     def start(self) -> None:
         pass
@@ -48,9 +59,25 @@ class DirectLink:
         return Reading(theta, self.Q_applied, theta)
 
     def write(self, cmd: FeedForward) -> np.ndarray:
-        Q = self.servo.step(cmd, self._theta, cmd.Q_ff)
-        self.Q_applied = self.plant.step(Q).Q_applied
-        return Q
+        n, servo = self.servo.substeps, self.servo
+        end = (np.asarray(cmd.theta, dtype=float), np.asarray(cmd.dtheta, dtype=float))
+        start = end if self._previous is None else self._previous
+        self._previous = end
+        if n == 1:
+            Q = servo.step(cmd, self._theta, cmd.Q_ff)
+            self.Q_applied = self.plant.step(Q).Q_applied
+            return Q
+        Q_sum, applied, theta = np.zeros(6), np.zeros(6), self._theta
+        for j in range(1, n + 1):
+            f = j / n
+            sp = _Interpolated(start[0] + f * (end[0] - start[0]), start[1] + f * (end[1] - start[1]))
+            Q = servo.step(sp, theta, cmd.Q_ff)
+            Q_sum += Q
+            applied += self.plant.step(Q, servo.cycle).Q_applied
+            if j < n:
+                theta = self.plant.measure()
+        self.Q_applied = applied / n
+        return Q_sum / n
 
     def pose(self) -> np.ndarray | None:
         return self._q

@@ -46,26 +46,43 @@ class ServoGains:
     """N/m (about 30 Hz on the reference machine's ~2 kg per actuator)."""
     kd: float = 5.3e2
     """N s/m (damping ratio about 0.7)."""
+    period: float = 1e-3
+    """The drive's own position-loop period, s. A drive closes its servo faster than it receives
+    setpoints (the CSP interpolation period, the machine's drive cycle): each drive cycle is split
+    into whole periods, the setpoint interpolated linearly across it. A period longer than the
+    drive cycle is the drive cycle."""
 
     def __post_init__(self) -> None:
         for name in ("kp", "kd"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise InputError(f"servo {name} = {v!r}: expected a finite value >= 0")
+        if not (np.isfinite(self.period) and self.period > 0):
+            raise InputError(f"servo period = {self.period!r} s: expected a finite value > 0 s")
+
+    def substeps(self, cycle: float) -> int:
+        """Servo periods per drive cycle (at least one)."""
+        return max(1, int(round(cycle / self.period)))
 
 
 class DriveServo:
-    """Six CSP drives: servo on the encoder reading, force feed-forward, saturation."""
+    """Six CSP drives: servo on the encoder reading, force feed-forward, saturation.
+
+    :meth:`step` is one servo period; a drive cycle is :attr:`substeps` of them (the caller
+    interpolates the setpoint: :class:`~hexapod.controller.sim.link.DirectLink`)."""
 
     def __init__(self, limits: Limits, cycle: float, gains: ServoGains | None = None):
         self.limits = limits
-        self.cycle = float(cycle)
         self.gains = ServoGains() if gains is None else gains
+        self.substeps = self.gains.substeps(cycle)
+        """Servo periods per drive cycle (:attr:`ServoGains.period`)."""
+        self.cycle = float(cycle) / self.substeps
+        """The servo's own period, s."""
         self._last: np.ndarray | None = None
         self.saturations = 0
 
     def step(self, setpoint: ServoSetpoint, theta_measured: np.ndarray, feed_forward: np.ndarray | None = None) -> np.ndarray:
-        """The force command of this cycle (always finite, within +-limits.force)."""
+        """The force command of this servo period (always finite, within +-limits.force)."""
         theta = finite_vector("theta measured", theta_measured)
         dtheta = np.zeros(6) if self._last is None else (theta - self._last) / self.cycle
         self._last = theta
