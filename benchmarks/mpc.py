@@ -1,8 +1,9 @@
 """NMPC benchmark: RTI (OSQP) against IPOPT on the same OCP, N = 20, in one run.
 
-    python -m benchmarks.mpc [--seconds 3]
+    python -m benchmarks.mpc [--seconds 3] [--scenario figure8_fast]
 
-Prints, for the ``figure8`` scenario on the reference machine: the per-step time of the
+Prints, for a shipped scenario (``figure8`` by default; ``figure8_fast`` is the fastest) on the
+reference machine: the per-step time of the
 real-time iteration (median, p99, max; and its parts: the linearisation with the rows' rescaling,
 OSQP's update and solve, OSQP's refactorisation in the preparation; the ADMM iteration counts), the RTI's
 feedback and preparation phases (``NMPC.prepare`` between steps) against full steps on the same
@@ -54,9 +55,10 @@ def preparation_feedback(sc, inputs) -> dict[str, np.ndarray]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=3.0, help="simulated time of each closed loop")
+    ap.add_argument("--scenario", default="figure8", help="a shipped scenario or a scenario TOML (default figure8)")
     args = ap.parse_args()
-    sc = load_scenario("figure8")
-    print(f"figure8, horizon N = {sc.mpc.horizon}, NMPC at {sc.mpc.rate:g} Hz, {args.seconds:g} s closed loop each")
+    sc = load_scenario(args.scenario)
+    print(f"{sc.name}, horizon N = {sc.mpc.horizon}, NMPC at {sc.mpc.rate:g} Hz, {args.seconds:g} s closed loop each")
     simulate(sc, "rti", duration=0.05)  # compile and warm the caches
     res = {}
     parts: dict[str, list[float]] = {"linearise": [], "osqp": [], "refactor": []}

@@ -6,10 +6,10 @@
 
 Each cycle: the EKF fuses the reading (or, with ``None``, only predicts: a bridged gap, counted);
 every ``drive cycles per NMPC step`` cycles the NMPC solves from the estimate toward the
-reference over its horizon; its predicted state one interval ahead, mapped to the actuators
-(theta = IK(q_2), dtheta = J_theta dq_2, two intervals ahead: :data:`LOOKAHEAD`), becomes the
-target of ruckig's online generator, timed to arrive when due (``minimum_duration``); its first force is the
-feed-forward. ruckig produces the jerk-limited 1 kHz setpoint stream inside the stroke.
+reference over its horizon; its predicted state one interval ahead with the interval's acceleration, mapped to the actuators
+(theta = IK(q_1), dtheta = J_theta dq_1, ddtheta = J_theta a_0 + dJ_theta/dt dq_1:
+:data:`LOOKAHEAD`), becomes the target of ruckig's online generator, timed to arrive when due
+(``minimum_duration``); its first force is the feed-forward. ruckig produces the jerk-limited 1 kHz setpoint stream inside the stroke.
 :meth:`ControlLoop.stop` (and an NMPC ``stop`` status) switches to a controlled stop: ruckig
 brings the setpoints to rest under the jerk limit, the feed-forward becomes gravity
 compensation at the estimate.
@@ -45,6 +45,7 @@ import numpy as np
 
 from hexapod.models import POSE_NAMES, Model
 from hexapod.models.codegen import FastFunction
+from hexapod.models.kinematics import angle_between
 from hexapod.models.exceptions import InputError
 
 from .setpoints import SetpointGenerator
@@ -62,11 +63,14 @@ LOG_COLUMNS = (
 )
 """Columns of the simulation log (and of the HIL loop log)."""
 
-LOOKAHEAD = 2
-"""The setpoint target is the NMPC's predicted state this many intervals ahead: with one, a
-target velocity that the current setpoint state cannot reach within one interval makes ruckig
-back up to gain speed, which near a stroke end fed a downward oscillation (seen in the
-``stroke`` scenario); two intervals leave ruckig room and track as well on ``figure8``."""
+LOOKAHEAD = 1
+"""The setpoint target is the NMPC's plan at the end of this many intervals: its pose, its rates
+and its acceleration over the interval before it (constant in the OCP), mapped to the actuators,
+due when the plan says. With the acceleration the setpoint stream reproduces the plan's first
+interval, which is what the NMPC predicted the machine would do (docs/controller.md, "Tracking at
+speed"). A target without its acceleration (the earlier design, two intervals ahead) makes ruckig
+bend the profile through zero acceleration at every target: at speed that departs from the plan,
+the next plan corrects harder, and the loop diverges."""
 
 
 ESTIMATOR_RESET_AFTER = 20
@@ -138,9 +142,13 @@ _NO_READING = np.full(6, np.nan)
 
 
 def _target_function(model: Model) -> ca.Function:
-    q, dq = ca.SX.sym("q", 6), ca.SX.sym("dq", 6)
+    """(q, dq, ddq) -> the actuators' (theta, dtheta, ddtheta): IK, J dq, J ddq + dJ/dt dq."""
+    q, dq, ddq = ca.SX.sym("q", 6), ca.SX.sym("dq", 6), ca.SX.sym("ddq", 6)
     theta, _ = model.sym.ik(q)
-    return ca.Function("nmpc_target", [q, dq], [theta, ca.jtimes(theta, q, dq)], ["q", "dq"], ["theta", "dtheta"])
+    dtheta = ca.jtimes(theta, q, dq)
+    ddtheta = ca.jtimes(theta, q, ddq) + ca.jtimes(dtheta, q, dq)
+    return ca.Function("nmpc_target", [q, dq, ddq], [theta, dtheta, ddtheta], ["q", "dq", "ddq"],
+                       ["theta", "dtheta", "ddtheta"], {"cse": True})
 
 
 def _monitor_function(model: Model) -> ca.Function:
@@ -169,11 +177,15 @@ class ControlLoop:
         self.machine = model.machine
         self.cycle = float(self.machine.drive_cycle)
         self.nmpc: NMPCLike = NMPC(model, scenario.mpc, solver, backend) if nmpc is None else nmpc
+        self.nmpc_settings = scenario.mpc
+        """The scenario's NMPC settings (the watchdogs' limits: :meth:`_watch`)."""
         self.ratio = int(round(self.nmpc.dt / self.cycle))
         """Drive cycles per NMPC step."""
         self.estimator = Estimator(model, scenario.estimator, theta0=theta0, backend=backend)
-        self.setpoints = SetpointGenerator(self.machine.limits, self.cycle, theta0)
-        self._target = FastFunction.cached("nmpc_target", lambda: _target_function(model), (model.machine,), backend=backend)
+        # the setpoints keep half the NMPC's stroke back-off from the stroke ends: the servo
+        # overshoots them a little where the NMPC holds a slider at its back-off
+        self.setpoints = SetpointGenerator(self.machine.limits, self.cycle, theta0, margin=0.5 * scenario.mpc.stroke_backoff)
+        self._target = FastFunction.cached("nmpc_target_state", lambda: _target_function(model), (model.machine,), backend=backend)
         self._monitor = FastFunction.cached("loop_monitor", lambda: _monitor_function(model), (model.machine,), backend=backend)
         ref = scenario.reference
         if not isinstance(ref, TabulatedReference):
@@ -183,7 +195,16 @@ class ControlLoop:
         self.reference = ref
         self._stages = np.arange(self.nmpc.N + 1)
         self.lookahead = min(LOOKAHEAD, self.nmpc.N)
-        """NMPC stage whose state becomes ruckig's target (re-targeted every NMPC step)."""
+        """NMPC stage whose state (and the acceleration before it) becomes ruckig's target
+        (re-targeted every NMPC step)."""
+        tau = scenario.estimator.disturbance_time_constant
+        self._observer_gain = min(1.0, self.nmpc.dt / tau) if tau > 0 else 0.0
+        """Fraction of an NMPC interval's mean servo effort taken into the disturbance estimate."""
+        self.disturbance = np.zeros(6)
+        """Estimated actuator forces the model does not know, N (the observer: :meth:`_observe`)."""
+        self._effort = np.zeros(6)
+        self._effort_cycles = 0
+        """Sum and count of the servo's effort (applied force less feed-forward) since the last NMPC step."""
         self._k = 0
         self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
         self.stopping = False
@@ -201,7 +222,7 @@ class ControlLoop:
         self._next_refs: tuple[float, np.ndarray, np.ndarray] | None = None
         """(t, q_ref, dq_ref) fetched in the cycle before the NMPC step at t."""
         self._pending_target: np.ndarray | None = None
-        """The NMPC plan's stage ``lookahead`` (12,), re-targeted in the cycle after the step."""
+        """The NMPC plan's target state (18,: :meth:`_target_state`), re-targeted in the cycle after the step."""
         self._split_nmpc = spread and self.nmpc.splits
         """The NMPC's own work can be split too (AsyncNMPC: poll, step(defer_request=True), send_request)."""
         r = self.ratio
@@ -243,12 +264,17 @@ class ControlLoop:
         """One drive cycle at time t with the reading taken at t and the forces applied before."""
         if estimate(self.estimator, theta_measured, Q_applied):
             self.bridged += 1
+        if self._observer_gain:
+            self._effort += Q_applied - self._Q_ff
+            self._effort_cycles += 1
         if (self.estimator.consecutive_rejections >= ESTIMATOR_RESET_AFTER and theta_measured is not None
                 and np.all(np.isfinite(theta_measured))):
             # the gate has locked the filter out (a real jump, an unmodelled force): restart it
             # from forward kinematics of the reading rather than coast on the prediction
             self.estimator.reset(theta0=theta_measured, dq0=self.estimator.dq)
             self.estimator_resets += 1
+        if not self.stopping:
+            self._watch(t)
         mpc_step = None
         if self.spread:
             mpc_step = self._spread_step(t)
@@ -257,19 +283,62 @@ class ControlLoop:
             mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref)
             self._account(t, mpc_step)
             if mpc_step.status != MPCStatus.STOP:
-                self._retarget(mpc_step.plan[self.lookahead], self.lookahead * self.nmpc.dt)
-                self._Q_ff = mpc_step.Q
+                self._retarget(self._target_state(mpc_step.plan), self.lookahead * self.nmpc.dt)
+                self._Q_ff = self._drive_forces(mpc_step.Q)
         if self._prepare is not None and self._k % self.ratio == self._prepare_phase and not self.stopping:
             t0 = time.perf_counter()
             if self._prepare():
                 self.preparation_times.append(time.perf_counter() - t0)
         if self.stopping:
-            self._Q_ff = self.nmpc.gravity_compensation(self.estimator.q)
+            self._Q_ff = self._drive_forces(self.nmpc.gravity_compensation(self.estimator.q))
         self._k += 1
         sp = self.setpoints.step()
         return Command(sp.theta, sp.dtheta, self._Q_ff.copy(), self.stopping, mpc_step)
 
+    def _watch(self, t: float) -> None:
+        """The loop's watchdogs (``mpc.tracking_limit``, ``tracking_angle_limit``,
+        ``estimator_reset_limit``): a controlled stop, named, when one trips."""
+        s = self.nmpc_settings
+        if s.estimator_reset_limit and self.estimator_resets >= s.estimator_reset_limit:
+            self.stop(t, f"estimator: restarted {self.estimator_resets} times from a reading (limit {s.estimator_reset_limit})")
+            return
+        if not (s.tracking_limit or s.tracking_angle_limit):
+            return
+        q, ref = self.estimator.q, self.reference_at(t)
+        e = float(np.linalg.norm(q[:3] - ref[:3]))
+        if s.tracking_limit and e > s.tracking_limit:
+            self.stop(t, f"tracking error {e * 1e3:.2f} mm > {s.tracking_limit * 1e3:g} mm")
+            return
+        if s.tracking_angle_limit:
+            a = float(angle_between(q[None, 3:], ref[None, 3:])[0])
+            if a > s.tracking_angle_limit:
+                self.stop(t, f"tracking error {math.degrees(a):.3f} deg > {math.degrees(s.tracking_angle_limit):.3g} deg")
+
+    def _drive_forces(self, Q_net: np.ndarray) -> np.ndarray:
+        """The drives' feed-forward for the net forces Q_net: less the estimated disturbance,
+        inside the force bound."""
+        F = self.machine.limits.force
+        return np.clip(Q_net - self.disturbance, -F, F)
+
+    def _observe(self) -> None:
+        """The disturbance observer (``estimator.disturbance_time_constant``). The plant follows the
+        setpoints the NMPC planned; whatever force the drives' servo adds to the feed-forward to
+        make it (its effort) is what the plan's net forces lacked: the estimate d moves against
+        the interval's mean effort, toward the forces the model does not know (a wrench on the
+        platform, a mass or friction error), so that the feed-forward Q_net - d carries them and
+        the plan is what the machine does."""
+        # not before the first step: the forces read before it may be none yet (the HIL's drives
+        # report theirs from their first cycle on)
+        if self._effort_cycles and self._observer_gain and self.mpc_steps > 0:
+            F = self.machine.limits.force
+            mean = self._effort / self._effort_cycles
+            if np.all(np.isfinite(mean)):
+                self.disturbance = np.clip(self.disturbance - self._observer_gain * mean, -F, F)
+        self._effort[:] = 0.0
+        self._effort_cycles = 0
+
     def _account(self, t: float, mpc_step: MPCStep) -> None:
+        self._observe()
         self.mpc_steps += 1
         self.last_mpc = mpc_step
         self.solve_times.append(mpc_step.solve_time)
@@ -277,13 +346,19 @@ class ControlLoop:
         if mpc_step.status == MPCStatus.STOP:
             self.stop(t, "nmpc: repeated solver failures")
 
-    def _retarget(self, x_target: np.ndarray, minimum_duration: float) -> None:
-        """ruckig's target: the actuators' state at the NMPC plan's state x_target (q, dq)."""
+    def _target_state(self, plan: np.ndarray) -> np.ndarray:
+        """(q, dq, ddq) (18,) of the plan at stage ``lookahead``, ddq its acceleration over the
+        interval before (the OCP's constant acceleration)."""
+        k = self.lookahead
+        return np.concatenate([plan[k], (plan[k, 6:] - plan[k - 1, 6:]) / self.nmpc.dt])
+
+    def _retarget(self, target: np.ndarray, minimum_duration: float) -> None:
+        """ruckig's target: the actuators' state at the plan's target state (q, dq, ddq)."""
         ins = self._target.inputs
-        ins[0][:], ins[1][:] = x_target[:6], x_target[6:]
-        theta_t, dtheta_t = self._target()
-        if np.all(np.isfinite(theta_t)) and np.all(np.isfinite(dtheta_t)):
-            self.setpoints.set_target(theta_t, dtheta_t, minimum_duration=minimum_duration)
+        ins[0][:], ins[1][:], ins[2][:] = target[:6], target[6:12], target[12:]
+        theta_t, dtheta_t, ddtheta_t = self._target()
+        if np.all(np.isfinite(theta_t)) and np.all(np.isfinite(dtheta_t)) and np.all(np.isfinite(ddtheta_t)):
+            self.setpoints.set_target(theta_t, dtheta_t, ddtheta_t, minimum_duration=minimum_duration)
 
     def _spread_step(self, t: float) -> MPCStep | None:
         """The NMPC part of a cycle with ``spread=True`` (module docstring)."""
@@ -310,11 +385,11 @@ class ControlLoop:
                 mpc_step = self.nmpc.step(self.estimator.x, q_ref, dq_ref)
             self._account(t, mpc_step)
             if mpc_step.status != MPCStatus.STOP:
-                self._Q_ff = mpc_step.Q
+                self._Q_ff = self._drive_forces(mpc_step.Q)
                 if self.lookahead * self.nmpc.dt > self.cycle:
-                    self._pending_target = mpc_step.plan[self.lookahead].copy()
+                    self._pending_target = self._target_state(mpc_step.plan)
                 else:  # no later cycle to re-target in before the target is due
-                    self._retarget(mpc_step.plan[self.lookahead], self.lookahead * self.nmpc.dt)
+                    self._retarget(self._target_state(mpc_step.plan), self.lookahead * self.nmpc.dt)
             return mpc_step
         if phase == ph["poll"] and self._split_nmpc:
             self.nmpc.poll()  # the answer for the coming step, if it is in

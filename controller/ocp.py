@@ -22,7 +22,7 @@ Jacobian of the residual (13.6k instructions) rather than that of the forward dy
     eps      sigma det(E(q)) + s_eps * scale >= eps* + b_eps
     alpha    |V_Ai|^2 cos^2(alpha_KP - b_alpha) - 1 - s_alpha * scale <= 0   (docs/conventions.md §5;
              V_Ai = column i of E^-1, so the row is a quotient by det^2)
-    speed    -v_max <= (J_theta(q) dq)_i + (s_lo - s_hi) * scale <= v_max
+    speed    -v_max + b_v <= (J_theta(q) dq)_i + (s_lo - s_hi) * scale <= v_max - b_v
     reach    l^2 - g_i^2 + s_reach * scale >= (l e_z_min)^2
 
 and the hard bounds |Q_k,i| <= Q_max, s >= 0. The cost is quadratic with a constant Hessian:
@@ -300,7 +300,7 @@ class OCP:
         margin_min = [float((li * lim.e_z_min) ** 2) for li in l_legs]
         bounds = ([(lim.stroke_min + s.stroke_backoff, lim.stroke_max - s.stroke_backoff)] * 6
                   + [(lim.eps_star + s.eps_backoff, inf)] + [(-inf, 0.0)] * 6
-                  + [(-lim.velocity, lim.velocity)] * 6 + [(m, inf) for m in margin_min])
+                  + [(-(lim.velocity - s.speed_backoff), lim.velocity - s.speed_backoff)] * 6 + [(m, inf) for m in margin_min])
         self.con_spec = [(ci, list(SLACK_TERMS[ci]), l_, u_) for ci, (l_, u_) in enumerate(bounds)]
         """(c index, [(slack slot, sign)], lower, upper) of each stage constraint row."""
         self.rows_con = []       # per stage k=1..N: the rows of con_spec

@@ -46,7 +46,8 @@ from .settings import EstimatorSettings, MPCSettings, PlantSettings
 __all__ = ["Scenario", "Reference", "ProfileReference", "TabulatedReference", "load_scenario", "scenario_from_dict", "AXES", "SHIPPED"]
 
 AXES = POSE_NAMES
-SHIPPED = ("figure8", "constraints", "singularity", "stroke", "disturbance", "mismatch")
+SHIPPED = ("figure8", "constraints", "singularity", "stroke", "disturbance", "mismatch",
+           "figure8_fast", "two_moves_fast", "border")
 
 
 def _smoothstep(u):
@@ -109,10 +110,31 @@ class ProfileReference:
 
     kind = "profile"
 
-    def __init__(self, t: np.ndarray, q: np.ndarray, path: str = ""):
+    def __init__(self, t: np.ndarray, q: np.ndarray, path: str = "", dq: np.ndarray | None = None):
         self.t, self.q, self.path = np.asarray(t, dtype=float), np.asarray(q, dtype=float), str(path)
-        self.dq = np.gradient(self.q, self.t, axis=0)
+        self.dq = np.gradient(self.q, self.t, axis=0) if dq is None else np.asarray(dq, dtype=float)
         self.centre = self.q[0]
+
+    @classmethod
+    def plan(cls, path: str | Path, machine: Machine) -> ProfileReference:
+        """The Cartesian planner's profile of the waypoint file at ``path`` (``hexapod plan``'s),
+        with its exact rates; :class:`InputError` when the planner rejects it (its first
+        violation): the loop tracks only what the planner accepts."""
+        from hexapod.models import Model
+        from hexapod.planner.plan import plan_waypoints
+        from hexapod.planner.trajectory import load_trajectory
+
+        wp = load_trajectory(path, machine)
+        plan = plan_waypoints(Model(machine), wp, "cartesian")
+        if not plan.ok:
+            v = plan.violations[0]
+            leg = f" leg {v['leg']}" if v["leg"] else ""
+            raise InputError(f"reference.path = {str(path)!r}: the planner rejects it: {v['quantity']}{leg} "
+                             f"{v['value']:.6g} against the limit {v['limit']:.6g} at t = {v['time']:.3f} s")
+        p = plan.profile
+        ref = cls(p.t, p.q, str(path), dq=p.dq)
+        ref.kind = "plan"
+        return ref
 
     @classmethod
     def read(cls, path: str | Path) -> ProfileReference:
@@ -255,7 +277,7 @@ class Scenario:
 
 _REF_KINDS = {"figure8": ("kind", "centre", "amplitude", "period", "ramp_in"),
               "ramp": ("kind", "centre", "axis", "target", "start", "rate"),
-              "hold": ("kind", "centre"), "profile": ("kind", "path")}
+              "hold": ("kind", "centre"), "profile": ("kind", "path"), "plan": ("kind", "path")}
 REFERENCE_KEYS: dict[str, Key | Table] = {
     "kind": Key("choice", choices=tuple(_REF_KINDS)),
     "centre": Key("pose", length=6),
@@ -295,6 +317,8 @@ def _reference(table: dict[str, Any], machine: Machine, base: Path | None = None
     v = read_table({**defaults, **table}, keys, "reference")
     if kind == "profile":
         return ProfileReference.read(Path(base or ".") / v["path"])
+    if kind == "plan":
+        return ProfileReference.plan(Path(base or ".") / v["path"], machine)
     centre = np.array(v["centre"]) if "centre" in v else np.asarray(machine.home, dtype=float)
     if kind == "figure8":
         return Reference("figure8", centre, np.array(v["amplitude"]), v["period"], v["ramp_in"])

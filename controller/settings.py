@@ -104,6 +104,13 @@ class EstimatorSettings(Settings):
     gate_probability: float = 0.9999
     """Mahalanobis gate: a measurement whose squared distance d^2 = y^T S^-1 y exceeds the
     chi-square quantile of this probability (6 degrees of freedom) is rejected."""
+    disturbance_time_constant: float = 0.03
+    """Time constant of the disturbance observer, s (0: off). The force the drives' servo adds to
+    the feed-forward to follow the planned setpoints is what the plan's forces lacked: its mean
+    over each NMPC interval is integrated with this time constant into an estimate of the
+    actuator forces the model does not know (an external wrench, a mass error, friction); the
+    NMPC plans the net forces and the drives get them less the estimate (offset-free tracking:
+    docs/controller.md, "Disturbances")."""
     iterated_update: bool = True
     """Relinearise IK once at the updated estimate and update again (iterated EKF): exact to
     second order in the pose error, so a start a few mm off converges; false: the plain EKF."""
@@ -118,6 +125,7 @@ class EstimatorSettings(Settings):
         "initial_velocity_std": Key("velocity", "m/s", lo=0.0, lo_open=True),
         "initial_rate_std": Key("angular_rate", "deg/s", lo=0.0, lo_open=True),
         "gate_probability": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+        "disturbance_time_constant": Key("time", "s", lo=0.0),
         "iterated_update": Key("bool"),
     }
 
@@ -193,6 +201,9 @@ class MPCSettings(Settings):
     add a few um on top of the plan)."""
     eps_backoff: float = 1e-4
     """The NMPC asks sigma det(E) >= eps* + eps_backoff, m^3."""
+    speed_backoff: float = 0.005
+    """The NMPC keeps the actuator speeds this far inside their limit, m/s (the servo follows the
+    setpoints with a small overshoot; at the speed limit it would cross it)."""
     alpha_backoff: float = 0.003491
     """The NMPC asks alpha_i <= alpha_KP - alpha_backoff, rad (deg in a file: 0.2 deg)."""
     max_iter: int = 200
@@ -204,6 +215,15 @@ class MPCSettings(Settings):
     docs/controller.md)."""
     eps_rel: float = 2e-3
     """OSQP relative tolerance."""
+    tracking_limit: float = 5e-3
+    """Watchdog: the estimated position error from the reference above this stops the run (a
+    controlled stop, reason "tracking error"), m; 0: off."""
+    tracking_angle_limit: float = 0.01745
+    """Watchdog: the estimated orientation error above this stops the run, rad (deg in a file:
+    1 deg by default); 0: off."""
+    estimator_reset_limit: int = 5
+    """Watchdog: the estimator restarting from a reading this many times (after a lock-out of its
+    gate each) stops the run; 0: off."""
     failure_limit: int = 5
     """Consecutive solver failures after which the loop makes a controlled stop; before that the
     shifted previous plan is used."""
@@ -233,10 +253,14 @@ class MPCSettings(Settings):
         "reach_slack_scale": Key("area", "m^2", lo=0.0, lo_open=True),
         "stroke_backoff": Key("length", "m", lo=0.0),
         "eps_backoff": Key("volume", "m^3", lo=0.0),
+        "speed_backoff": Key("velocity", "m/s", lo=0.0),
         "alpha_backoff": Key("angle", "deg", lo=0.0),
         "max_iter": Key("int", lo=1),
         "eps_abs": Key("ratio", lo=0.0, lo_open=True),
         "eps_rel": Key("ratio", lo=0.0),
+        "tracking_limit": Key("length", "m", lo=0.0),
+        "tracking_angle_limit": Key("angle", "deg", lo=0.0),
+        "estimator_reset_limit": Key("int", lo=0),
         "failure_limit": Key("int", lo=1),
         "ipopt_tol": Key("ratio", lo=0.0, lo_open=True),
         "ipopt_max_iter": Key("int", lo=1),

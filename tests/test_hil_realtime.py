@@ -174,15 +174,16 @@ def test_spread_nmpc_work_stays_in_the_limits_and_tracks_as_unspread(figure8, nm
     assert np.abs(dtheta_sp).max() <= lim.velocity * (1 + 1e-9)
     assert np.abs(np.diff(theta_sp, n=3, axis=0)).max() / dt**3 <= lim.jerk * (1 + 1e-6)
     # tracking: spreading delays the re-target by one drive cycle (the target still arrives when
-    # due), so the pose may differ from the unspread loop's by at most what the reference moves
-    # in one cycle, and so may the rms tracking error
+    # due): the NMPC cycle's setpoint carries on past the previous target for that cycle and the
+    # profile to the next starts from there, so the pose may differ from the unspread loop's by
+    # what the reference moves in two cycles, and the rms tracking error by what it moves in one
     _, dq_ref = sc.reference(dt * np.arange(len(pose)))
     v_cycle = np.linalg.norm(dq_ref[:, :3], axis=1).max() * dt  # m per cycle
     w_cycle = np.linalg.norm(dq_ref[:, 3:], axis=1).max() * dt  # rad per cycle
     pose0, ref0 = runs[False][3], runs[False][4]
     np.testing.assert_array_equal(ref, ref0)
-    assert np.linalg.norm(pose[:, :3] - pose0[:, :3], axis=1).max() <= v_cycle
-    assert np.linalg.norm(pose[:, 3:] - pose0[:, 3:], axis=1).max() <= w_cycle
+    assert np.linalg.norm(pose[:, :3] - pose0[:, :3], axis=1).max() <= 2 * v_cycle
+    assert np.linalg.norm(pose[:, 3:] - pose0[:, 3:], axis=1).max() <= 2 * w_cycle
 
     def rms(p):
         return float(np.sqrt(np.mean(np.sum((p[:, :3] - ref[:, :3]) ** 2, axis=1))))
