@@ -1,7 +1,7 @@
 """The RTI's QP with OSQP against HPIPM, and the converged NMPC step with IPOPT against fatrop, on
 the same OCP in one run.
 
-    python -m benchmarks.bench_solvers [--seconds 2] [--every 2] [--nlp-steps 20]
+    python -m benchmarks.bench_solvers [--seconds 2] [--every 2] [--nlp-seconds 0.2]
 
 QPs: every QP of a closed-loop RTI run (``figure8``, and ``constraints``, where the pressure
 angle becomes active) is recorded as the loop gives it to OSQP (matrix, bounds, cost, warm
@@ -15,7 +15,9 @@ start). Each is then solved again by
 
 and compared with the reference: objective difference, largest |dz| (the QP's scaled units) and
 largest constraint violation (scaled rows). NLP: the IPOPT NMPC step (the one of
-``benchmarks.mpc``) on states along the figure-eight, against fatrop on the same NLP.
+``benchmarks.mpc``) on the states of an IPOPT closed loop on the figure-eight, against the same
+IPOPT on the NLP expanded to SX, and fatrop on its stage form
+(:mod:`hexapod.controller.nlp_fatrop`, expanded too); quality against IPOPT at 1e-10.
 Every time is measured in this run on this machine; ratios are against OSQP / IPOPT.
 """
 
@@ -174,12 +176,89 @@ def print_qp_table(rows: list[dict]) -> None:
               f" reference's max violation {np.max(row['ref_viol']):.1e}")
 
 
-def bench_nlp(steps: int) -> dict:
-    return {}
+def bench_nlp(seconds: float) -> dict:
+    """IPOPT (as the loop: warm started with the previous multipliers) against fatrop (primal
+    warm start) on the NLPs of an IPOPT closed loop on figure8; reference: IPOPT at tol 1e-10."""
+    from hexapod.controller.nlp_fatrop import FatropSolver
+
+    sc = load_scenario("figure8")
+    steps: list[tuple] = []
+    solve0 = mpc_mod.IpoptSolver.solve
+
+    def solve(self, x_hat, w_guess, qvec):
+        steps.append((x_hat.copy(), w_guess.copy(), qvec.copy(),
+                      None if self._lam_g is None else (self._lam_g.copy(), self._lam_x.copy())))
+        return solve0(self, x_hat, w_guess, qvec)
+
+    mpc_mod.IpoptSolver.solve = solve
+    try:
+        simulate(sc, "ipopt", duration=seconds)
+    finally:
+        mpc_mod.IpoptSolver.solve = solve0
+    model = Model(sc.machine)
+    ocp = OCP(model, sc.mpc)
+    ipopt = mpc_mod.IpoptSolver(ocp)
+    t = time.perf_counter()
+    fatrop = FatropSolver(ocp)
+    setup = time.perf_counter() - t
+    tight = mpc_mod.IpoptSolver(ocp)
+    tight.solver = ca_nlpsol_tight(ocp)
+    # IPOPT on the NLP expanded to SX as fatrop's is: what of fatrop's gain is the expansion
+    expanded = mpc_mod.IpoptSolver(ocp)
+    expanded.solver = ca_nlpsol_tight(ocp, tol=sc.mpc.ipopt_tol, expand=True, name="nmpc_ipopt_expanded")
+    res = {k: {"time": [], "df": [], "dw": [], "viol": [], "iter": [], "fail": 0} for k in NLP_SOLVERS}
+    for x_hat, w_guess, qvec, lam in steps[1:]:
+        ref = tight.solve(x_hat, w_guess, qvec)
+        if not ref.ok:
+            continue
+        f = lambda w: 0.5 * w @ (ocp.P @ w) + qvec @ w  # noqa: E731
+        f_ref = f(ref.w)
+        for key, solver in (("ipopt", ipopt), ("ipopt SX", expanded), ("fatrop", fatrop)):
+            if key.startswith("ipopt"):
+                solver._lam_g, solver._lam_x = (None, None) if lam is None else lam
+            t0 = time.perf_counter()
+            out = solver.solve(x_hat, w_guess, qvec)
+            t1 = time.perf_counter()
+            r = res[key]
+            r["fail"] += not out.ok
+            r["time"].append(t1 - t0)
+            r["iter"].append(out.iterations)
+            if out.ok:
+                r["df"].append(abs(f(out.w) - f_ref))
+                r["dw"].append(np.max(np.abs((out.w - ref.w) / ocp.D)))
+                r["viol"].append(max(ocp.violation(out.w, x_hat).values()))
+    return {"count": len(steps) - 1, "res": res, "setup": setup}
 
 
-def print_nlp_table(res: dict) -> None:
-    pass
+NLP_SOLVERS = ("ipopt", "ipopt SX", "fatrop")
+"""The loop's IPOPT (MpcSettings' tolerance, multipliers warm started), the same on the NLP
+expanded to SX, and fatrop (stage form, expanded, primal warm start)."""
+
+
+def ca_nlpsol_tight(ocp: OCP, tol: float = 1e-10, expand: bool = False, name: str = "nmpc_ipopt_tight"):
+    """IPOPT on the OCP's NLP (by default at tolerance 1e-10: the NLP reference)."""
+    import casadi as ca
+
+    nlp = ocp.nlp()
+    opts = {"ipopt.tol": tol, "ipopt.max_iter": 500, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "expand": expand}
+    if tol > 1e-10:   # the loop's warm start options (IpoptSolver)
+        opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3, "ipopt.warm_start_bound_push": 1e-9,
+                     "ipopt.warm_start_mult_bound_push": 1e-9})
+    return ca.nlpsol(name, "ipopt", {k: nlp[k] for k in ("x", "p", "f", "g")}, opts)
+
+
+def print_nlp_table(row: dict) -> None:
+    print(f"\nNMPC step solved to convergence (figure8, {row['count']} steps of an IPOPT closed loop): IPOPT (the loop's "
+          "warm start) against fatrop (stage form, primal warm start); quality against IPOPT at tol 1e-10; ms")
+    print(f"{'solver':8s} {'median':>9s} {'p99':>9s} {'ratio':>6s} {'iter':>5s} {'|df| median':>12s} "
+          f"{'max |dw|':>9s} {'max viol':>9s} {'fail':>5s}")
+    base = np.median(row["res"]["ipopt"]["time"])
+    for key in NLP_SOLVERS:
+        r = row["res"][key]
+        print(f"{key:8s} {_ms(r['time'])} {np.median(r['time']) / base:6.2f} {np.median(r['iter']):5.0f} "
+              f"{np.median(r['df']):12.3e} {np.max(r['dw']):9.2e} {np.max(r['viol']):9.2e} {r['fail']:5d}")
+    print(f"  (|dw| in the QP's scaled units; fatrop's construction, once: {row['setup']:.1f} s)")
 
 
 def main() -> None:
@@ -188,13 +267,13 @@ def main() -> None:
     ap.add_argument("--constraints-seconds", type=float, default=3.5,
                     help="closed-loop seconds of constraints (alpha active from about 2 s)")
     ap.add_argument("--every", type=int, default=2, help="solve every n-th recorded QP")
-    ap.add_argument("--nlp-steps", type=int, default=20, help="NMPC steps solved by IPOPT and fatrop")
+    ap.add_argument("--nlp-seconds", type=float, default=0.2, help="closed-loop seconds of IPOPT on figure8 whose NLPs are solved")
     args = ap.parse_args()
     rows = [bench_qps("figure8", args.seconds, args.every),
             bench_qps("constraints", args.constraints_seconds, args.every)]
     print_qp_table(rows)
-    if args.nlp_steps:
-        print_nlp_table(bench_nlp(args.nlp_steps))
+    if args.nlp_seconds > 0:
+        print_nlp_table(bench_nlp(args.nlp_seconds))
 
 
 if __name__ == "__main__":
