@@ -91,9 +91,17 @@ def osqp_reference(ocp: OCP, P, A, l, u, q):
     return ref.solve().x
 
 
-QP_SOLVERS = ("osqp", "osqp 1e-6", "hpipm", "hpipm 1e-2")
-"""The loop's OSQP (MPCSettings' tolerances), OSQP at 1e-6 (about HPIPM's quality), HPIPM at
-its default tolerance 1e-6 and at 1e-2 (about OSQP's quality)."""
+QP_SOLVERS = ("osqp", "osqp 1e-6", "hpipm", "hpipm 1e-2", "hpipm warm", "hpipm warm mu0")
+"""The loop's OSQP (MPCSettings' tolerances), OSQP at 1e-6; HPIPM at its tolerance 1e-6 and at
+1e-2, from its own start; HPIPM from the loop's guess (``warm_start`` = 1) with its initial
+barrier parameter mu0 = 1e2 (its default) and 1e-2."""
+
+HPIPM_CONFIGS = {
+    "hpipm": dict(tol=1e-6),
+    "hpipm 1e-2": dict(tol=1e-2),
+    "hpipm warm": dict(tol=1e-6, options={"warm_start": 1}),
+    "hpipm warm mu0": dict(tol=1e-6, options={"warm_start": 1, "mu0": 1e-2}),
+}
 
 
 def bench_qps(name: str, seconds: float, every: int) -> dict:
@@ -105,7 +113,7 @@ def bench_qps(name: str, seconds: float, every: int) -> dict:
     tight = RTISolver(ocp)
     tight.qp.update_settings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)
     osqps["osqp 1e-6"] = tight._osqp
-    hpipms = {"hpipm": HpipmQP(ocp, tol=1e-6), "hpipm 1e-2": HpipmQP(ocp, tol=1e-2)}
+    hpipms = {key: HpipmQP(ocp, **cfg) for key, cfg in HPIPM_CONFIGS.items()}
     quality = Quality(ocp)
     Ptri = sp.triu(quality.P, format="csc")
     infty = float(osqp.constant("OSQP_INFTY"))
@@ -141,14 +149,13 @@ def bench_qps(name: str, seconds: float, every: int) -> dict:
             ok = info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
             record(res[key], qp.solution.x.copy(), ok, t1 - t0, t2 - t1, info.iter)
         for key, hp in hpipms.items():
-            # the stage form alone (what a preparation phase could hold), then the whole solve
+            # the stage form (from the linearisation: what a preparation phase would hold), then the solve
             t0 = time.perf_counter()
-            hp.qp(Ax, l, u, q)
+            args = hp.qp(Ax, l, u, q)
             t1 = time.perf_counter()
-            z, ok = hp.solve(Ax, l, u, q)
+            z, ok = hp.solve_qp(args, c["x"] if "warm" in key else None)
             t2 = time.perf_counter()
-            record(res[key], z, ok, 0.0, t2 - t1, hp.last_iterations)
-            res[key].setdefault("transform", []).append(t1 - t0)
+            record(res[key], z, ok, t1 - t0, t2 - t1, hp.last_iterations)
     return {"name": name, "count": len(qps), "res": res, "ref_viol": ref_viol}
 
 
@@ -160,19 +167,19 @@ def _ms(xs) -> str:
 def print_qp_table(rows: list[dict]) -> None:
     print("\nRTI QP: OSQP (warm started, as the loop) against HPIPM (stage structure); quality against a "
           "reference solve (OSQP cold, tol 1e-9, polished); time = preparation + feedback, ms")
-    print(f"{'QPs':18s} {'solver':11s} {'median':>8s} {'p99':>8s} {'ratio':>6s} {'iter':>5s} "
+    print(f"{'QPs':18s} {'solver':15s} {'median':>8s} {'p99':>8s} {'ratio':>6s} {'iter':>5s} "
           f"{'|df| median':>12s} {'max |dz|':>9s} {'max viol':>9s} {'fail':>5s}")
     for row in rows:
         base = np.median(row["res"]["osqp"]["total"])
         tag = f"{row['name']} ({row['count']})"
         for solver in QP_SOLVERS:
             r = row["res"][solver]
-            print(f"{tag:18s} {solver:11s} {_ms(r['total'])} {np.median(r['total']) / base:6.1f} "
+            print(f"{tag:18s} {solver:15s} {_ms(r['total'])} {np.median(r['total']) / base:6.1f} "
                   f"{np.median(r['iter']):5.0f} {np.median(r['df']):12.3e} {np.max(r['dz']):9.2e} "
                   f"{np.max(r['viol']):9.2e} {r['fail']:5d}")
-        o = row["res"]["osqp"]
-        print(f"{'':18s} osqp: preparation {_ms(o['prep'])}, feedback {_ms(o['feedback'])} (median, p99);"
-              f" hpipm: stage-form transformation {_ms(row['res']['hpipm']['transform'])} (in its time);"
+        o, h = row["res"]["osqp"], row["res"]["hpipm warm mu0"]
+        print(f"{'':18s} osqp: preparation {_ms(o['prep'])}, feedback {_ms(o['feedback'])};"
+              f" hpipm warm mu0: stage form {_ms(h['prep'])}, solve {_ms(h['feedback'])} (median, p99);"
               f" reference's max violation {np.max(row['ref_viol']):.1e}")
 
 

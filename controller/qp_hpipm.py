@@ -35,7 +35,8 @@ import scipy.sparse as sp
 __all__ = ["HpipmQP", "HPIPM_OPTIONS"]
 
 HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "warm_start": 0}
-"""HPIPM options of the RTI backend besides the tolerances (``res_*_max``, from MPCSettings)."""
+"""HPIPM's options besides the tolerances (``res_*_max``); ``warm_start`` = 1 starts from the
+primal guess given to :meth:`HpipmQP.solve`."""
 
 
 class HpipmQP:
@@ -115,7 +116,7 @@ class HpipmQP:
         self._box_rows, self._box_cols, self._box_pos = (np.array(v, dtype=int) for v in
                                                          (self._box_rows, self._box_cols, self._box_pos))
         # -- dense blocks of Ax, by scatter indices ----------------------------------------------
-        nzmax, nxmax = max(nz), max(self.nx)
+        nzmax = max(nz)
         nxg = self.nx[1]
         if any(n != nxg for n in self.nx[1:]):
             raise ValueError("HPIPM layout: stages 1..N must have the same number of states")
@@ -163,13 +164,11 @@ class HpipmQP:
         ok |= (owner[coupled.col] == owner[coupled.row] + 1) & is_x[coupled.col]
         if not np.all(ok | (coupled.data == 0)):
             raise ValueError("HPIPM layout: the cost couples variables beyond z_k and x_(k+1)")
-        self._zidx = zidx
         # -- the HPIPM problem: sparsities ------------------------------------------------------
         nv = ocp.nw
-        # v offsets
+        # offset of each stage in v
         off = np.cumsum([0] + nz)
         self._off = off
-        self._Hsp = ca.Sparsity.dense(1, 1)
         hr, hc = [], []
         for k in range(N + 1):
             ii, jj = np.meshgrid(np.arange(nz[k]), np.arange(nz[k]), indexing="ij")
@@ -202,15 +201,13 @@ class HpipmQP:
         # where each dense block entry goes in the nonzeros (column-major CSC of CasADi)
         self._H_nz = self._nz_index(Hsp, hr, hc)
         self._A_nz = self._nz_index(Asp, np.array(ar), np.array(ac))
-        self._nHa = len(hr)
         opts = dict(HPIPM_OPTIONS)
         if options:
             opts.update(options)
         for key in ("res_g_max", "res_b_max", "res_d_max", "res_m_max"):
             opts.setdefault(key, tol)
-        nu_ = list(self.nu)
         self.solver = ca.conic("rti_hpipm", "hpipm", {"h": Hsp, "a": Asp},
-                               {"N": N, "nx": self.nx, "nu": nu_, "ng": self.ng, "hpipm": opts,
+                               {"N": N, "nx": self.nx, "nu": self.nu, "ng": self.ng, "hpipm": opts,
                                 "error_on_fail": False, "print_problem": False, "verbose": False})
         self._gap_I = -np.ones(nxg)
         self._names_in = [self.solver.name_in(i) for i in range(self.solver.n_in())]
@@ -292,18 +289,30 @@ class HpipmQP:
         np.minimum.at(ubx, where, hi)
         return {"h": h_vals, "g": g, "a": a_vals, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
 
-    def solve(self, Ax: np.ndarray, l: np.ndarray, u: np.ndarray, q: np.ndarray) -> tuple[np.ndarray | None, bool]:
+    def solve(self, Ax: np.ndarray, l: np.ndarray, u: np.ndarray, q: np.ndarray,
+              guess: np.ndarray | None = None) -> tuple[np.ndarray | None, bool]:
         """(w~, success): the scaled QP's solution in the OCP's variable order (None when HPIPM
-        returns nothing finite). The call goes through a function buffer over numpy arrays:
-        building CasADi matrices from numpy would cost more than the solve. A buffer reused for
-        a second solve returned the first solve's solution (CasADi 3.8's HPIPM interface), so
-        each solve takes a new one."""
-        args = self.qp(Ax, l, u, q)
+        returns nothing finite). ``guess`` (scaled, the OCP's order): HPIPM's starting point
+        when it was built with ``warm_start``."""
+        return self.solve_qp(self.qp(Ax, l, u, q), guess)
+
+    def solve_qp(self, args: dict, guess: np.ndarray | None = None) -> tuple[np.ndarray | None, bool]:
+        """:meth:`solve` of the arguments :meth:`qp` made (the stage form is the part a
+        preparation phase could hold; this is the solve alone).
+
+        The call goes through a function buffer over numpy arrays: building CasADi matrices from
+        numpy would cost more than the solve. A buffer reused for a second solve returned the
+        first solve's solution (CasADi 3.8's HPIPM interface), so each solve takes a new one."""
         f = self.solver
+        if guess is not None:
+            args = dict(args, x0=guess.take(self.order))
         buffer, run = f.buffer()
+        keep = []   # the arrays the buffer points to, alive until the call returns
         for i, name in enumerate(self._names_in):
             v = args.get(name)
-            buffer.set_arg(i, memoryview(self._zeros_in[i] if v is None else np.ascontiguousarray(v, dtype=float)))
+            v = self._zeros_in[i] if v is None else np.ascontiguousarray(v, dtype=float)
+            keep.append(v)
+            buffer.set_arg(i, memoryview(v))
         outs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
         for i, o in enumerate(outs):
             buffer.set_res(i, memoryview(o))
