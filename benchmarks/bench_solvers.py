@@ -268,6 +268,55 @@ def print_nlp_table(row: dict) -> None:
     print(f"  (|dw| in the QP's scaled units; fatrop's construction, once: {row['setup']:.1f} s)")
 
 
+def bench_planner(examples: tuple[str, ...], fatrop_tol: float) -> dict:
+    """The optimal planner's segments (the waypoints of ``examples``): IPOPT (planner/optimal.py)
+    against fatrop on the stage form (planner/optimal_fatrop.py)."""
+    import pathlib
+
+    import hexapod.examples
+    from hexapod.planner import load_trajectory
+    from hexapod.planner.optimal import _segment_problem
+    from hexapod.planner.optimal_fatrop import FatropSegment
+
+    model = Model(load_scenario("figure8").machine)
+    t = time.perf_counter()
+    ipopt = _segment_problem(model, 40)
+    build = {"ipopt": time.perf_counter() - t}
+    t = time.perf_counter()
+    fatrop = FatropSegment(ipopt, options={"tol": fatrop_tol})
+    build["fatrop"] = time.perf_counter() - t
+    rows = []
+    for name in examples:
+        wp = load_trajectory(pathlib.Path(hexapod.examples.__file__).parent / f"{name}.toml")
+        for k in range(len(wp.poses) - 1):
+            qa, qb = wp.poses[k], wp.poses[k + 1]
+            row = {"segment": f"{name} {k}"}
+            for key, solver in (("ipopt", ipopt), ("fatrop", fatrop)):
+                t0 = time.perf_counter()
+                T, U, status, iters, ok = solver.solve(qa, qb)
+                st = (ipopt.solver if key == "ipopt" else fatrop.solver).stats()
+                evals = sum(v for k_, v in st.items() if k_.startswith("t_wall_nlp"))
+                row[key] = dict(time=time.perf_counter() - t0, T=T, U=U, status=status, iter=iters, ok=ok, evals=evals)
+            rows.append(row)
+    return {"rows": rows, "build": build, "tol": fatrop_tol}
+
+
+def print_planner_table(res: dict) -> None:
+    print(f"\nOptimal planner, one segment problem (N = 40): IPOPT (block derivatives, planner/optimal.py) against "
+          f"fatrop (stage form, tol {res['tol']:g}); build: IPOPT {res['build']['ipopt']:.1f} s, fatrop "
+          f"{res['build']['fatrop']:.1f} s")
+    print(f"{'segment':18s} {'solver':7s} {'time s':>7s} {'ratio':>6s} {'iter':>5s} {'derivatives s':>13s} "
+          f"{'T* s':>10s} {'dT* s':>9s} {'max|dU|/max|U|':>14s}  status")
+    for row in res["rows"]:
+        ip = row["ipopt"]
+        for key in ("ipopt", "fatrop"):
+            r = row[key]
+            dU = np.max(np.abs(r["U"] - ip["U"])) / max(np.max(np.abs(ip["U"])), 1e-12)
+            print(f"{row['segment']:18s} {key:7s} {r['time']:7.2f} {r['time'] / ip['time']:6.2f} {r['iter']:5d} "
+                  f"{r['evals']:13.2f} {r['T']:10.6f} {r['T'] - ip['T']:9.2e} {dU:14.2e}  {r['status']}"
+                  f"{'' if r['ok'] else ' (failed)'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=2.0, help="closed-loop seconds of figure8 whose QPs are solved")
@@ -275,12 +324,17 @@ def main() -> None:
                     help="closed-loop seconds of constraints (alpha active from about 2 s)")
     ap.add_argument("--every", type=int, default=2, help="solve every n-th recorded QP")
     ap.add_argument("--nlp-seconds", type=float, default=0.2, help="closed-loop seconds of IPOPT on figure8 whose NLPs are solved")
+    ap.add_argument("--planner", nargs="*", default=["plan_optimal"],
+                    help="example trajectories whose segments the optimal planner solves (none: skip)")
+    ap.add_argument("--planner-fatrop-tol", type=float, default=1e-6, help="fatrop's tolerance on the planner problem")
     args = ap.parse_args()
     rows = [bench_qps("figure8", args.seconds, args.every),
             bench_qps("constraints", args.constraints_seconds, args.every)]
     print_qp_table(rows)
     if args.nlp_seconds > 0:
         print_nlp_table(bench_nlp(args.nlp_seconds))
+    if args.planner:
+        print_planner_table(bench_planner(tuple(args.planner), args.planner_fatrop_tol))
 
 
 if __name__ == "__main__":

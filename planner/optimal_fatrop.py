@@ -22,7 +22,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .optimal import JERK_REGULARISATION, SUCCESS_STATUSES, T_MAX, T_MIN, U_BOUND, _SegmentProblem, _lifted_excess, _step
+from .optimal import JERK_REGULARISATION, T_MAX, T_MIN, U_BOUND, _SegmentProblem, _lifted_excess, _step
 
 __all__ = ["FatropSegment"]
 
@@ -168,7 +168,5 @@ class FatropSegment:
         w = np.asarray(sol["x"]).ravel()
         ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(w)))
         U = np.array([w[self._u_at[j]:self._u_at[j] + 6] for j in range(self.N)]) * self.problem.scale[2]
-        status = str(st.get("return_status", ""))
-        if ok and status not in SUCCESS_STATUSES:
-            status = f"fatrop {status}"
+        status = f"fatrop return_status {st.get('return_status', '')}"
         return float(w[self._x_at[0]]), U, status, int(st.get("iter_count", 0)), ok

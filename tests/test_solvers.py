@@ -35,7 +35,8 @@ def problem():
 def test_hpipm_solves_the_rti_qp_as_a_tight_osqp_solve(problem):
     """The scaled QP of OCP.qp_values at a guess: HPIPM in its stage form (dynamics rows
     multiplied by G_k^-1, the acceleration cost and the last stage's rows substituted) gives the
-    solution of a cold OSQP solve at 1e-10 (polished) of the QP as OCP lays it out."""
+    solution of a cold OSQP solve at 1e-10 (polished) of the QP as OCP lays it out, from its own
+start and from the guess."""
     _, ocp, x_hat, qvec, guess = problem
     Ax, l, u, E = ocp.qp_values(guess)
     init = ocp.rows_init
@@ -62,6 +63,11 @@ def test_hpipm_solves_the_rti_qp_as_a_tight_osqp_solve(problem):
     assert abs(f(z) - f(z_ref)) < 1e-6 * max(1.0, abs(f(z_ref)))
     Az = A @ z
     assert np.max(np.maximum(0.0, np.maximum(l - Az, Az - u))) < 1e-7
+    # started from the guess (warm_start = 1): the same solution
+    warm = HpipmQP(ocp, options={"warm_start": 1})
+    z_warm, ok = warm.solve(Ax, l, u, q, guess / D)
+    assert ok, (warm.last_status, warm.last_iterations)
+    np.testing.assert_allclose(z_warm, z_ref, atol=1e-5)
 
 
 def test_fatrop_matches_ipopt_on_the_nmpc_nlp(problem):
