@@ -11,6 +11,7 @@ import numpy as np
 
 from hexapod.models import POSE_NAMES, Model, load_machine
 from hexapod.models.exceptions import PoseInputError
+from hexapod.models.fileio import plain
 from hexapod.models.posefile import read_pose_csv
 from hexapod.models.report import analyze_poses
 
@@ -29,15 +30,19 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(run=run)
 
 
-def parse_pose(values: list[str]) -> np.ndarray:
+def parse_pose(values: list[str], what: str = "--pose") -> np.ndarray:
+    """Six command-line values x y z (m), roll pitch yaw (deg) as an SI pose."""
     out = []
     for name, text in zip(POSE_NAMES, values):
+        shown = repr(text) if len(text) <= 40 else repr(text[:36]) + " ..."
         try:
+            if "_" in text:  # float() would read 0_4 as 4.0
+                raise ValueError(text)
             v = float(text)
         except ValueError:
-            raise PoseInputError(f"--pose {name.upper()} = {text!r}: not a number") from None
+            raise PoseInputError(f"{what} {name.upper()} = {shown}: not a number") from None
         if not math.isfinite(v):
-            raise PoseInputError(f"--pose {name.upper()} = {text!r}: not finite")
+            raise PoseInputError(f"{what} {name.upper()} = {shown}: not finite")
         out.append(v)
     q = np.array(out)
     q[3:] = np.radians(q[3:])
@@ -50,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     model = Model(machine)
     reports = analyze_poses(model, poses)
     if args.poses or args.json:
-        print("\n".join(json.dumps(r) for r in reports))
+        print("\n".join(json.dumps(plain(r), allow_nan=False) for r in reports))
     else:
         print(format_table(reports[0], machine))
     return 0

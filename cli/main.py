@@ -1,7 +1,10 @@
 """The ``hexapod`` command: wires the packages together, holds no engineering logic.
 
-Exit status: 0 success (an infeasible pose is a normal answer), 2 bad input (one line on
-stderr, nothing written).
+Exit status (README.md): 0 done and every limit holds (``analyze``: the report printed, an
+infeasible pose is a normal answer); 1 a well-formed request whose answer is no (an infeasible
+plan, an unreachable target, a stopped run), its report written; 2 bad input or an output that
+cannot be written (one line on stderr, nothing created or changed); 130 interrupted (what was
+finished is kept, one line on stderr). No traceback reaches the console unless ``--debug``.
 
 Each command lives in a module of this package with ``add_parser(sub)``; only the module of
 the command being run is imported (``hexapod --help`` imports none of them, so it does not
@@ -12,15 +15,32 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
+import re
 import sys
+import warnings
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from hexapod import __version__
 
 EXIT_OK = 0
+EXIT_NO = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+
+RESULT_FILES: dict[str, tuple[str, ...]] = {
+    "workspace": ("workspace.csv", "workspace.png", "home.json"),
+    "plan": ("profile.csv", "report.json", "profile.png"),
+    "sweep": ("designs.csv", "pareto.csv", "pareto.png", "summary.json", "progress.csv", "study.json"),
+    "simulate": ("log.csv", "summary.json", "tracking.png", "constraints.png"),
+    "hil": ("can.log", "loop.csv", "summary.json", "tracking.png", "hil.png"),
+}
+"""The result files each command writes into its ``--out`` (``move --out`` writes plan's)."""
+
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[+-]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+"""What argparse takes for a negative number rather than an option (its own pattern misses
+``-1e-3`` and ``-inf``)."""
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("analyze", "inverse kinematics, det(E), pressure angles and every limit at given poses"),
@@ -47,6 +67,39 @@ def run_ending(stop: tuple[float, str] | None, interrupted: bool) -> int:
     return EXIT_OK
 
 
+def output_folder(out: str, command: str, force: bool = False) -> Path:
+    """``--out`` of ``command``, checked before the work (see
+    :func:`hexapod.models.fileio.check_output_folder`): another command's results in it are
+    refused unless ``force``."""
+    from hexapod.models.fileio import check_output_folder
+
+    own = RESULT_FILES[command]
+    foreign = {n for c, names in RESULT_FILES.items() if c != command for n in names}
+    return check_output_folder(out, own=own, foreign=foreign, force=force)
+
+
+def number(text: str) -> float:
+    """An argparse type: a finite decimal number (no ``1_000``, no inf or nan)."""
+    try:
+        if "_" in text:
+            raise ValueError(text)
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return value
+
+
+def whole(text: str) -> int:
+    """An argparse type: a whole number written in at most 18 digits."""
+    t = text.strip()
+    if not re.fullmatch(r"[+-]?\d{1,18}", t):
+        raise argparse.ArgumentTypeError(f"{text[:40]!r}{' ...' if len(text) > 40 else ''} is not a whole number "
+                                         "(at most 18 digits)")
+    return int(t)
+
+
 def checked_run(duration: float | None, out: str) -> Path:
     """The output folder of a closed-loop run (``simulate``, ``hil``), its duration checked."""
     from hexapod.models.exceptions import InputError
@@ -59,10 +112,25 @@ def checked_run(duration: float | None, out: str) -> Path:
     return path
 
 
+def _words(action: argparse.Action) -> tuple[str, ...] | None:
+    """The names of a positional with several values, given as one metavar ``"X Y Z"``
+    (argparse cannot name a positional by a tuple in its errors)."""
+    m = action.metavar
+    if not action.option_strings and isinstance(m, str) and isinstance(action.nargs, int) and len(m.split()) == action.nargs > 1:
+        return tuple(m.split())
+    return None
+
+
 class _Formatter(argparse.HelpFormatter):
+    def _metavar_formatter(self, action: argparse.Action, default_metavar: str):
+        words = _words(action)
+        if words is not None:
+            return lambda size: words
+        return super()._metavar_formatter(action, default_metavar)
+
     def _format_action_invocation(self, action: argparse.Action) -> str:
-        if not action.option_strings and isinstance(action.metavar, tuple):  # argparse wants one name here
-            return " ".join(action.metavar)
+        if _words(action) is not None:
+            return action.metavar  # type: ignore[return-value]
         return super()._format_action_invocation(action)
 
 
@@ -70,6 +138,7 @@ class _Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs) -> None:
         kwargs.setdefault("formatter_class", _Formatter)
         super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NUMBER  # -1e-3, -inf are values (then checked by the option's type)
 
     def error(self, message: str) -> None:  # one line, exit 2 (argparse's own convention)
         self.exit(EXIT_BAD_INPUT, f"hexapod: error: {message}\n")
@@ -90,6 +159,7 @@ def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentPars
     """The parser with the full options of ``commands`` (default: all); the others by name only."""
     parser = _Parser(prog="hexapod", description="Planning and model-predictive control for 6-PUS manipulators.")
     parser.add_argument("--version", action="version", version=f"hexapod-mpc {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     sub = _Commands(parser.add_subparsers(dest="command", required=True, parser_class=_Parser))
     modules = {COMMANDS[c][0] for c in (COMMANDS if commands is None else commands) if c in COMMANDS}
     for name, (module, _) in COMMANDS.items():
@@ -104,19 +174,38 @@ def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentPars
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)  # the top level has no option with a value
-    args = build_parser([command] if command else []).parse_args(argv)
+    try:
+        args = build_parser([command] if command else []).parse_args(argv)
+    except KeyboardInterrupt:
+        print("hexapod: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     from hexapod.models.exceptions import HexapodError, InputError
+    from hexapod.models.fileio import output_error
 
     try:
-        return int(args.run(args))
+        with warnings.catch_warnings():
+            if not args.debug:  # numpy's overflow/invalid warnings: non-finite results are checked and named
+                warnings.simplefilter("ignore", RuntimeWarning)
+            return int(args.run(args))
     except HexapodError as err:
         print(f"hexapod: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT if isinstance(err, InputError) else 1
+        return EXIT_BAD_INPUT if isinstance(err, InputError) else EXIT_NO
     except BrokenPipeError:  # e.g. piped into head
         return EXIT_OK
     except KeyboardInterrupt:  # outside a run's cycles (those end the run and save it: run_ending)
         print("hexapod: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as err:  # an output that cannot be written: a full disk, a read-only folder
+        if args.debug:
+            raise
+        print(f"hexapod: error: {output_error(err)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as err:  # a defect: one line, the traceback with --debug
+        if args.debug:
+            raise
+        print(f"hexapod: internal error: {type(err).__name__}: {str(err)[:300]} (--debug shows the traceback)",
+              file=sys.stderr)
+        return EXIT_NO
 
 
 if __name__ == "__main__":

@@ -5,39 +5,47 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
 
 from hexapod.models import Model, load_machine
 from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import plain
+from hexapod.models.limits import describe
 from hexapod.planner import PLANNERS, load_timed_samples, load_trajectory, plan_samples, plan_waypoints, virtual_move
 from hexapod.planner.output import write_plan
 
 from .analyze import parse_pose
+from .main import number, output_folder
 
 EXIT_INFEASIBLE = 1
+POSE_WORDS = "X Y Z ROLL PITCH YAW"
 
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser("plan")
     p.add_argument("trajectory", nargs="?", metavar="TRAJ.toml", help="waypoint file (see examples/plan_*.toml)")
     p.add_argument("--poses", metavar="FILE.csv", help="timed platform samples t,x,y,z,roll,pitch,yaw (s, m, deg) instead of waypoints")
-    p.add_argument("--sample-rate", type=float, default=None, help="Hz (default: the trajectory file's, else 1000)")
+    p.add_argument("--sample-rate", type=number, default=None, help="Hz (default: the trajectory file's, else 1000)")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (default: the trajectory's, else reference)")
     p.add_argument("--planner", choices=PLANNERS, default=None, help="cartesian (path followed exactly; default), joint (ruckig), optimal")
     p.add_argument("--optimal", action="store_true", help="the same as --planner optimal")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--force", action="store_true", help="write into a folder that holds another command's results, "
+                   "or replace a feasible plan by an infeasible one")
     p.set_defaults(run=run_plan)
 
     m = sub.add_parser("move")
-    m.add_argument("target", nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"), help="target pose (m, deg)")
+    m.add_argument("target", nargs=6, metavar=POSE_WORDS, help="target pose (m, deg)")
     m.add_argument("--from", dest="current", nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"), default=None,
                    help="current pose (m, deg; default: the machine's home)")
     m.add_argument("--planner", choices=("cartesian", "joint"), default="cartesian")
     m.add_argument("--machine", metavar="FILE", default=None)
     m.add_argument("--json", action="store_true", help="print the report as JSON")
     m.add_argument("--out", metavar="DIR", default=None, help="also write profile.csv, report.json, profile.png")
+    m.add_argument("--force", action="store_true", help="as for plan")
     m.set_defaults(run=run_move)
 
 
@@ -47,6 +55,7 @@ def run_plan(args: argparse.Namespace) -> int:
     if args.sample_rate is not None and not (math.isfinite(args.sample_rate) and 1 <= args.sample_rate <= 100_000):
         raise InputError(f"--sample-rate = {args.sample_rate!r} Hz: expected 1 <= rate <= 100000")
     planner = "optimal" if args.optimal else args.planner
+    out = output_folder(args.out, "plan", args.force)
     machine = load_machine(args.machine) if args.machine else None
     if args.poses:
         if planner not in (None, "cartesian"):
@@ -66,14 +75,39 @@ def run_plan(args: argparse.Namespace) -> int:
         model = Model(wp.machine)
         plan = plan_waypoints(model, wp, planner or wp.planner or "cartesian")
     report = plan.report(model, rate)
-    paths = write_plan(plan, report, Path(args.out), model)
-    _print_summary(plan, report)
-    for path in paths:
-        print(f"  wrote {path}")
+    _print_summary(plan, report, model.machine.limits)
+    _write(plan, report, out, model, args.force)
     return 0 if plan.ok else EXIT_INFEASIBLE
 
 
-def _print_summary(plan, report: dict[str, Any]) -> None:
+def _holds_feasible_plan(out: Path) -> bool:
+    try:
+        return (out / "profile.csv").is_file() and json.loads((out / "report.json").read_text(encoding="utf-8")).get("ok") is True
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _write(plan, report: dict[str, Any], out: Path, model: Model, force: bool, quiet: bool = False) -> None:
+    """Write the plan's files, except an infeasible plan over a feasible one (unless ``force``):
+    a profile another command follows is never replaced by one that breaks a limit."""
+    if not plan.ok and not force and _holds_feasible_plan(out):
+        print(f"hexapod: not written: {out} holds a feasible plan (--force replaces it)", file=sys.stderr)
+        return
+    for path in write_plan(plan, report, out, model):
+        if not quiet:
+            print(f"  wrote {path}")
+
+
+def _print_summary(plan, report: dict[str, Any], limits, names: dict[int, str] | None = None) -> None:
+    if plan.profile is None:
+        print(f"{report['planner']}: NOT feasible, unreachable (nothing profiled)")
+        for u in report["unreachable"]:
+            k = u["waypoint"]
+            what = (names or {}).get(k, f"{'sample' if report['planner'] == 'timed samples' else 'waypoint'} {k}")
+            legs = sorted({v["leg"] for v in u["violations"]})
+            reasons = "; ".join(describe(v, limits) for v in u["violations"])
+            print(f"  {what} unreachable: leg{'s' if len(legs) > 1 else ''} {', '.join(map(str, legs))} ({reasons})")
+        return
     verdict = "feasible" if plan.ok else "NOT feasible"
     print(f"{report['planner']}: {verdict}, duration {report['duration']:.4f} s, {report['samples']} samples at {report['sample_rate']:g} Hz")
     mx = report["maxima"]
@@ -97,16 +131,18 @@ def _print_summary(plan, report: dict[str, Any]) -> None:
 
 
 def run_move(args: argparse.Namespace) -> int:
+    target = parse_pose(args.target, "TARGET")
+    current = parse_pose(args.current, "--from") if args.current else None
+    out = None if args.out is None else output_folder(args.out, "plan", args.force)
     machine = load_machine(args.machine)
-    target = parse_pose(args.target)
-    current = parse_pose(args.current) if args.current else machine.home.copy()
+    current = machine.home.copy() if current is None else current
     model = Model(machine)
     plan = virtual_move(model, current, target, args.planner)
     report = plan.report(model, 1000.0)
-    if args.out:
-        write_plan(plan, report, Path(args.out), model)
     if args.json:
-        print(json.dumps({k: v for k, v in report.items()}, allow_nan=False))
+        print(json.dumps(plain(report), allow_nan=False))
     else:
-        _print_summary(plan, report)
+        _print_summary(plan, report, model.machine.limits, {0: "the current pose", 1: "the target"})
+    if out is not None:
+        _write(plan, report, out, model, args.force, quiet=args.json)
     return 0 if plan.ok else EXIT_INFEASIBLE

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,39 +14,46 @@ from hexapod.models.fileio import ResultSet
 from hexapod.models.report import analyze_poses
 from hexapod.models.workspace import LIMIT_CODES, WorkspaceMap, workspace_map
 
+from .main import number, output_folder, whole
+
+MAX_HALF_WIDTH = 10.0
+"""m: far beyond any machine this project models."""
+
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser("workspace")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--machine", metavar="FILE", default=None, help="machine TOML (default: reference)")
-    p.add_argument("--z", type=float, default=None, help="height in m (default: the home height)")
-    p.add_argument("--half-width", type=float, default=0.15, help="half width of the square grid, m (default 0.15)")
-    p.add_argument("--points", type=int, default=81, help="grid points per axis (default 81)")
+    p.add_argument("--z", type=number, default=None, help="height in m (default: the home height)")
+    p.add_argument("--half-width", type=number, default=0.15, help="half width of the square grid, m (default 0.15)")
+    p.add_argument("--points", type=whole, default=81, help="grid points per axis (default 81)")
     p.add_argument(
-        "--orientation", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),
+        "--orientation", nargs=3, type=number, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),
         help="platform orientation in degrees (default 0 0 0)",
     )
+    p.add_argument("--force", action="store_true", help="write into a folder that holds another command's results")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    out = output_folder(args.out, "workspace", args.force)
     machine = load_machine(args.machine)
-    if not (math.isfinite(args.half_width) and args.half_width > 0):
-        raise InputError(f"--half-width = {args.half_width!r}: expected a finite width > 0 m")
+    if not (math.isfinite(args.half_width) and 0 < args.half_width <= MAX_HALF_WIDTH):
+        raise InputError(f"--half-width = {args.half_width!r}: expected a width > 0 m and <= {MAX_HALF_WIDTH:g} m")
     if not 2 <= args.points <= 2001:
         raise InputError(f"--points = {args.points}: expected 2 <= points <= 2001")
     z = machine.home[2] if args.z is None else args.z
     if not math.isfinite(z):
         raise InputError(f"--z = {z!r}: expected a finite height (m)")
+    for name, a in zip(("ROLL", "PITCH", "YAW"), args.orientation):
+        if not abs(a) <= 360:
+            raise InputError(f"--orientation {name} = {a!r} deg: expected -360 <= angle <= 360 deg")
     orient = tuple(math.radians(a) for a in args.orientation)
-    if not all(math.isfinite(a) for a in orient):
-        raise InputError(f"--orientation = {args.orientation}: expected finite angles (deg)")
     model = Model(machine)
     grid = np.linspace(-args.half_width, args.half_width, args.points)
     wmap = workspace_map(model, grid, grid, z, orient)
     home = analyze_poses(model, machine.home[None, :])[0]
 
-    out = Path(args.out)
     from .plots import plot_workspace
 
     with ResultSet(out) as rs:

@@ -20,7 +20,10 @@ eps = [0.0, 0.004]             # a number or a list, m^3
 ```
 
 Every axis is ``linspace(min, max, count)`` inclusive; count = 1 means the single value min
-(and max must equal min). R_b and the stroke come from the machine.
+(and max must equal min). R_b and the stroke come from the machine. The sizes are bounded
+before any work: :data:`MAX_COUNT` values per axis, :data:`MAX_DESIGNS` designs,
+:data:`MAX_POSITIONS` positions and :data:`MAX_ORIENTATIONS` orientations per design, and
+:data:`MAX_EVALUATIONS` poses in all (designs x poses).
 """
 
 from __future__ import annotations
@@ -46,6 +49,12 @@ DESIGN_AXES = ("l", "psi_p", "psi_b", "ratio")
 POSE_AXES = POSE_NAMES
 _ANGLES = {"psi_p", "psi_b", *ANGLE_NAMES}
 _DEG = math.pi / 180.0
+MAX_COUNT = 100_000
+MAX_DESIGNS = 1_000_000
+MAX_POSITIONS = 1_000_000
+MAX_ORIENTATIONS = 100_000
+MAX_EVALUATIONS = 10**12
+"""designs x poses: about 18 hours of the kernel on one core."""
 
 
 @dataclass(frozen=True)
@@ -76,11 +85,11 @@ class Study:
 
     @property
     def n_designs(self) -> int:
-        return int(np.prod([self.design[a].count for a in DESIGN_AXES]))
+        return math.prod(self.design[a].count for a in DESIGN_AXES)
 
     @property
     def n_poses(self) -> int:
-        return int(np.prod([self.poses[a].count for a in POSE_AXES]))
+        return math.prod(self.poses[a].count for a in POSE_AXES)
 
     def design_values(self, index: int) -> tuple[float, float, float, float]:
         """(l, psi_p, psi_b, ratio) of design ``index`` (SI), C order over l, psi_p, psi_b, ratio."""
@@ -107,7 +116,7 @@ _AXIS_KEYS = {"l": Key("length", "m", lo=0.0, lo_open=True), "psi_p": Key("angle
               "psi_b": Key("angle", "deg", lo=0.0, hi=120 * _DEG, hi_open=True), "ratio": Key("ratio", lo=0.0, lo_open=True),
               "x": Key("length", "m"), "y": Key("length", "m"), "z": Key("length", "m"),
               "roll": Key("angle", "deg"), "pitch": Key("angle", "deg"), "yaw": Key("angle", "deg")}
-_COUNT = Key("int", lo=1)
+_COUNT = Key("int", lo=1, hi=MAX_COUNT)
 STUDY_KEYS: dict[str, Key | Table] = {
     "machine": Key("str"),
     "design": Table({a: dataclasses.replace(_AXIS_KEYS[a], required=True) for a in DESIGN_AXES}, required=True),
@@ -132,6 +141,21 @@ def _axis(name: str, key: Key, v: Any) -> Axis:
     return Axis(name.rpartition(".")[2], lo, hi, count)
 
 
+def _check_sizes(axes: dict[str, dict[str, Axis]]) -> None:
+    """Every size of the study within its bound (exact integers: no wrap-around)."""
+    def count(section: str, names: tuple[str, ...]) -> int:
+        return math.prod(axes[section][n].count for n in names)
+
+    designs = count("design", DESIGN_AXES)
+    positions, orientations = count("poses", POSE_AXES[:3]), count("poses", POSE_AXES[3:])
+    for what, n, limit, keys in (("designs", designs, MAX_DESIGNS, "design.*"),
+                                 ("positions (x * y * z)", positions, MAX_POSITIONS, "poses.x, y, z"),
+                                 ("orientations (roll * pitch * yaw)", orientations, MAX_ORIENTATIONS, "poses.roll, pitch, yaw"),
+                                 ("poses evaluated (designs * poses)", designs * positions * orientations, MAX_EVALUATIONS, "the counts")):
+        if n > limit:
+            raise InputError(f"{keys}: {n:,} {what}; expected at most {limit:,}")
+
+
 def load_study(path: str | Path) -> Study:
     return load_file(path, lambda data, base: study_from_dict(data, base=base))
 
@@ -141,6 +165,7 @@ def study_from_dict(data: dict[str, Any], base: Path = Path(".")) -> Study:
     machine_source = top.get("machine", REFERENCE)
     mpath = machine_path(machine_source, base)
     axes = {s: read_table(top[s], STUDY_KEYS[s].keys, s, read=_axis) for s in ("design", "poses")}  # type: ignore[union-attr]
+    _check_sizes(axes)
     criteria_table = top.get("criteria", {})
     eps_raw = criteria_table.get("eps", 0.0)
     eps_list = eps_raw if isinstance(eps_raw, list) else [eps_raw]

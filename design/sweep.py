@@ -41,7 +41,9 @@ from .study import POSE_AXES, Study
 
 COLUMNS = ["l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e", "pareto"]
 JOURNAL = "progress.csv"
-JOURNAL_COLUMNS = ["design", "l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e"]
+JOURNAL_COLUMNS = ["design", "l", "psi_p_deg", "psi_b_deg", "ratio", "eps", "N_p", "N_c", "D_e", "study"]
+_OLD_COLUMNS = JOURNAL_COLUMNS[:-1]
+"""The journal's columns before the study digest was in every row (read with a study.json)."""
 STUDY_STAMP = "study.json"
 _INTS = ("design", "N_p", "pareto")
 SCHEDULER_PREFIXES = ("tcp://", "tls://", "inproc://", "ws://", "wss://")
@@ -97,51 +99,104 @@ def _peak_rss_mb() -> float:
 
 
 class Journal:
-    """``DIR/progress.csv``: the finished designs, appended as they complete."""
+    """``DIR/progress.csv``: the finished designs, appended as they complete.
+
+    Every row carries the study's digest (column ``study``), so a journal is tied to its study
+    even without ``study.json``. Reading it back: a torn last line (a crash mid-write) is
+    dropped; a line that is not a row of this study is reported (:attr:`skipped`) and skipped,
+    the lines after it are kept; a file that is not a journal, a journal of another study or
+    one with more than :data:`MAX_BAD_LINES` bad lines is refused (:class:`InputError`).
+    """
 
     def __init__(self, path: Path, study: Study):
         self.path = path
         self.study = study
         self.done: dict[int, dict[float, tuple[int, float, float]]] = {}
+        self.skipped: list[str] = []
+        """One text per skipped line: ``line N: why``."""
+        self._finished: set[int] = set()
 
-    def load(self) -> None:
-        """Read what is there; a torn last line (a crash mid-write) is dropped and the file rewritten."""
+    def _record(self, index: int, eps: float, values: tuple[int, float, float]) -> None:
+        per_eps = self.done.setdefault(index, {})
+        per_eps[eps] = values
+        if len(per_eps) == len(self.study.eps):
+            self._finished.add(index)
+
+    def load(self, stamped: bool = False) -> None:
+        """Read what is there (``stamped``: study.json in the folder names this study, which a
+        journal written before the ``study`` column needs)."""
         if not self.path.exists():
             return
-        text = self.path.read_text()
+        name = str(self.path)
+        try:
+            text = self.path.read_bytes().decode("utf-8")
+        except OSError as err:
+            raise InputError(f"{name}: cannot be read ({err.strerror or err})") from None
+        except UnicodeDecodeError as err:
+            raise InputError(f"{name}: not a sweep journal (not UTF-8 text, byte offset {err.start})") from None
         lines = text.splitlines(keepends=True)
-        good = []
-        for k, line in enumerate(lines):
-            if k == 0:
-                if line.strip() != ",".join(JOURNAL_COLUMNS):
-                    raise InputError(f"{self.path}: not a sweep journal (header {line.strip()!r})")
-                good.append(line)
+        head = lines[0].strip() if lines else ""
+        columns = JOURNAL_COLUMNS if head == ",".join(JOURNAL_COLUMNS) else _OLD_COLUMNS if head == ",".join(_OLD_COLUMNS) else None
+        if columns is None:
+            raise InputError(f"{name}: not a sweep journal (first line {_short(head)!r}; expected {','.join(JOURNAL_COLUMNS)!r})")
+        if columns is _OLD_COLUMNS and not stamped:
+            raise InputError(f"{name}: a journal without study digests and no {STUDY_STAMP} beside it: "
+                             "cannot tell which study it belongs to; cannot resume")
+        good, rewrite = [lines[0] if columns is JOURNAL_COLUMNS else ",".join(JOURNAL_COLUMNS) + "\n"], columns is _OLD_COLUMNS
+        eps_set = set(self.study.eps)
+        for k, line in enumerate(lines[1:], start=2):
+            if not line.endswith("\n"):  # torn by a crash mid-write: the task is run again
+                rewrite = True
+                break
+            cells = line.rstrip("\r\n").split(",")
+            why = None
+            if len(cells) != len(columns):
+                why = f"{len(cells)} values, expected {len(columns)}"
+            else:
+                row = dict(zip(columns, cells))
+                if columns is JOURNAL_COLUMNS and row["study"] != self.study.digest:
+                    raise InputError(f"{name} line {k}: a row of another study (digest {_short(row['study'])!r}, "
+                                     f"this study's is {self.study.digest}); cannot resume")
+                try:
+                    index, eps = _int(row["design"]), float(row["eps"])
+                    values = (_int(row["N_p"]), float(row["N_c"]), float(row["D_e"]))
+                except ValueError:
+                    why = "a value is not a number"
+                else:
+                    if not 0 <= index < self.study.n_designs:
+                        why = f"design {index} outside 0..{self.study.n_designs - 1}"
+                    elif eps not in eps_set:
+                        why = f"eps = {eps!r} is not one of the study's"
+                    elif not all(math.isfinite(v) for v in values):
+                        why = "a criterion is not finite"
+            if why is not None:
+                self.skipped.append(f"line {k}: {why}")
+                rewrite = True
+                if len(self.skipped) > MAX_BAD_LINES:
+                    raise InputError(f"{name}: more than {MAX_BAD_LINES} bad lines ({'; '.join(self.skipped[:3])}; ...): "
+                                     "not a journal of this study; cannot resume")
                 continue
-            if not line.endswith("\n"):
-                break
-            cells = line.strip().split(",")
-            try:
-                index, eps = int(cells[0]), float(cells[5])
-                values = (int(cells[6]), float(cells[7]), float(cells[8]))
-            except (ValueError, IndexError):
-                break
-            if len(cells) != len(JOURNAL_COLUMNS) or not 0 <= index < self.study.n_designs or eps not in self.study.eps:
-                raise InputError(f"{self.path} line {k + 1}: row {line.strip()!r} does not belong to this study")
-            self.done.setdefault(index, {})[eps] = values
-            good.append(line)
-        if len(good) != len(lines):
+            self._record(index, eps, values)
+            good.append(line if columns is JOURNAL_COLUMNS else self._line(index, eps, values))
+        if rewrite:
             atomic_write_text(self.path, "".join(good))
 
+    def _line(self, index: int, eps: float, values: tuple[int, float, float]) -> str:
+        l, psi_p, psi_b, ratio = self.study.design_values(index)
+        row = [index, l, math.degrees(psi_p), math.degrees(psi_b), ratio, eps, *values, self.study.digest]
+        return csv_text(JOURNAL_COLUMNS, [row], int_columns=_INTS, header=False)
+
     def finished(self) -> set[int]:
-        return {i for i, per_eps in self.done.items() if len(per_eps) == len(self.study.eps)}
+        """The designs with a row for every ε (kept up to date as rows come: no scan)."""
+        return self._finished
 
     def append(self, results: list[tuple[int, list[tuple[int, float, float]]]]) -> None:
         rows = []
         for index, per_eps in results:
             l, psi_p, psi_b, ratio = self.study.design_values(index)
             for e, (n_p, n_c, d_e) in zip(self.study.eps, per_eps):
-                rows.append([index, l, math.degrees(psi_p), math.degrees(psi_b), ratio, e, n_p, n_c, d_e])
-                self.done.setdefault(index, {})[e] = (n_p, n_c, d_e)
+                rows.append([index, l, math.degrees(psi_p), math.degrees(psi_b), ratio, e, n_p, n_c, d_e, self.study.digest])
+                self._record(index, e, (n_p, n_c, d_e))
         new = not self.path.exists()
         with open(self.path, "a", encoding="utf-8") as f:
             if new:
@@ -149,6 +204,20 @@ class Journal:
             f.write(csv_text(JOURNAL_COLUMNS, rows, int_columns=_INTS, header=False))
             f.flush()
             os.fsync(f.fileno())
+
+
+MAX_BAD_LINES = 10
+"""More bad lines than this and a journal is refused rather than repaired."""
+
+
+def _int(text: str) -> int:
+    if not text.strip().lstrip("+-").isdigit():
+        raise ValueError(text)
+    return int(text)
+
+
+def _short(text: str) -> str:
+    return text if len(text) <= 60 else text[:56] + " ..."
 
 
 def _client(workers: int, scheduler: str | None):
@@ -166,8 +235,39 @@ def _client(workers: int, scheduler: str | None):
         return Client(cluster), cluster
     try:
         return Client(scheduler, timeout="10s"), None
-    except (OSError, TimeoutError) as err:
-        raise InputError(f"--scheduler {scheduler!r}: cannot connect ({err})") from err
+    except (OSError, TimeoutError, ValueError) as err:
+        raise InputError(f"--scheduler {_short(scheduler)!r}: cannot connect ({err})") from None
+
+
+MAX_WORKERS = 256
+"""Most worker processes of one sweep (a local cluster starts that many processes)."""
+
+
+def check_scheduler(scheduler: str | None) -> None:
+    """``None``, ``"local"`` or PROTOCOL://HOST:PORT with a port in 1..65535; else :class:`InputError`."""
+    if scheduler in (None, "local"):
+        return
+    shown = f"--scheduler {_short(scheduler)!r}"
+    if not scheduler.startswith(SCHEDULER_PREFIXES):
+        raise InputError(f"{shown}: expected 'local' or an address such as tcp://127.0.0.1:8786")
+    if scheduler.startswith("inproc://"):
+        return
+    rest = scheduler.split("://", 1)[1].rstrip("/")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise InputError(f"{shown}: expected HOST:PORT after the protocol, with a port 1..65535 (tcp://127.0.0.1:8786)")
+
+
+def _read_stamp(path: Path) -> dict[str, Any]:
+    try:
+        stamp = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise InputError(f"{path}: cannot be read ({err.strerror or err})") from None
+    except (UnicodeDecodeError, ValueError):
+        raise InputError(f"{path}: not a sweep's {STUDY_STAMP} (not JSON); cannot resume") from None
+    if not isinstance(stamp, dict) or not isinstance(stamp.get("digest"), str):
+        raise InputError(f"{path}: not a sweep's {STUDY_STAMP} (no study digest); cannot resume")
+    return stamp
 
 
 TASK_POSES = 8_000_000
@@ -199,24 +299,28 @@ def run_sweep(
     out = Path(out)
     if workers is None:
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if workers < 1:
-        raise InputError(f"--workers = {workers}: expected >= 1")
-    if scheduler not in (None, "local") and not scheduler.startswith(SCHEDULER_PREFIXES):
-        raise InputError(f"--scheduler {scheduler!r}: expected 'local' or an address such as tcp://127.0.0.1:8786")
+    if not 1 <= workers <= MAX_WORKERS:
+        raise InputError(f"--workers = {workers}: expected 1 <= workers <= {MAX_WORKERS}")
+    check_scheduler(scheduler)
     journal_path = out / JOURNAL
     stamp_path = out / STUDY_STAMP
     if journal_path.exists() and not resume:
         raise InputError(f"{out} already holds a sweep ({JOURNAL}); use --resume to continue it, or another --out")
+    stamped = False
     if resume and stamp_path.exists():
-        stamp = json.loads(stamp_path.read_text())
+        stamp = _read_stamp(stamp_path)
         if stamp.get("digest") != study.digest:
-            raise InputError(f"{out} holds a sweep of another study (digest {stamp.get('digest')} != {study.digest}); cannot resume")
-    out.mkdir(parents=True, exist_ok=True)
-    if not stamp_path.exists():
-        write_json(stamp_path, {"digest": study.digest, "designs": study.n_designs, "eps": list(study.eps)})
+            raise InputError(f"{out} holds a sweep of another study (digest {_short(str(stamp.get('digest')))} != {study.digest}); cannot resume")
+        stamped = True
     journal = Journal(journal_path, study)
-    journal.load()
-    todo = [i for i in range(study.n_designs) if i not in journal.finished()]
+    journal.load(stamped)
+    for note in journal.skipped:
+        print(f"hexapod: {journal_path} {note}: skipped", file=sys.stderr)
+    out.mkdir(parents=True, exist_ok=True)
+    if not stamped:
+        write_json(stamp_path, {"digest": study.digest, "designs": study.n_designs, "eps": list(study.eps)})
+    finished = journal.finished()
+    todo = [i for i in range(study.n_designs) if i not in finished]
 
     spec = task_spec(study)
     compiled_kernel(study.alpha_max is not None)  # build (or load) once, so workers only load it

@@ -7,11 +7,14 @@ Output (the files, their columns' units and the guarantees: docs/outputs.md):
 - :func:`write_json` / :func:`json_text`: indent 2; numpy values as numbers and lists, NaN as null.
 - :func:`atomic_write`: one file, fsynced and renamed into place, mode ``0o666 & ~umask``.
 - :class:`ResultSet`: the files of one run, replaced together, or none of them on error.
+- :func:`check_output_folder`: an output folder checked (a folder, writable, not holding another
+  command's results) before any work starts.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
@@ -173,6 +176,7 @@ class ResultSet:
         """The final paths of the files, in the order written (set by :meth:`commit`)."""
         self.staging: Path | None = None
         self._created: list[Path] = []
+        self._removed: list[str] = []
 
     def __enter__(self) -> ResultSet:
         self._created = [p for p in (self.out, *self.out.parents) if not p.exists()]
@@ -195,6 +199,15 @@ class ResultSet:
         if name not in self.names:
             self.names.append(name)
         return self.staging / name
+
+    def remove(self, name: str) -> None:
+        """Mark the file ``name`` of an earlier run as not part of this one: it is deleted from
+        ``out`` at the commit (after the new files are in place), so no stale file of the same
+        set is left beside them."""
+        if Path(name).name != name or name.startswith("."):
+            raise ValueError(f"result file name {name!r}: expected a plain file name")
+        if name not in self._removed:
+            self._removed.append(name)
 
     def final(self, name: str) -> Path:
         """Where the file ``name`` will be after the commit."""
@@ -226,6 +239,9 @@ class ResultSet:
             raise
         for name in self.names:
             os.replace(self.staging / name, self.out / name)
+        for name in self._removed:
+            if name not in self.names:
+                (self.out / name).unlink(missing_ok=True)
         _fsync(self.out, directory=True)
         shutil.rmtree(self.staging, ignore_errors=True)
         self.staging = None
@@ -242,3 +258,50 @@ class ResultSet:
                 folder.rmdir()
             except OSError:
                 break
+
+
+def _nearest_existing(path: Path) -> Path:
+    for p in (path, *path.parents):
+        if os.path.lexists(p):
+            return p
+    return Path(".")
+
+
+def check_output_folder(out: str | Path, option: str = "--out", own: Collection[str] = (),
+                        foreign: Collection[str] = (), force: bool = False) -> Path:
+    """``out`` as a path, checked before any work so that a run never fails on its output after
+    computing: not empty, a folder (or not there yet) whose nearest existing parent is a folder
+    in which a file can be created (tried: a new empty folder, removed again).
+
+    ``foreign`` are result files of other commands: if ``out`` holds one of them that is not in
+    ``own``, the folder holds another command's results and is refused unless ``force``.
+    Raises :class:`InputError` ``--out 'DIR': why``.
+    """
+    text = str(out)
+    if not text.strip():
+        raise InputError(f"{option} {text!r}: expected a folder name")
+    path = Path(out)
+    shown = f"{option} {text!r}"
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{shown}: exists and is not a folder")
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        raise InputError(f"{shown}: {str(base)!r} is a file, not a folder")
+    try:
+        probe = tempfile.mkdtemp(prefix=".probe.", dir=base)
+        os.rmdir(probe)
+    except OSError as err:
+        raise InputError(f"{shown}: cannot write in {str(base)!r} ({err.strerror or err})") from None
+    if path.is_dir() and not force:
+        others = sorted(n for n in set(foreign) - set(own) if (path / n).exists())
+        if others:
+            raise InputError(f"{shown}: holds another command's results ({', '.join(others)}); "
+                             "use another folder, or --force to write beside them")
+    return path
+
+
+def output_error(err: OSError) -> str:
+    """One line for an output file that could not be written (a full disk, a read-only folder)."""
+    name = err.filename if err.filename is not None else ""
+    why = err.strerror or (errno.errorcode.get(err.errno, "") if err.errno else "") or str(err)
+    return f"{name}: cannot be written ({why})" if name else f"cannot write the results ({why})"

@@ -113,8 +113,9 @@ class Key:
             return raw
         if self.kind == "int":
             if isinstance(raw, bool) or not isinstance(raw, numbers.Integral):
-                raise InputError(f"{name} = {raw!r}: expected a whole number")
-            self._range(name, raw, float(raw), 1.0, self.unit)
+                raise InputError(f"{name} = {_show(raw)}: expected a whole number")
+            big = abs(int(raw)) > 2**1000  # beyond any bound, and beyond float for the comparison
+            self._range(name, raw, math.copysign(math.inf, raw) if big else float(raw), 1.0, self.unit)
             return int(raw)
         if self.kind in ("str", "choice"):
             if not isinstance(raw, str) or (self.choices and raw not in self.choices):
@@ -137,7 +138,7 @@ class Key:
         if self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi):
             bad = True
         if bad:
-            raise InputError(f"{name} = {shown!r}: expected {self.range_text(factor, unit)}")
+            raise InputError(f"{name} = {_show(shown)}: expected {self.range_text(factor, unit)}")
 
     def range_text(self, factor: float, unit: str) -> str:
         """The bounds as text, in multiples of ``factor`` (the SI value of one ``unit``)."""

@@ -23,7 +23,7 @@ from ruckig import InputParameter, Result, Ruckig, Trajectory
 from hexapod.models import Model
 from hexapod.models.exceptions import ForwardKinematicsError
 
-from .profile import Profile
+from .profile import Profile, check_samples
 from .trajectory import Waypoints
 
 VIA_FRACTION = 0.9
@@ -93,7 +93,7 @@ def joint_profile(model: Model, wp: Waypoints) -> Profile:
             notes.append(f"segment {k}: via velocities set to zero to keep the stroke")
             traj = _ruckig(lim, th[k], via[k], th[k + 1], via[k + 1], minimum)
         # a whole number of sample periods, so that every waypoint is a sample
-        n = max(int(np.ceil(traj.duration / dt - 1e-9)), 1)
+        n = max(check_samples(np.ceil(traj.duration / dt - 1e-9), traj.duration, wp.sample_rate), 1)
         if abs(n * dt - traj.duration) > 1e-12:
             traj = _ruckig(lim, th[k], via[k], th[k + 1], via[k + 1], n * dt)
         if minimum is not None and traj.duration > minimum + dt:
@@ -102,6 +102,9 @@ def joint_profile(model: Model, wp: Waypoints) -> Profile:
 
     rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]] = [(th[0], np.zeros(6), np.zeros(6), 0, wp.poses[0])]
     segments = []
+
+    total = sum(n for _, n in trajs) + sum(np.ceil(d / dt - 1e-9) for d in wp.dwells) + 1
+    check_samples(total, sum(t.duration for t, _ in trajs) + sum(wp.dwells), wp.sample_rate)
 
     def rest(k: int, theta: np.ndarray, pose: np.ndarray, duration: float) -> int:
         n = int(np.ceil(duration / dt - 1e-9))

@@ -25,10 +25,17 @@ def profile_csv(plan: Plan) -> str:
 
 
 def write_plan(plan: Plan, report: dict[str, Any], out: Path, model) -> list[Path]:
+    """profile.csv, report.json, profile.png; a plan with an unreachable waypoint has no profile:
+    report.json alone, and an earlier run's profile files in ``out`` are removed with the commit."""
     with ResultSet(out) as rs:
-        rs.write_text("profile.csv", profile_csv(plan))
+        if plan.profile is None:
+            rs.remove("profile.csv")
+            rs.remove("profile.png")
+        else:
+            rs.write_text("profile.csv", profile_csv(plan))
         rs.write_json("report.json", report)
-        plot_profile(plan, model, rs.path("profile.png"))
+        if plan.profile is not None:
+            plot_profile(plan, model, rs.path("profile.png"))
     return rs.paths
 
 

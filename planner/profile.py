@@ -21,11 +21,24 @@ from typing import Any
 import numpy as np
 
 from hexapod.models import Model
+from hexapod.models.exceptions import InputError
 
 from .trajectory import TimedSamples, Waypoints
 
 SAFETY = 1.002
 DENSE = 2001
+MAX_SAMPLES = 2_000_000
+"""Most samples of one profile (33 min at 1 kHz; about 1 GB of arrays with the validation)."""
+
+
+def check_samples(n: float, duration: float, sample_rate: float) -> int:
+    """``n`` samples as an int, or :class:`InputError` naming the duration and the bound before
+    anything of that size is allocated."""
+    if not n <= MAX_SAMPLES:  # also NaN
+        raise InputError(f"the profile would take {duration:.6g} s at {sample_rate:g} Hz ({n:.4g} samples): expected at most "
+                         f"{MAX_SAMPLES} samples ({MAX_SAMPLES / sample_rate:g} s at this rate); shorten the durations "
+                         "and dwells or lower the sample rate")
+    return int(n)
 
 
 @dataclass(eq=False)
@@ -76,14 +89,15 @@ def shortest_duration(model: Model, q0: np.ndarray, q1: np.ndarray) -> float:
     r = model.num.actuator_rates(q0 + s[:, None] * delta, ds[:, None] * delta, dds[:, None] * delta, ddds[:, None] * delta)
     lim = model.machine.limits
     with np.errstate(invalid="ignore"):
-        v1, a1, j1 = (float(np.nanmax(np.abs(r[k]))) for k in ("dtheta", "ddtheta", "dddtheta"))
+        v1, a1, j1 = (float(np.max(np.abs(r[k]))) for k in ("dtheta", "ddtheta", "dddtheta"))
     if not all(np.isfinite((v1, a1, j1))):
-        return float("nan")  # a leg cannot reach along the segment: validation reports it
+        return float("nan")  # a leg cannot reach somewhere along the segment (NaN): validation reports it
     return SAFETY * max(v1 / lim.velocity, np.sqrt(a1 / lim.acceleration), np.cbrt(j1 / lim.jerk))
 
 
 def _whole_periods(duration: float, dt: float) -> int:
-    return int(np.ceil(duration / dt - 1e-9))
+    n = np.ceil(duration / dt - 1e-9)
+    return check_samples(n, duration, 1.0 / dt)
 
 
 def cartesian_profile(model: Model, wp: Waypoints) -> Profile:
@@ -101,7 +115,7 @@ def cartesian_profile(model: Model, wp: Waypoints) -> Profile:
             T = 1.0  # unreachable somewhere: keep a nominal timing, validation names the leg
         n = max(_whole_periods(T, dt), 1) if np.any(q1 != q0) else 0
         if wp.durations[k] is not None:
-            n = max(int(round(wp.durations[k] / dt)), 1)
+            n = max(check_samples(np.rint(wp.durations[k] / dt), wp.durations[k], wp.sample_rate), 1)
         seg_start = sum(p[2] for p in pieces) * dt
         pieces.append(("move", k, n, n * dt, (q0, q1)))
         nd = _whole_periods(wp.dwells[k + 1], dt)
@@ -109,7 +123,7 @@ def cartesian_profile(model: Model, wp: Waypoints) -> Profile:
             pieces.append(("dwell", k, nd, nd * dt, q1))
         segments.append({"index": k, "start": seg_start, "move_duration": n * dt, "dwell": nd * dt,
                          "end": seg_start + (n + nd) * dt})
-    n_total = sum(p[2] for p in pieces) + 1
+    n_total = check_samples(sum(p[2] for p in pieces) + 1, sum(p[3] for p in pieces), wp.sample_rate)
     q = np.empty((n_total, 6))
     dq, ddq, dddq = (np.zeros((n_total, 6)) for _ in range(3))
     seg = np.zeros(n_total, dtype=int)
@@ -141,7 +155,7 @@ def timed_profile(model: Model, samples: TimedSamples, sample_rate: float) -> Pr
     dt = 1.0 / sample_rate
     k = min(5, len(samples.t) - 1)
     spline = make_interp_spline(samples.t, samples.poses, k=k)
-    n = int(round(samples.t[-1] / dt))
+    n = check_samples(np.rint(samples.t[-1] / dt), float(samples.t[-1]), sample_rate)
     t = np.arange(n + 1) * dt
     t[-1] = min(t[-1], samples.t[-1])
     derivs = [spline(t, nu=d) if d <= k else np.zeros((len(t), 6)) for d in range(4)]

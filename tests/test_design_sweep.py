@@ -161,7 +161,7 @@ def test_ctrl_c_on_the_command_line_then_resume(reference_run, tmp_path):
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, (proc.returncode, stdout, stderr)
-    assert "--resume" in stdout
+    assert "--resume" in stderr
     done = subprocess.run([exe, "sweep", str(study_file), "--out", str(out), "--workers", "2", "--resume"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
