@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 from typing import Any
@@ -51,7 +52,10 @@ def parse_pose(values: list[str], what: str = "--pose") -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     machine = load_machine(args.machine)
-    poses = read_pose_csv(args.poses) if args.poses else parse_pose(args.pose)[None, :]
+    try:
+        poses = read_pose_csv(args.poses) if args.poses else parse_pose(args.pose)[None, :]
+    except csv.Error as err:  # e.g. a field longer than the csv module's limit
+        raise PoseInputError(f"pose file {args.poses!r}: not a CSV file of poses ({err})") from None
     model = Model(machine)
     reports = analyze_poses(model, poses)
     if args.poses or args.json:

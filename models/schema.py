@@ -115,13 +115,15 @@ class Key:
             if isinstance(raw, bool) or not isinstance(raw, numbers.Integral):
                 raise InputError(f"{name} = {_show(raw)}: expected a whole number")
             big = abs(int(raw)) > 2**1000  # beyond any bound, and beyond float for the comparison
-            self._range(name, raw, math.copysign(math.inf, raw) if big else float(raw), 1.0, self.unit)
+            self._range(name, raw, (math.inf if raw > 0 else -math.inf) if big else float(raw), 1.0, self.unit)
             return int(raw)
         if self.kind in ("str", "choice"):
             if not isinstance(raw, str) or (self.choices and raw not in self.choices):
                 raise InputError(f"{name} = {raw!r}: expected {self.describe()}")
             return raw
         if file:
+            if isinstance(raw, int) and not isinstance(raw, bool) and abs(raw) > 2**1000:  # float() would overflow
+                raise InputError(f"{name} = {_show(raw)}: expected {self.range_text(UNITS[self.kind][self.unit], self.unit)}")
             value, factor, unit = to_si(name, raw, self.kind, self.unit), UNITS[self.kind][self.unit], self.unit
         else:
             if isinstance(raw, bool) or not isinstance(raw, numbers.Real) or not (math.isfinite(raw) or self.allow_inf and raw == math.inf):

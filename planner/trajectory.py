@@ -19,6 +19,7 @@ with strictly increasing t.
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,7 +97,10 @@ def trajectory_from_dict(data: dict[str, Any], base: Path = Path("."), machine: 
 
 def load_timed_samples(path: str | Path) -> TimedSamples:
     """Read a CSV of timed platform samples (t in s, x y z in m, angles in deg)."""
-    arr = read_pose_csv(path, columns=("t", *POSE_NAMES))
+    try:
+        arr = read_pose_csv(path, columns=("t", *POSE_NAMES))
+    except csv.Error as err:  # e.g. a field longer than the csv module's limit
+        raise InputError(f"pose file {str(path)!r}: not a CSV file of timed samples ({err})") from None
     t = arr[:, 0]
     if len(t) < 2:
         raise InputError(f"pose file {str(path)!r}: expected at least two samples")
@@ -104,6 +108,6 @@ def load_timed_samples(path: str | Path) -> TimedSamples:
     if bad.size:
         k = int(bad[0])
         raise InputError(
-            f"pose file {str(path)!r} row {k + 3}, column t: {t[k + 1]!r} s is not after the previous sample ({t[k]!r} s)"
+            f"pose file {str(path)!r} row {k + 3}, column t: {float(t[k + 1])!r} s is not after the previous sample ({float(t[k])!r} s)"
         )
     return TimedSamples(t=t - t[0], poses=arr[:, 1:])

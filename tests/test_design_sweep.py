@@ -150,18 +150,21 @@ def test_ctrl_c_on_the_command_line_then_resume(reference_run, tmp_path):
     study_file.write_text(_toml(big))
     out = tmp_path / "cli"
     exe = str(Path(sys.executable).with_name("hexapod"))
+    # its own process group, interrupted as a terminal's Ctrl-C does: SIGINT to every process of
+    # the group (the driver and the Dask worker processes)
     proc = subprocess.Popen([exe, "sweep", str(study_file), "--out", str(out), "--workers", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     journal = out / "progress.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if journal.exists() and len(journal.read_text().splitlines()) > 1:
             break
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, (proc.returncode, stdout, stderr)
-    assert "--resume" in stderr
+    # one line on stderr, no worker's traceback, nothing on stdout
+    assert stdout == "" and len(stderr.splitlines()) == 1 and "--resume" in stderr, stderr
     done = subprocess.run([exe, "sweep", str(study_file), "--out", str(out), "--workers", "2", "--resume"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
