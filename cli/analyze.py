@@ -52,13 +52,17 @@ def parse_pose(values: list[str], what: str = "--pose") -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     machine = load_machine(args.machine)
+    if args.poses is not None and not args.poses.strip():
+        raise PoseInputError(f"--poses {args.poses!r}: expected a file name")
     try:
-        poses = read_pose_csv(args.poses) if args.poses else parse_pose(args.pose)[None, :]
-    except csv.Error as err:  # e.g. a field longer than the csv module's limit
+        poses = read_pose_csv(args.poses) if args.poses is not None else parse_pose(args.pose)[None, :]
+    except (csv.Error, ValueError) as err:  # a field longer than the csv module's limit, a NUL in the name
+        if isinstance(err, PoseInputError):
+            raise
         raise PoseInputError(f"pose file {args.poses!r}: not a CSV file of poses ({err})") from None
     model = Model(machine)
     reports = analyze_poses(model, poses)
-    if args.poses or args.json:
+    if args.poses is not None or args.json:
         print("\n".join(json.dumps(plain(r), allow_nan=False) for r in reports))
     else:
         print(format_table(reports[0], machine))

@@ -57,7 +57,10 @@ def run_plan(args: argparse.Namespace) -> int:
     planner = "optimal" if args.optimal else args.planner
     out = output_folder(args.out, "plan", args.force)
     machine = load_machine(args.machine) if args.machine else None
-    if args.poses:
+    for option, name in (("TRAJ.toml", args.trajectory), ("--poses", args.poses)):
+        if name is not None and not name.strip():
+            raise InputError(f"{option} {name!r}: expected a file name")
+    if args.poses is not None:
         if planner not in (None, "cartesian"):
             raise InputError(f"--planner {planner}: timed samples are followed as given (cartesian only)")
         samples = load_timed_samples(args.poses)

@@ -41,6 +41,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raw = Path(path).read_bytes()
     except OSError as err:
         raise InputError(f"{name}: cannot be read ({err.strerror or err})", file=name) from err
+    except ValueError as err:  # a NUL in the name
+        raise InputError(f"{name!r}: cannot be read ({err})", file=name) from None
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as err:
@@ -278,7 +280,7 @@ def check_output_folder(out: str | Path, option: str = "--out", own: Collection[
     Raises :class:`InputError` ``--out 'DIR': why``.
     """
     text = str(out)
-    if not text.strip():
+    if not text.strip() or "\x00" in text:
         raise InputError(f"{option} {text!r}: expected a folder name")
     path = Path(out)
     shown = f"{option} {text!r}"

@@ -99,7 +99,9 @@ def load_timed_samples(path: str | Path) -> TimedSamples:
     """Read a CSV of timed platform samples (t in s, x y z in m, angles in deg)."""
     try:
         arr = read_pose_csv(path, columns=("t", *POSE_NAMES))
-    except csv.Error as err:  # e.g. a field longer than the csv module's limit
+    except (csv.Error, ValueError) as err:  # a field longer than the csv module's limit, a NUL in the name
+        if isinstance(err, InputError):
+            raise
         raise InputError(f"pose file {str(path)!r}: not a CSV file of timed samples ({err})") from None
     t = arr[:, 0]
     if len(t) < 2:

@@ -98,6 +98,11 @@ def _cases() -> list[tuple[str, list, list[str]]]:
         cases.append((f"analyze-csv-{name}", ["analyze", "--poses", "{csv:" + name + "}"], ["pose file"]))
     for name in TIMED:
         cases.append((f"plan-poses-{name}", ["plan", "--poses", "{timed:" + name + "}", "--out", "{out:new}"], ["s"]))
+    cases.append(("analyze-csv-no-name", ["analyze", "--poses", ""], ["--poses ''"]))
+    cases.append(("analyze-csv-nul", ["analyze", "--poses", "a\x00b"], ["pose file"]))
+    cases.append(("plan-poses-no-name", ["plan", "--poses", "", "--out", "{out:new}"], ["--poses ''"]))
+    cases.append(("analyze-machine-nul", ["analyze", "--pose", *HOME, "--machine", "a\x00b"], ["cannot be read"]))
+    cases.append(("workspace-out-nul", ["workspace", "--out", "a\x00b"], ["--out"]))
     cases.append(("move-usage-none", ["move"], ["X Y Z ROLL PITCH YAW"]))
     cases.append(("move-usage-two", ["move", "0", "0"], ["X Y Z ROLL PITCH YAW"]))
     cases.append(("move-usage-from", ["move", *HOME, "--from", "0", "0"], ["--from"]))
