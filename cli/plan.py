@@ -129,8 +129,21 @@ def _print_summary(plan, report: dict[str, Any], limits, names: dict[int, str] |
     if report["first_violation"]:
         v = report["first_violation"]
         leg = "" if v["leg"] is None else f" leg {v['leg']}"
+        value, limit = _in_units(v)
         print(f"  first violation: {v['quantity']}{leg} at t = {v['time']:.4f} s (sample {v['sample']}, segment {v['segment']}): "
-              f"value {v['value']:.6g}, limit {v['limit']:.6g}; {len(report['violations'])} violation(s) in all")
+              f"value {value}, limit {limit}; {len(report['violations'])} violation(s) in all")
+
+
+UNITS = {"reach": "m^2", "stroke": "m", "sigma_det_E": "m^3", "e_z": "", "velocity": "m/s", "acceleration": "m/s^2",
+         "jerk": "m/s^3"}
+"""The unit of a violation's value and limit on the console (alpha in degrees, as above it)."""
+
+
+def _in_units(v: dict[str, Any]) -> tuple[str, str]:
+    if v["quantity"] == "alpha":
+        return f"{math.degrees(v['value']):.3f} deg", f"{math.degrees(v['limit']):g} deg"
+    unit = UNITS.get(v["quantity"], "")
+    return f"{v['value']:.6g} {unit}".rstrip(), f"{v['limit']:.6g} {unit}".rstrip()
 
 
 def run_move(args: argparse.Namespace) -> int:
