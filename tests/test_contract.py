@@ -408,3 +408,17 @@ def test_move_help_and_negative_numbers(capsys):
         main(["move", "--help"])
     assert ex.value.code == 0 and "X Y Z ROLL PITCH YAW" in capsys.readouterr().out
     assert main(["move", "0", "0", "0.40", "0", "0", "-1e0"]) == 0  # -1e0 is a value, not an option
+
+
+def test_an_unexpected_error_is_one_line_and_debug_shows_it(capsys, monkeypatch):
+    import hexapod.cli.analyze as analyze
+
+    def broken(model, poses):
+        raise ZeroDivisionError("a defect")
+
+    monkeypatch.setattr(analyze, "analyze_poses", broken)
+    assert main(["analyze", "--pose", *HOME]) == 1
+    err = capsys.readouterr().err
+    assert err == "hexapod: internal error: ZeroDivisionError: a defect (--debug shows the traceback)\n"
+    with pytest.raises(ZeroDivisionError):
+        main(["--debug", "analyze", "--pose", *HOME])
