@@ -13,7 +13,6 @@ from typing import Any
 from hexapod.models import Model, load_machine
 from hexapod.models.exceptions import InputError
 from hexapod.models.fileio import plain
-from hexapod.models.limits import describe
 from hexapod.planner import PLANNERS, load_timed_samples, load_trajectory, plan_samples, plan_waypoints, virtual_move
 from hexapod.planner.output import write_plan
 
@@ -83,6 +82,26 @@ def run_plan(args: argparse.Namespace) -> int:
     return 0 if plan.ok else EXIT_INFEASIBLE
 
 
+def _legs(legs: list[int]) -> str:
+    return f"leg{'s' if len(legs) > 1 else ''} {', '.join(map(str, legs))}"
+
+
+def _reasons(violations: list[dict[str, Any]], limits) -> str:
+    """Why a pose is unreachable, one phrase per quantity: "legs 1, 2 cannot reach (...); leg 3
+    outside the stroke [0, 0.3] m (theta = 0.31 m)"."""
+    out = []
+    for quantity in dict.fromkeys(v["quantity"] for v in violations):
+        vs = [v for v in violations if v["quantity"] == quantity]
+        legs = _legs([v["leg"] for v in vs])
+        if quantity == "reach":
+            out.append(f"{legs} cannot reach (l^2 - g^2 <= 0)")
+        else:
+            lo, hi = min(v["value"] for v in vs), max(v["value"] for v in vs)
+            theta = f"{lo:.6g} m" if lo == hi else f"{lo:.6g} .. {hi:.6g} m"
+            out.append(f"{legs} outside the stroke [{limits.stroke_min:g}, {limits.stroke_max:g}] m (theta = {theta})")
+    return "; ".join(out)
+
+
 def _holds_feasible_plan(out: Path) -> bool:
     try:
         return (out / "profile.csv").is_file() and json.loads((out / "report.json").read_text(encoding="utf-8")).get("ok") is True
@@ -107,9 +126,7 @@ def _print_summary(plan, report: dict[str, Any], limits, names: dict[int, str] |
         for u in report["unreachable"]:
             k = u["waypoint"]
             what = (names or {}).get(k, f"{'sample' if report['planner'] == 'timed samples' else 'waypoint'} {k}")
-            legs = sorted({v["leg"] for v in u["violations"]})
-            reasons = "; ".join(describe(v, limits) for v in u["violations"])
-            print(f"  {what} unreachable: leg{'s' if len(legs) > 1 else ''} {', '.join(map(str, legs))} ({reasons})")
+            print(f"  {what} unreachable: {_reasons(u['violations'], limits)}")
         return
     verdict = "feasible" if plan.ok else "NOT feasible"
     print(f"{report['planner']}: {verdict}, duration {report['duration']:.4f} s, {report['samples']} samples at {report['sample_rate']:g} Hz")

@@ -422,3 +422,13 @@ def test_an_unexpected_error_is_one_line_and_debug_shows_it(capsys, monkeypatch)
     assert err == "hexapod: internal error: ZeroDivisionError: a defect (--debug shows the traceback)\n"
     with pytest.raises(ZeroDivisionError):
         main(["--debug", "analyze", "--pose", *HOME])
+
+
+def test_a_target_out_of_reach_names_its_legs(capsys):
+    q = np.array([0.2, 0.0, 0.40, 0.0, 0.0, 0.0])
+    _, margin = rn.ik(q, REF.a, REF.b, REF.l)
+    legs = [i + 1 for i in np.flatnonzero(margin <= 0)]
+    assert legs  # the numpy re-derivation: these legs cannot reach
+    assert main(["move", "0.2", "0", "0.40", "0", "0", "0"]) == 1
+    out = capsys.readouterr().out
+    assert f"the target unreachable: legs {', '.join(map(str, legs))} cannot reach" in out
