@@ -12,7 +12,7 @@ import numpy as np
 
 from hexapod.models import POSE_NAMES, Model, load_machine
 from hexapod.models.exceptions import PoseInputError
-from hexapod.models.fileio import plain
+from hexapod.models.fileio import check_input_size, plain
 from hexapod.models.posefile import read_pose_csv
 from hexapod.models.report import analyze_poses
 
@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     machine = load_machine(args.machine)
     if args.poses is not None and not args.poses.strip():
         raise PoseInputError(f"--poses {args.poses!r}: expected a file name")
+    if args.poses is not None:
+        check_input_size(args.poses, "pose file")
     try:
         poses = read_pose_csv(args.poses) if args.poses is not None else parse_pose(args.pose)[None, :]
     except (csv.Error, ValueError) as err:  # a field longer than the csv module's limit, a NUL in the name

@@ -302,6 +302,21 @@ def check_output_folder(out: str | Path, option: str = "--out", own: Collection[
     return path
 
 
+MAX_INPUT_BYTES = 100 * 2**20
+"""Largest pose file read (100 MiB: about a million poses), checked before it is read."""
+
+
+def check_input_size(path: str | Path, what: str, limit: int = MAX_INPUT_BYTES) -> None:
+    """Raise :class:`InputError` if the file at ``path`` is larger than ``limit`` bytes (a
+    missing or unreadable file is left to its reader, which names the reason)."""
+    try:
+        size = os.stat(path).st_size
+    except (OSError, ValueError):
+        return
+    if size > limit:
+        raise InputError(f"{what} {str(path)!r}: {size:,} bytes; expected at most {limit:,} bytes")
+
+
 def output_error(err: OSError) -> str:
     """One line for an output file that could not be written (a full disk, a read-only folder)."""
     name = err.filename if err.filename is not None else ""

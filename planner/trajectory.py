@@ -28,6 +28,7 @@ import numpy as np
 
 from hexapod.models import POSE_NAMES, Machine, load_machine
 from hexapod.models.exceptions import InputError
+from hexapod.models.fileio import check_input_size
 from hexapod.models.machine import REFERENCE, machine_path
 from hexapod.models.schema import Key, Table, load_file, read_table
 from hexapod.models.posefile import read_pose_csv
@@ -97,6 +98,7 @@ def trajectory_from_dict(data: dict[str, Any], base: Path = Path("."), machine: 
 
 def load_timed_samples(path: str | Path) -> TimedSamples:
     """Read a CSV of timed platform samples (t in s, x y z in m, angles in deg)."""
+    check_input_size(path, "pose file")
     try:
         arr = read_pose_csv(path, columns=("t", *POSE_NAMES))
     except (csv.Error, ValueError) as err:  # a field longer than the csv module's limit, a NUL in the name

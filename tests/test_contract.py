@@ -98,6 +98,8 @@ def _cases() -> list[tuple[str, list, list[str]]]:
         cases.append((f"analyze-csv-{name}", ["analyze", "--poses", "{csv:" + name + "}"], ["pose file"]))
     for name in TIMED:
         cases.append((f"plan-poses-{name}", ["plan", "--poses", "{timed:" + name + "}", "--out", "{out:new}"], ["s"]))
+    cases.append(("analyze-csv-too-large", ["analyze", "--poses", "{csv:huge}"], ["bytes; expected at most 104,857,600 bytes"]))
+    cases.append(("plan-poses-too-large", ["plan", "--poses", "{csv:huge}", "--out", "{out:new}"], ["expected at most 104,857,600"]))
     cases.append(("analyze-csv-no-name", ["analyze", "--poses", ""], ["--poses ''"]))
     cases.append(("analyze-csv-nul", ["analyze", "--poses", "a\x00b"], ["pose file"]))
     cases.append(("plan-poses-no-name", ["plan", "--poses", "", "--out", "{out:new}"], ["--poses ''"]))
@@ -149,6 +151,10 @@ def _fill(arg: str, box: Path) -> str:
             text = text.replace(lines[0], f"{axis} = [{lo_hi}, {count}]")
         (box / "study.toml").write_text(text)
         return str(box / "study.toml")
+    if kind == "csv" and spec == "huge":  # a sparse file: its size without writing it
+        with open(box / "huge.csv", "wb") as f:
+            f.truncate(100 * 2**20 + 1)
+        return str(box / "huge.csv")
     if kind == "csv":
         (box / "poses.csv").write_text(CSVS[spec])
         return str(box / "poses.csv")
@@ -158,8 +164,15 @@ def _fill(arg: str, box: Path) -> str:
     raise AssertionError(arg)
 
 
-def _tree(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else b"/" for p in sorted(folder.rglob("*"))}
+def _tree(folder: Path) -> dict[str, object]:
+    """Every entry under ``folder``: its bytes (a large file: its size and modification time)."""
+    def state(p: Path) -> object:
+        if not p.is_file():
+            return b"/"
+        st = p.stat()
+        return (st.st_size, st.st_mtime_ns) if st.st_size > 2**20 else p.read_bytes()
+
+    return {str(p.relative_to(folder)): state(p) for p in sorted(folder.rglob("*"))}
 
 
 @pytest.mark.parametrize("argv, words", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
