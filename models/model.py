@@ -38,16 +38,18 @@ gravity_compensation       q                           Q (6)
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from . import decoupling, dynamics, pressure, screws, singularity
+from . import decoupling, dynamics, fk, pressure, screws, singularity
 from .codegen import CompiledFunction, densified, warn_no_compiler
-from .exceptions import CompilerUnavailable, ForwardKinematicsError, PoseInputError
+from .exceptions import CompilerUnavailable, ForwardKinematicsError, InputError, PoseInputError
+from .fk import FKResult
 from .geometry import Geometry
 from .kinematics import leg_heights, platform_points, rotation_matrix, slider_points
 from .machine import Machine
@@ -374,14 +376,6 @@ class _Namespace:
         return list(self._names)
 
 
-@dataclass
-class FKResult:
-    q: np.ndarray
-    """Pose that reproduces the actuator positions."""
-    residual: float
-    """max |theta(q) - theta|, m."""
-
-
 class Model:
     """The machine's model: ``model.sym.<name>`` (casadi.Function), ``model.num.<name>`` (numpy)."""
 
@@ -394,7 +388,6 @@ class Model:
         self._numeric: dict[str, NumericFunction] = {}
         self.sym = _Namespace(lambda n: getattr(self.symbolic, n), self.symbolic.names)
         self.num = _Namespace(self.numeric, self.symbolic.names)
-        self._fk_solver: ca.Function | None = None
         self._sigma: float | None = None
 
     def numeric(self, name: str) -> NumericFunction:
@@ -419,34 +412,127 @@ class Model:
     def forward_kinematics(
         self, theta: np.ndarray, q0: np.ndarray | None = None, tol: float = 1e-12, max_iter: int = 50
     ) -> FKResult:
-        """Pose q with IK(q) = theta, by Newton's method (CasADi rootfinder) from q0 (default home)."""
-        theta = np.asarray(theta, dtype=float)
-        if theta.shape != (6,) or not np.all(np.isfinite(theta)):
-            raise PoseInputError(f"theta = {theta.tolist()}: expected 6 finite actuator positions (m)")
-        start = self.machine.home if q0 is None else np.asarray(q0, dtype=float)
-        if start.shape != (6,) or not np.all(np.isfinite(start)):
-            raise PoseInputError(f"q0 = {start.tolist()}: expected a finite pose of 6 values")
-        if self._fk_solver is None:
-            q, p = ca.SX.sym("q", 6), ca.SX.sym("theta", 6)
-            residual = self.symbolic.ik(q)[0] - p
-            rf = ca.Function("fk_residual", [q, p], [residual])
-            self._fk_solver = ca.rootfinder(
-                "fk", "newton", rf, {"abstol": tol, "max_iter": max_iter, "error_on_fail": False}
+        """The pose of the nominal assembly mode with IK(q) = theta (:mod:`hexapod.models.fk`).
+
+        Damped Newton with a line search from q0 (default home); when that ends in another
+        assembly mode, on the other branch of a leg or nowhere, the nominal mode is followed
+        by continuation from home (theta moved from IK(home) to theta in steps, halved where
+        Newton fails or sigma * det(E) changes sign). Raises :class:`ForwardKinematicsError`
+        when neither gives a pose of the nominal mode, saying which mode Newton found if any.
+        """
+        theta = self._check_vector("theta", theta, "actuator positions (m)")
+        start = self.machine.home if q0 is None else self._check_vector("q0", q0, "pose")
+        limit = max(1e3 * tol, 1e-9)
+        run = fk.solve(self.machine.geometry, theta, start[None], tol, max_iter)
+        direct = self._fk_result(theta, run.q[0], int(run.iterations[0]))
+        if run.branch_ok[0] and direct.residual <= limit and direct.nominal:
+            return direct
+        path = self._fk_continuation(theta, tol, max_iter, limit)
+        if path is not None:
+            return path
+        where = f"theta = {np.round(theta, 9).tolist()} m"
+        if run.branch_ok[0] and direct.residual <= limit:
+            others = [m for m in self.assembly_modes(theta) if m.nominal]
+            elsewhere = (
+                "; Model.assembly_modes finds no solution with sigma*det(E) > 0" if not others else
+                "; Model.assembly_modes finds " + ", ".join(
+                    f"q = {_pose_text(m.q)} (sigma*det(E) = {m.sigma_det_E:.4g} m^3)" for m in others)
+                + " with sigma*det(E) > 0, not connected to home along the path"
             )
-        try:
-            sol = np.asarray(self._fk_solver(start, theta)).reshape(6)
-        except RuntimeError as err:
-            raise ForwardKinematicsError(f"forward kinematics failed from q0 = {start.tolist()}: {err}") from err
-        stats = self._fk_solver.stats()
-        ik = self.num.ik(sol) if np.all(np.isfinite(sol)) else None
-        res = float(np.max(np.abs(ik["theta"] - theta))) if ik is not None else float("inf")
-        if not stats.get("success", False) or not np.isfinite(res) or res > max(1e3 * tol, 1e-9):
             raise ForwardKinematicsError(
-                f"forward kinematics did not converge for theta = {np.round(theta, 9).tolist()} m "
-                f"from q0 = {np.round(start, 9).tolist()} (residual {res:.3g} m after "
-                f"{stats.get('iter_count', '?')} Newton iterations, limit {max(1e3 * tol, 1e-9):.1g} m)"
+                f"forward kinematics of {where} from q0 = {_pose_text(start)} converged to another assembly mode: "
+                f"q = {_pose_text(direct.q)} with sigma*det(E) = {direct.sigma_det_E:.4g} m^3 <= 0 (the nominal mode "
+                f"has sigma*det(E) > 0), and continuation from home crosses det(E) = 0 or fails{elsewhere}"
             )
-        return FKResult(q=sol, residual=res)
+        if direct.residual <= limit or run.converged[0]:
+            raise ForwardKinematicsError(
+                f"forward kinematics of {where} from q0 = {_pose_text(start)} converged to a pose with a slider above "
+                f"its platform joint (the other branch of the leg, not a solution of the IK), and continuation "
+                f"from home fails"
+            )
+        raise ForwardKinematicsError(
+            f"forward kinematics did not converge for {where} from q0 = {_pose_text(start)} (loop-closure residual "
+            f"{run.closure[0]:.3g} m after {int(run.iterations[0])} damped Newton iterations, limit {tol:.1g} m), "
+            f"nor by continuation from home: no pose of the nominal assembly mode found"
+        )
+
+    def assembly_modes(self, theta: np.ndarray, starts: int = 512, tol: float = 1e-12, max_iter: int = 80) -> list[FKResult]:
+        """Every real pose with IK(q) = theta that damped Newton finds from a fixed set of starts.
+
+        The starts are the home pose and ``starts`` points of an unscrambled Halton sequence over
+        every orientation and the positions the legs can close (:func:`hexapod.models.fk.start_poses`),
+        so the answer is deterministic. Nothing proves it complete: a mode whose basin of attraction
+        holds none of the starts is missed (docs/model.md gives how it compares with random
+        multi-start). Each mode carries det(E), sigma * det(E), whether it is nominal and the
+        limits it breaks; the nominal ones come first, then by decreasing sigma * det(E).
+        """
+        theta = self._check_vector("theta", theta, "actuator positions (m)")
+        if not (isinstance(starts, int) and starts >= 1):
+            raise InputError(f"starts = {starts!r}: expected a whole number >= 1")
+        geometry, limit = self.machine.geometry, max(1e3 * tol, 1e-9)
+        q0 = np.vstack([self.machine.home[None], fk.start_poses(geometry, theta, starts)])
+        run = fk.solve(geometry, theta, q0, tol, max_iter)
+        good = np.flatnonzero(run.converged & run.branch_ok)
+        q = run.q[good]
+        th, _ = fk.ik(q, geometry)
+        with np.errstate(invalid="ignore"):
+            close = np.max(np.abs(th - theta), axis=1) <= limit
+        q, iterations = q[close], run.iterations[good][close]
+        if q.shape[0] == 0:
+            return []
+        keep = fk.distinct(q)
+        found = [self._fk_result(theta, q[k], int(iterations[k])) for k in keep]
+        from .limits import pose_violations
+
+        violations = pose_violations(self.num.analysis(np.array([r.q for r in found])), self.machine.limits, self.sigma)
+        out = [dataclasses.replace(r, violations=v) for r, v in zip(found, violations)]
+        return sorted(out, key=lambda r: (not r.nominal, -r.sigma_det_E))
+
+    @staticmethod
+    def _check_vector(name: str, value: Any, what: str) -> np.ndarray:
+        try:
+            v = np.array(value, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise PoseInputError(f"{name} = {value!r}: expected 6 finite {what}") from err
+        if v.shape != (6,) or not np.all(np.isfinite(v)):
+            raise PoseInputError(f"{name} = {v.tolist()}: expected 6 finite {what}")
+        return v
+
+    def _fk_result(self, theta: np.ndarray, q: np.ndarray, iterations: int) -> FKResult:
+        geometry = self.machine.geometry
+        th, _ = fk.ik(q[None], geometry)
+        res = float(np.max(np.abs(th[0] - theta)))
+        det = float(fk.det_E(q[None], theta[None], geometry)[0])
+        sd = self.sigma * det
+        return FKResult(q=q, residual=res if np.isfinite(res) else math.inf, det_E=det, sigma_det_E=sd,
+                        nominal=bool(sd > 0), iterations=iterations)
+
+    def _fk_continuation(self, theta: np.ndarray, tol: float, max_iter: int, limit: float) -> FKResult | None:
+        """Follow the nominal mode from home along theta(s) = (1 - s) IK(home) + s theta."""
+        geometry = self.machine.geometry
+        q = np.array(self.machine.home, dtype=float)
+        start = fk.ik(q[None], geometry)[0][0]
+        s, ds, total = 0.0, 0.125, 0
+        while s < 1.0:
+            s_next = min(1.0, s + ds)
+            target = start + s_next * (theta - start)
+            run = fk.solve(geometry, target, q[None], tol, max_iter)
+            total += int(run.iterations[0])
+            sd = self.sigma * float(fk.det_E(run.q, target[None], geometry)[0])
+            if run.converged[0] and run.branch_ok[0] and sd > 0:
+                q, s = run.q[0], s_next
+                ds = min(0.25, 2 * ds)
+            else:
+                ds /= 2
+                if ds < 1.0 / 512:
+                    return None
+        result = self._fk_result(theta, q, total)
+        return result if result.residual <= limit and result.nominal else None
+
+
+def _pose_text(q: np.ndarray) -> str:
+    """A pose in words: x y z in m, angles in deg."""
+    return f"[{q[0]:.6g}, {q[1]:.6g}, {q[2]:.6g} m, {math.degrees(q[3]):.4g}, {math.degrees(q[4]):.4g}, {math.degrees(q[5]):.4g} deg]"
 
 
 def decoupling_from_wrenches(E: np.ndarray, G: np.ndarray, m: float, J_base: np.ndarray) -> tuple[np.ndarray, float]:

@@ -350,3 +350,24 @@ def test_estimator_settings_from_dict():
 def test_estimator_settings_reject_bad_values(table, message):
     with pytest.raises(InputError, match=message):
         EstimatorSettings.from_dict(table, where="est")
+
+
+def test_reset_from_a_reading_uses_the_checked_forward_kinematics(machine, model_vm, estimator):
+    """A reading far from home is reset to the pose of the nominal assembly mode (numpy IK of the
+    estimate reproduces the reading, numpy det(E) > 0); a reading whose only pose reachable from
+    home is not in the nominal mode raises, saying where Newton ended, and leaves the estimate as it was."""
+    from tests import reference_numpy as rn
+    from tests.conftest import REF
+
+    from hexapod.models import ForwardKinematicsError
+
+    q = np.array([0.04, -0.03, 0.43, 0.15, -0.1, 0.2])
+    z = rn.ik(q, REF.a, REF.b, REF.l)[0]
+    estimator.reset(theta0=z)
+    np.testing.assert_allclose(estimator.q, q, atol=1e-9)
+    estimator.reset(q0=machine.home)
+    beyond = np.array([-0.0772, -0.0177, 0.2811, -1.3167, -1.4863, 0.7057])  # det(E) < 0
+    assert rn.det_E(beyond, REF.a, REF.b, REF.l) < 0
+    with pytest.raises(ForwardKinematicsError, match=r"forward kinematics of theta = \[0\.3775.*continuation from home"):
+        estimator.reset(theta0=rn.ik(beyond, REF.a, REF.b, REF.l)[0])
+    np.testing.assert_allclose(estimator.q, machine.home)
