@@ -10,7 +10,19 @@ Two independent routes to the same model:
   + 1/2 m_s |J_theta dq|^2 with v_c, omega from the pose rates, and
   M_q(q) ddq + h(q, dq) = J_theta(q)^T Q, J_theta = d theta / d q.
 
-V = -m g . p_c - m_s g_z sum(theta_i): platform and sliders in gravity (links massless).
+V = -m g . p_c - m_s g_z sum(theta_i): platform and sliders in gravity.
+
+Optional physics of :class:`~hexapod.models.machine.MassProperties`, each zero by default and
+then absent from the expressions (the functions are the same, bit for bit, as without them):
+
+- rods of mass m_r, each a uniform slender rod from C_i to A_i: T_i = m_r/6 (|v_A|^2 + v_A.v_C
+  + |v_C|^2) (the integral of 1/2 |v|^2 dm along the rod, exact: a slender rod has no inertia
+  about its own axis), V_i = -m_r g . (A_i + C_i)/2;
+- reflected drive mass m_d,i per actuator: 1/2 m_d,i dtheta_i^2 (no weight);
+- rail friction per actuator, f_i = c_i tanh(dtheta_i / w) + b_i dtheta_i, a force the actuator
+  must overcome: Q = (frictionless Q) + f(dtheta). The tanh keeps the model smooth for the
+  optimizers; w (``coulomb_width``) is the speed at which it reaches tanh(1) = 76 % of c_i.
+
 Every derivative is taken by CasADi's automatic differentiation.
 """
 
@@ -40,9 +52,27 @@ def inertia_base(q: ca.SX, mass: MassProperties) -> ca.SX:
     return ca.mtimes(ca.mtimes(R, ca.diag(ca.DM(mass.J))), R.T)
 
 
+def friction(dtheta: ca.SX, mass: MassProperties) -> ca.SX | None:
+    """f(dtheta) = c tanh(dtheta / w) + b dtheta per actuator, or None without friction."""
+    if not mass.has_friction:
+        return None
+    c, b = ca.DM(mass.coulomb), ca.DM(mass.viscous)
+    return c * ca.tanh(dtheta / mass.coulomb_width) + b * dtheta
+
+
+def _rod_points(q: ca.SX, geometry: Geometry) -> tuple[list[ca.SX], list[ca.SX]]:
+    A = platform_points(q, geometry)
+    theta, _ = leg_heights(A, geometry)
+    return A, slider_points(theta, geometry)
+
+
 def potential_energy(q: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
     g = ca.DM(mass.gravity)
-    return -mass.m * ca.dot(g, centre_of_mass(q, geometry)) - mass.m_s * g[2] * ca.sum1(_theta(q, geometry))
+    V = -mass.m * ca.dot(g, centre_of_mass(q, geometry)) - mass.m_s * g[2] * ca.sum1(_theta(q, geometry))
+    if mass.rod_mass:
+        A, C = _rod_points(q, geometry)
+        V = V - mass.rod_mass * sum(ca.dot(g, (A[i] + C[i]) / 2) for i in range(len(A)))
+    return V
 
 
 def kinetic_energy_pose(q: ca.SX, dq: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
@@ -50,11 +80,19 @@ def kinetic_energy_pose(q: ca.SX, dq: ca.SX, geometry: Geometry, mass: MassPrope
     v_c = ca.jtimes(centre_of_mass(q, geometry), q, dq)
     omega = ca.mtimes(angular_velocity_map(q[3:6]), dq[3:6])
     dtheta = ca.jtimes(_theta(q, geometry), q, dq)
-    return (
+    T = (
         0.5 * mass.m * ca.dot(v_c, v_c)
         + 0.5 * ca.dot(omega, ca.mtimes(inertia_base(q, mass), omega))
         + 0.5 * mass.m_s * ca.dot(dtheta, dtheta)
     )
+    if any(mass.reflected_mass):
+        T = T + 0.5 * ca.dot(ca.DM(mass.reflected_mass), dtheta * dtheta)
+    if mass.rod_mass:
+        A, C = _rod_points(q, geometry)
+        for i in range(len(A)):
+            v_A, v_C = ca.jtimes(A[i], q, dq), ca.jtimes(C[i], q, dq)
+            T = T + mass.rod_mass / 6 * (ca.dot(v_A, v_A) + ca.dot(v_A, v_C) + ca.dot(v_C, v_C))
+    return T
 
 
 def actuator_mass_matrix(q: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
@@ -68,7 +106,21 @@ def actuator_mass_matrix(q: ca.SX, geometry: Geometry, mass: MassProperties) -> 
     G = ca.diag(ca.vertcat(*[r[2] for r in rows]))
     M = ca.diagcat(mass.m * ca.SX.eye(3), inertia_base(q, mass))
     X = ca.mtimes(E_inv, G)
-    return ca.mtimes(ca.mtimes(X.T, M), X) + mass.m_s * ca.SX.eye(6)
+    M_theta = ca.mtimes(ca.mtimes(X.T, M), X) + mass.m_s * ca.SX.eye(6)
+    if any(mass.reflected_mass):
+        M_theta = M_theta + ca.diag(ca.DM(mass.reflected_mass))
+    if mass.rod_mass:
+        # v_A = v_c + omega x (A - p_c) = [I, -[A - p_c]x] X dtheta; v_C = u_i dtheta_i
+        p_c = centre_of_mass(q, geometry)
+        for i in range(len(A)):
+            r = A[i] - p_c
+            skew = ca.vertcat(ca.horzcat(0, -r[2], r[1]), ca.horzcat(r[2], 0, -r[0]), ca.horzcat(-r[1], r[0], 0))
+            P = ca.mtimes(ca.horzcat(ca.SX.eye(3), -skew), X)
+            S = ca.SX.zeros(3, 6)
+            S[2, i] = 1
+            PS = ca.mtimes(P.T, S)
+            M_theta = M_theta + mass.rod_mass / 3 * (ca.mtimes(P.T, P) + 0.5 * (PS + PS.T) + ca.mtimes(S.T, S))
+    return M_theta
 
 
 def kinetic_energy_actuator(q: ca.SX, dtheta: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
@@ -84,6 +136,9 @@ def pose_dynamics(q: ca.SX, dq: ca.SX, geometry: Geometry, mass: MassProperties)
     p = ca.mtimes(M_q, dq)
     h = ca.mtimes(ca.jacobian(p, q), dq) - ca.gradient(T, q) + ca.gradient(V, q)
     J_theta = ca.jacobian(_theta(q, geometry), q)
+    f = friction(ca.mtimes(J_theta, dq), mass)
+    if f is not None:
+        h = h + ca.mtimes(J_theta.T, f)
     return M_q, h, J_theta
 
 
@@ -110,11 +165,28 @@ def pose_residual(q: ca.SX, dq: ca.SX, ddq: ca.SX, Q: ca.SX, geometry: Geometry,
     domega = ca.mtimes(W, ddq[3:6]) + ca.jtimes(omega, q, dq)
     I = inertia_base(q, mass)
     rot = ca.mtimes(W.T, ca.mtimes(I, domega) + ca.cross(omega, ca.mtimes(I, omega)))
-    return (
+    slider = mass.m_s * (acc_t - g[2]) - Q
+    if any(mass.reflected_mass):
+        slider = slider + ca.DM(mass.reflected_mass) * acc_t
+    f = friction(ca.mtimes(J_t, dq), mass)
+    if f is not None:
+        slider = slider + f
+    r = (
         mass.m * ca.mtimes(J_c.T, acc_c - g)
         + ca.vertcat(ca.SX.zeros(3), rot)
-        + ca.mtimes(J_t.T, mass.m_s * (acc_t - g[2]) - Q)
+        + ca.mtimes(J_t.T, slider)
     )
+    if mass.rod_mass:
+        # T = m/6 (|v_A|^2 + v_A.v_C + |v_C|^2): the Lagrange terms are J_A^T m (a_A/3 + a_C/6)
+        # + J_C^T m (a_C/3 + a_A/6); the weight acts at the midpoint
+        A, C = _rod_points(q, geometry)
+        m_r = mass.rod_mass
+        for i in range(len(A)):
+            J_A, J_C = ca.jacobian(A[i], q), ca.jacobian(C[i], q)
+            a_A = ca.mtimes(J_A, ddq) + ca.jtimes(ca.mtimes(J_A, dq), q, dq)
+            a_C = ca.mtimes(J_C, ddq) + ca.jtimes(ca.mtimes(J_C, dq), q, dq)
+            r = r + m_r * (ca.mtimes(J_A.T, a_A / 3 + a_C / 6 - g / 2) + ca.mtimes(J_C.T, a_C / 3 + a_A / 6 - g / 2))
+    return r
 
 
 def actuator_inverse_dynamics(
@@ -132,4 +204,6 @@ def actuator_inverse_dynamics(
     dT_dq = ca.substitute(ca.gradient(T_w, q), w, dtheta)
     dT_dtheta = ca.solve(J_theta.T, dT_dq)
     dV_dtheta = ca.solve(J_theta.T, ca.gradient(V, q))
-    return ca.mtimes(M_th, ddtheta) + dM_dtheta - dT_dtheta + dV_dtheta
+    Q = ca.mtimes(M_th, ddtheta) + dM_dtheta - dT_dtheta + dV_dtheta
+    f = friction(dtheta, mass)
+    return Q if f is None else Q + f

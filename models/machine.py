@@ -38,6 +38,35 @@ class MassProperties:
     """Mass of one slider, kg (moves with dtheta_i/dt)."""
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     """Gravity in the base frame, m/s^2."""
+    rod_mass: float = 0.0
+    """Mass of one rod, kg: a uniform slender rod between its slider joint C_i and its platform
+    joint A_i (kinetic energy m/6 (|v_A|^2 + v_A.v_C + |v_C|^2), exact; weight at the midpoint)."""
+    reflected_mass: tuple[float, ...] = (0.0,) * 6
+    """Per actuator, kg: the motor's and screw's inertia seen at the slider (kinetic only, no weight)."""
+    coulomb: tuple[float, ...] = (0.0,) * 6
+    """Per actuator, N: Coulomb friction of the rail, smoothed as coulomb * tanh(dtheta / coulomb_width)."""
+    viscous: tuple[float, ...] = (0.0,) * 6
+    """Per actuator, N*s/m: viscous friction of the rail, viscous * dtheta."""
+    coulomb_width: float = 1e-3
+    """Slider speed, m/s, over which the smooth Coulomb force rises to tanh(1) = 76 % of its value."""
+
+    def __post_init__(self) -> None:
+        for name in ("reflected_mass", "coulomb", "viscous"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 6:
+                raise InputError(f"{name}: expected 6 values (one per actuator), got {len(value)}")
+            for i, v in enumerate(value):
+                if not (math.isfinite(v) and v >= 0):
+                    raise InputError(f"{name}[{i}] (actuator {i + 1}) = {v!r}: expected a finite value >= 0")
+            object.__setattr__(self, name, value)
+        if not (math.isfinite(self.rod_mass) and self.rod_mass >= 0):
+            raise InputError(f"rod_mass = {self.rod_mass!r} kg: expected a finite mass >= 0 kg")
+        if not (math.isfinite(self.coulomb_width) and self.coulomb_width > 0):
+            raise InputError(f"coulomb_width = {self.coulomb_width!r} m/s: expected a finite speed > 0 m/s")
+
+    @property
+    def has_friction(self) -> bool:
+        return any(self.coulomb) or any(self.viscous)
 
 
 @dataclass(frozen=True)
@@ -120,10 +149,15 @@ MACHINE_KEYS: dict[str, Key | Table] = {
     "dynamics": Table({
         "m": Key("mass", "kg", **_POSITIVE), "J": Key("inertia", "kg*m^2", length=3, **_POSITIVE),
         "m_s": Key("mass", "kg", lo=0.0, required=True), "gravity": Key("acceleration", "m/s^2", length=3),
+        "rod_mass": Key("mass", "kg", lo=0.0),
     }, required=True),
+    "friction": Table({
+        "coulomb": Key("force", "N", lo=0.0, length=6), "viscous": Key("damping", "N*s/m", lo=0.0, length=6),
+        "width": Key("velocity", "m/s", lo=0.0, lo_open=True),
+    }),
     "limits": Table({k: dataclasses.replace(v, required=True) for k, v in LIMIT_KEYS.items()}, required=True),
     "home": Table({"pose": Key("pose", length=6, required=True)}, required=True),
-    "drive": Table({"cycle": Key("time", "s", lo=0.0, lo_open=True)}),
+    "drive": Table({"cycle": Key("time", "s", lo=0.0, lo_open=True), "reflected_mass": Key("mass", "kg", lo=0.0, length=6)}),
 }
 """Every key of a machine file (``docs/files.md``)."""
 
@@ -156,7 +190,9 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
     top = read_table(data, MACHINE_KEYS)
     g, s, d, lim = (read_table(top[k], MACHINE_KEYS[k].keys, k) for k in ("geometry", "stroke", "dynamics", "limits"))
     home = read_table(top["home"], MACHINE_KEYS["home"].keys, "home")
-    cycle = read_table(top.get("drive", {}), MACHINE_KEYS["drive"].keys, "drive").get("cycle", 0.001)
+    drive = read_table(top.get("drive", {}), MACHINE_KEYS["drive"].keys, "drive")
+    friction = read_table(top.get("friction", {}), MACHINE_KEYS["friction"].keys, "friction")
+    cycle = drive.get("cycle", 0.001)
     if s["min"] >= s["max"]:
         raise InputError(f"stroke.min = {s['min']!r} m, stroke.max = {s['max']!r} m: expected min < max")
     J = d["J"]
@@ -173,7 +209,12 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
         name=top.get("name", "custom"),
         design=design,
         geometry=geometry,
-        mass=MassProperties(m=d["m"], J=J, m_s=d["m_s"], gravity=d.get("gravity", (0.0, 0.0, -9.81))),
+        mass=MassProperties(
+            m=d["m"], J=J, m_s=d["m_s"], gravity=d.get("gravity", (0.0, 0.0, -9.81)), rod_mass=d.get("rod_mass", 0.0),
+            reflected_mass=tuple(drive.get("reflected_mass", (0.0,) * 6)),
+            coulomb=tuple(friction.get("coulomb", (0.0,) * 6)), viscous=tuple(friction.get("viscous", (0.0,) * 6)),
+            coulomb_width=friction.get("width", 1e-3),
+        ),
         limits=Limits(stroke_min=s["min"], stroke_max=s["max"], **lim),
         home=np.array(home["pose"], dtype=float),
         drive_cycle=cycle,

@@ -232,3 +232,65 @@ def fd_jacobian(fun, x, h: float = 1e-6) -> np.ndarray:
         d[k] = h
         cols.append((np.ravel(fun(x + d)) - np.ravel(fun(x - d))) / (2 * h))
     return np.column_stack(cols)
+
+
+# -- Newton-Euler with rod mass, drive inertia and friction ----------------------------------------
+def _path_derivatives(fun, q, dq, ddq, h: float = 1e-3):
+    """(f, df/dt, d2f/dt2) at t = 0 of f(q(t)), q(t) = q + t dq + t^2/2 ddq (five-point stencils)."""
+    q, dq, ddq = (np.asarray(v, dtype=float) for v in (q, dq, ddq))
+    f = {k: np.asarray(fun(q + k * h * dq + 0.5 * (k * h) ** 2 * ddq), dtype=float) for k in (-2, -1, 0, 1, 2)}
+    d1 = (f[-2] - 8 * f[-1] + 8 * f[1] - f[2]) / (12 * h)
+    d2 = (-f[-2] + 16 * f[-1] - 30 * f[0] + 16 * f[1] - f[2]) / (12 * h * h)
+    return f[0], d1, d2
+
+
+def smooth_friction(dtheta, coulomb, viscous, width) -> np.ndarray:
+    return np.asarray(coulomb) * np.tanh(np.asarray(dtheta) / width) + np.asarray(viscous) * np.asarray(dtheta)
+
+
+def newton_euler_forces(q, dq, ddq, a, b, l, com, m, J, m_s, rod_mass=0.0, reflected=0.0,
+                        coulomb=0.0, viscous=0.0, width=1e-3, gravity=GRAVITY) -> np.ndarray:
+    """Actuator forces Q (along +z on each slider) for the motion (q, dq, ddq), body by body.
+
+    Rod i (uniform slender rod C_i -> A_i, length L, mass m_r, centre G_i): the platform pushes it
+    with -F_i at A_i, its slider with K_i at C_i. Newton: K_i - F_i + m_r g = m_r a_G. Euler about
+    G_i, with H_G = m_r L^2/12 e x de/dt exactly (no inertia about the rod's axis):
+    (L/2) e x (-F_i - K_i) = m_r L^2/12 e x d2e/dt2. These fix F_i up to its component t_i e_i
+    along the rod. Platform: sum F_i + m g = m a_c and sum (A_i - p_c) x F_i = J_b alpha +
+    omega x J_b omega, six linear equations in t. Slider i along its rail: (m_s + m_d) d2theta_i =
+    Q_i - K_i . z + m_s g_z - f_i(dtheta_i). Kinematics by finite differences along the path.
+    """
+    gravity = np.asarray(gravity, dtype=float)
+    a, b, l, com = (np.asarray(v, dtype=float) for v in (a, b, l, com))
+    A, vA, aA = _path_derivatives(lambda x: platform_points(x, a), q, dq, ddq)
+    th, dth, ddth = _path_derivatives(lambda x: ik(x, a, b, l)[0], q, dq, ddq)
+    C, vC, aC = (np.column_stack([b[:, 0] * s, b[:, 1] * s, t]) for s, t in ((1, th), (0, dth), (0, ddth)))
+    pc, _, a_c = _path_derivatives(lambda x: centre_of_mass(x, com), q, dq, ddq)
+    R, dR, ddR = _path_derivatives(lambda x: rotation(x[3:]), q, dq, ddq)
+    omega = vee(dR @ R.T)
+    alpha = vee(ddR @ R.T)  # R'' R^T = [alpha] + [omega]^2, whose skew part is [alpha]
+    J_b = R @ np.diag(J) @ R.T
+    e = (A - C) / l[:, None]
+    dde = (aA - aC) / l[:, None]
+    aG = (aA + aC) / 2
+    # e x F_i = -(m_r L / 12) e x dde - (m_r / 2) e x (aG - g): F_i = t_i e_i + (e x F_i) x e
+    exF = -(rod_mass * l[:, None] / 12) * np.cross(e, dde) - (rod_mass / 2) * np.cross(e, aG - gravity)
+    F_perp = np.cross(exF, e)
+    lever = A - pc
+    M = np.vstack([e.T, np.cross(lever, e).T])  # columns: unit wrench of each t_i about p_c
+    rhs = np.concatenate([m * (a_c - gravity) - F_perp.sum(axis=0),
+                          J_b @ alpha + np.cross(omega, J_b @ omega) - np.cross(lever, F_perp).sum(axis=0)])
+    t = np.linalg.solve(M, rhs)
+    F = t[:, None] * e + F_perp
+    K = F + rod_mass * (aG - gravity)
+    return (m_s + np.asarray(reflected)) * ddth - m_s * gravity[2] + K[:, 2] + smooth_friction(dth, coulomb, viscous, width)
+
+
+def rod_kinetic_energy(q, dq, a, b, l, rod_mass) -> float:
+    """sum_i m_r/2 * integral_0^1 |v(s)|^2 ds along rod i (v linear in s: two-point Gauss-Legendre, exact)."""
+    zero = np.zeros(6)
+    _, vA, _ = _path_derivatives(lambda x: platform_points(x, a), q, dq, zero)
+    _, dth, _ = _path_derivatives(lambda x: ik(x, a, b, l)[0], q, dq, zero)
+    vC = np.column_stack([np.zeros(6), np.zeros(6), dth])
+    nodes = 0.5 + np.array([-0.5, 0.5]) / np.sqrt(3.0)
+    return float(sum(rod_mass / 2 * 0.5 * np.sum((vC + s * (vA - vC)) ** 2) for s in nodes))
