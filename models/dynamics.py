@@ -29,9 +29,10 @@ Every derivative is taken by CasADi's automatic differentiation.
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 from .geometry import Geometry
-from .kinematics import angular_velocity_map, leg_heights, platform_points, rotation_matrix, slider_points
+from .kinematics import angular_velocity_map, leg_heights, platform_points, rotation_matrix, slider_points, transmission
 from .machine import MassProperties
 from .screws import det_and_adjugate, shift_moment_origin, wrench_rows
 
@@ -60,6 +61,11 @@ def friction(dtheta: ca.SX, mass: MassProperties) -> ca.SX | None:
     return c * ca.tanh(dtheta / mass.coulomb_width) + b * dtheta
 
 
+def _rail_gravity(geometry: Geometry, mass: MassProperties) -> ca.DM:
+    """g . u_i per rail (g_z on vertical rails)."""
+    return ca.DM(np.asarray(geometry.u) @ np.asarray(mass.gravity, dtype=float))
+
+
 def _rod_points(q: ca.SX, geometry: Geometry) -> tuple[list[ca.SX], list[ca.SX]]:
     A = platform_points(q, geometry)
     theta, _ = leg_heights(A, geometry)
@@ -68,7 +74,10 @@ def _rod_points(q: ca.SX, geometry: Geometry) -> tuple[list[ca.SX], list[ca.SX]]
 
 def potential_energy(q: ca.SX, geometry: Geometry, mass: MassProperties) -> ca.SX:
     g = ca.DM(mass.gravity)
-    V = -mass.m * ca.dot(g, centre_of_mass(q, geometry)) - mass.m_s * g[2] * ca.sum1(_theta(q, geometry))
+    if geometry.vertical_rails:
+        V = -mass.m * ca.dot(g, centre_of_mass(q, geometry)) - mass.m_s * g[2] * ca.sum1(_theta(q, geometry))
+    else:  # slider i at b_i + theta_i u_i: its height along g changes by (g . u_i) theta_i
+        V = -mass.m * ca.dot(g, centre_of_mass(q, geometry)) - mass.m_s * ca.dot(_rail_gravity(geometry, mass), _theta(q, geometry))
     if mass.rod_mass:
         A, C = _rod_points(q, geometry)
         V = V - mass.rod_mass * sum(ca.dot(g, (A[i] + C[i]) / 2) for i in range(len(A)))
@@ -103,7 +112,7 @@ def actuator_mass_matrix(q: ca.SX, geometry: Geometry, mass: MassProperties) -> 
     rows_c = shift_moment_origin(rows, centre_of_mass(q, geometry))
     det, adj = det_and_adjugate(rows_c)
     E_inv = ca.vertcat(*[ca.horzcat(*r) for r in adj]) / det
-    G = ca.diag(ca.vertcat(*[r[2] for r in rows]))
+    G = ca.diag(ca.vertcat(*transmission(rows, geometry)))
     M = ca.diagcat(mass.m * ca.SX.eye(3), inertia_base(q, mass))
     X = ca.mtimes(E_inv, G)
     M_theta = ca.mtimes(ca.mtimes(X.T, M), X) + mass.m_s * ca.SX.eye(6)
@@ -165,7 +174,7 @@ def pose_residual(q: ca.SX, dq: ca.SX, ddq: ca.SX, Q: ca.SX, geometry: Geometry,
     domega = ca.mtimes(W, ddq[3:6]) + ca.jtimes(omega, q, dq)
     I = inertia_base(q, mass)
     rot = ca.mtimes(W.T, ca.mtimes(I, domega) + ca.cross(omega, ca.mtimes(I, omega)))
-    slider = mass.m_s * (acc_t - g[2]) - Q
+    slider = mass.m_s * (acc_t - (g[2] if geometry.vertical_rails else _rail_gravity(geometry, mass))) - Q
     if any(mass.reflected_mass):
         slider = slider + ca.DM(mass.reflected_mass) * acc_t
     f = friction(ca.mtimes(J_t, dq), mass)

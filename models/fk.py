@@ -70,11 +70,34 @@ class FKResult:
         }
 
 
+@dataclass(frozen=True)
+class FKBatch:
+    """Forward kinematics of a batch (:meth:`hexapod.models.Model.forward_kinematics_batch`)."""
+
+    q: np.ndarray
+    """(N, 6) poses."""
+    residual: np.ndarray
+    """(N,) max |theta(q) - theta| per row, m (inf where a leg cannot reach)."""
+    det_E: np.ndarray
+    """(N,) det(E), m^3."""
+    sigma_det_E: np.ndarray
+    """(N,) sigma * det(E), m^3."""
+    nominal: np.ndarray
+    """(N,) bool: sigma * det(E) > 0."""
+    converged: np.ndarray
+    """(N,) bool: a root with every slider below its joint and the residual within tolerance."""
+    iterations: np.ndarray
+    """(N,) Newton iterations."""
+
+    @property
+    def ok(self) -> np.ndarray:
+        """(N,) bool: converged and nominal."""
+        return self.converged & self.nominal
+
+
 def rails(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
     """(origins, directions) of the six rails, (6, 3) each: C_i = origin_i + theta_i u_i."""
-    u = np.zeros((N_LEGS, 3))
-    u[:, 2] = 1.0
-    return np.asarray(geometry.b, dtype=float), u
+    return np.asarray(geometry.b, dtype=float), np.asarray(geometry.u, dtype=float)
 
 
 def _angle_map(angles: np.ndarray) -> np.ndarray:
@@ -113,13 +136,20 @@ def closure(q: np.ndarray, theta: np.ndarray, geometry: Geometry, jacobian: bool
 
 
 def ik(q: np.ndarray, geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
-    """(theta, reach margin) of poses q (n, 6) by Eqs. 1-4 in numpy (theta NaN where a leg cannot reach)."""
+    """(theta, reach margin) of poses q (n, 6) in numpy, the expressions of
+    :func:`hexapod.models.kinematics.leg_heights` (theta NaN where a leg cannot reach)."""
     R = rotation_matrix_np(q[:, 3:6])
     A = q[:, None, 0:3] + np.einsum("njk,ik->nij", R, geometry.a)
-    origin, _ = rails(geometry)
-    margin = np.asarray(geometry.l) ** 2 - np.sum((A[:, :, :2] - origin[None, :, :2]) ** 2, axis=-1)
+    origin, u = rails(geometry)
+    l2 = np.asarray(geometry.l) ** 2
     with np.errstate(invalid="ignore"):
-        return A[:, :, 2] - np.sqrt(margin), margin
+        if geometry.vertical_rails:
+            margin = l2 - np.sum((A[:, :, :2] - origin[None, :, :2]) ** 2, axis=-1)
+            return A[:, :, 2] - np.sqrt(margin), margin
+        w = A - origin[None]
+        s = np.einsum("nij,ij->ni", w, u)
+        margin = s * s - np.einsum("nij,nij->ni", w, w) + l2
+        return s - np.sqrt(margin), margin
 
 
 def det_E(q: np.ndarray, theta: np.ndarray, geometry: Geometry) -> np.ndarray:

@@ -3,7 +3,9 @@
 Conventions (docs/conventions.md §3): joint k = 0..5 (leg k+1 of the paper) lies at the angle
 ``120 deg * (k // 2) - psi/2`` for even k and ``120 deg * (k // 2) + psi/2`` for odd k on a
 circle of radius R. The platform uses (R_p, psi_p), the base (R_b, psi_b). Rails are vertical
-through B_i = (x_Bi, y_Bi, 0); the slider C_i = (x_Bi, y_Bi, theta_i).
+through B_i = (x_Bi, y_Bi, 0); the slider C_i = (x_Bi, y_Bi, theta_i). A general
+:class:`Geometry` (a machine file's ``[geometry.legs]``) gives each rail its origin b_i (the
+slider's joint at theta = 0) and direction u_i: C_i = b_i + theta_i u_i.
 """
 
 from __future__ import annotations
@@ -96,9 +98,20 @@ class Geometry:
     """(6,) link lengths A_i C_i, m."""
     com: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """(3,) centre of mass of the platform in the platform frame, m."""
+    u: np.ndarray | None = None
+    """(6, 3) unit rail directions in the base frame (None: vertical, +z); normalised here, a zero
+    row refused. The slider of leg i is at C_i = b_i + theta_i u_i."""
 
     def __post_init__(self) -> None:
-        for name, shape in (("a", (6, 3)), ("b", (6, 3)), ("l", (6,)), ("com", (3,))):
+        u = np.tile([0.0, 0.0, 1.0], (N_LEGS, 1)) if self.u is None else np.asarray(self.u, dtype=float)
+        if u.shape != (N_LEGS, 3):
+            raise InputError(f"geometry u: expected shape (6, 3), got {u.shape}")
+        norm = np.linalg.norm(u, axis=1)
+        for i, n in enumerate(norm):
+            if not (np.isfinite(n) and n > 1e-12):
+                raise InputError(f"geometry u[{i}] (rail of leg {i + 1}) = {u[i].tolist()}: expected a non-zero direction")
+        object.__setattr__(self, "u", u / norm[:, None])
+        for name, shape in (("a", (6, 3)), ("b", (6, 3)), ("l", (6,)), ("com", (3,)), ("u", (6, 3))):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
                 raise InputError(f"geometry {name}: expected shape {shape}, got {value.shape}")
@@ -110,8 +123,12 @@ class Geometry:
         for i, li in enumerate(self.l):
             if li <= 0:
                 raise InputError(f"geometry l[{i}] (leg {i + 1}) = {li}: expected > 0 m")
-        if np.any(self.b[:, 2] != 0):
-            raise InputError("geometry b: rail foot points must lie in the base plane z = 0")
+
+    @property
+    def vertical_rails(self) -> bool:
+        """Every rail vertical (+z) with its origin in the base plane z = 0: the symmetric machine's
+        layout, for which the model keeps the expressions of Eqs. 1-4 (theta_i = z_Ai - h_i)."""
+        return bool(np.all(self.u == np.array([0.0, 0.0, 1.0])) and np.all(self.b[:, 2] == 0))
 
 
 def joint_layout_sx(radius: ca.SX, psi: ca.SX) -> ca.SX:
@@ -133,6 +150,8 @@ class SymbolicGeometry:
     """(6, 3) rail foot points (z = 0)."""
     l: ca.SX
     """(6,) link lengths."""
+    vertical_rails = True
+    """Rails vertical through (b_x, b_y, 0) (the layout of Fig. 2a)."""
 
     @classmethod
     def from_design(cls, l: ca.SX, psi_p: ca.SX, psi_b: ca.SX, R_p: ca.SX, R_b: ca.SX) -> SymbolicGeometry:

@@ -8,7 +8,9 @@ A_i = p + R a_i. Inverse kinematics with the slider below its platform joint:
     theta_i = z_Ai - h_i                                   (Eq. 4)
 
 The reach margin l_i^2 - g_i^2 is > 0 exactly when leg i can reach. The builders here take
-CasADi SX expressions and return SX expressions; :mod:`hexapod.models.model` wraps them into
+CasADi SX expressions and return SX expressions. On a general geometry (rails along u_i from
+b_i) each leg is the quadratic |A_i - b_i - theta_i u_i| = l_i, the slider behind its joint
+along u_i (:func:`leg_heights`); :mod:`hexapod.models.model` wraps them into
 ``casadi.Function`` objects.
 """
 
@@ -87,6 +89,16 @@ def leg_heights(A: list[ca.SX], geometry: Geometry | SymbolicGeometry) -> tuple[
     theta_i is NaN where the margin is negative (the leg cannot reach).
     """
     theta, margin = [], []
+    if not geometry.vertical_rails:
+        # |A - b - theta u| = l: theta^2 - 2 theta (u.w) + |w|^2 - l^2 = 0 with w = A - b; the
+        # smaller root, (A - C).u = sqrt(margin) > 0, puts the slider behind its joint along u
+        for i in range(N_LEGS):
+            w = A[i] - ca.DM(geometry.b[i])
+            s = ca.dot(ca.DM(geometry.u[i]), w)
+            m = s * s - ca.dot(w, w) + geometry.l[i] ** 2
+            margin.append(m)
+            theta.append(s - ca.sqrt(m))
+        return theta, margin
     for i in range(N_LEGS):
         dx = A[i][0] - geometry.b[i, 0]
         dy = A[i][1] - geometry.b[i, 1]
@@ -97,5 +109,14 @@ def leg_heights(A: list[ca.SX], geometry: Geometry | SymbolicGeometry) -> tuple[
 
 
 def slider_points(theta: list[ca.SX], geometry: Geometry | SymbolicGeometry) -> list[ca.SX]:
-    """C_i = (x_Bi, y_Bi, theta_i)."""
+    """C_i = (x_Bi, y_Bi, theta_i) on vertical rails, else b_i + theta_i u_i."""
+    if not geometry.vertical_rails:
+        return [ca.DM(geometry.b[i]) + theta[i] * ca.DM(geometry.u[i]) for i in range(N_LEGS)]
     return [ca.vertcat(geometry.b[i, 0], geometry.b[i, 1], theta[i]) for i in range(N_LEGS)]
+
+
+def transmission(rows: list[list[ca.SX]], geometry: Geometry | SymbolicGeometry) -> list[ca.SX]:
+    """e_i . u_i per leg (G = diag of it, E xi = G dtheta): e_zi on vertical rails."""
+    if not geometry.vertical_rails:
+        return [sum(r[k] * float(geometry.u[i][k]) for k in range(3)) for i, r in enumerate(rows)]
+    return [r[2] for r in rows]

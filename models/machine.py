@@ -137,12 +137,36 @@ LIMIT_KEYS: dict[str, Key | Table] = {
 }
 """The [limits] keys: required in a machine file, overrides in a scenario's [limits]."""
 _PSI = Key("angle", "deg", lo=0.0, hi=120 * _DEG, hi_open=True, required=True)
+LEG_KEYS: dict[str, Key | Table] = {
+    "rail_origin": Key("length", "m", length=6),
+    "rail_direction": Key("ratio", length=6),
+    "platform_joint": Key("length", "m", length=6),
+    "l": Key("length", "m", length=6, **{k: v for k, v in _POSITIVE.items() if k != "required"}),
+}
+"""[geometry.legs]: per leg, rows of 3 numbers (the first three) or a number (l); each defaults to
+the value of the symmetric keys."""
+
+
+def _read_rows(name: str, key: Key, raw: Any) -> Any:
+    """A [geometry.legs] value: six rows of three numbers (``l``: six numbers)."""
+    if name.endswith(".l"):
+        return key.read(name, raw)
+    if not isinstance(raw, list) or len(raw) != 6:
+        raise InputError(f"{name} = {raw!r}: expected 6 rows (one per leg) of 3 numbers" + (f" in {key.unit}" if key.unit else ""))
+    row = dataclasses.replace(key, length=3)
+    rows = np.array([row.read(f"{name}[{i}]", r) for i, r in enumerate(raw)], dtype=float)
+    if name.endswith("rail_direction"):
+        for i, r in enumerate(rows):
+            if not np.linalg.norm(r) > 1e-12:
+                raise InputError(f"{name}[{i}] = {raw[i]!r}: rail of leg {i + 1} has no direction (expected a non-zero vector)")
+    return rows
 MACHINE_KEYS: dict[str, Key | Table] = {
     "name": Key("str"),
     "geometry": Table({
         "R_b": Key("length", "m", **_POSITIVE), "R_p": Key("length", "m", **_POSITIVE),
         "psi_b": _PSI, "psi_p": _PSI, "l": Key("length", "m", **_POSITIVE),
         "com": Key("length", "m", length=3),
+        "legs": Table(LEG_KEYS),
     }, required=True),
     "stroke": Table({"min": Key("length", "m", lo=0.0, required=True), "max": Key("length", "m", required=True)},
                     required=True),
@@ -204,7 +228,15 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
             )
     design = Design(l=g["l"], psi_p=g["psi_p"], psi_b=g["psi_b"], R_p=g["R_p"], R_b=g["R_b"])
     geometry = design.geometry()
-    geometry = Geometry(a=geometry.a, b=geometry.b, l=geometry.l, com=np.array(g.get("com", [0.0] * 3)))
+    com = np.array(g.get("com", [0.0] * 3))
+    if "legs" in g:
+        legs = read_table(g["legs"], LEG_KEYS, "geometry.legs", read=_read_rows)
+        geometry = Geometry(
+            a=legs.get("platform_joint", geometry.a), b=legs.get("rail_origin", geometry.b),
+            l=np.array(legs.get("l", geometry.l)), com=com, u=legs.get("rail_direction"),
+        )
+    else:
+        geometry = Geometry(a=geometry.a, b=geometry.b, l=geometry.l, com=com)
     machine = Machine(
         name=top.get("name", "custom"),
         design=design,
@@ -225,14 +257,11 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
 
 def _check_home(machine: Machine) -> None:
     """The home pose must be reachable and inside the stroke (a plain numpy check, no CasADi)."""
-    from .kinematics import rotation_matrix_np
+    from .fk import ik
     from .limits import POSE_CHECKS, describe, pose_violations
 
-    q = machine.home
-    A = q[:3] + machine.geometry.a @ rotation_matrix_np(q[3:]).T
-    margin = machine.geometry.l**2 - np.sum((A[:, :2] - machine.geometry.b[:, :2]) ** 2, axis=1)
-    with np.errstate(invalid="ignore"):
-        res = {"reach_margin": margin[None], "theta": (A[:, 2] - np.sqrt(margin))[None]}
+    theta, margin = ik(machine.home[None], machine.geometry)
+    res = {"reach_margin": margin, "theta": theta}
     violations = pose_violations(res, machine.limits, checks=POSE_CHECKS[:3])[0]
     if violations:
         raise InputError(f"home.pose: {describe(violations[0], machine.limits)}")

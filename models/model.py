@@ -51,7 +51,7 @@ from .codegen import CompiledFunction, densified, warn_no_compiler
 from .exceptions import CompilerUnavailable, ForwardKinematicsError, InputError, PoseInputError
 from .fk import FKResult
 from .geometry import Geometry
-from .kinematics import leg_heights, platform_points, rotation_matrix, slider_points
+from .kinematics import leg_heights, platform_points, rotation_matrix, slider_points, transmission
 from .machine import Machine
 
 POSE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -108,7 +108,7 @@ class SymbolicModel:
     def _build_wrench(self) -> ca.Function:
         q, _, _, _, rows = self._pose()
         det = screws.determinant(rows)
-        e_z = ca.vertcat(*[r[2] for r in rows])
+        e_z = ca.vertcat(*transmission(rows, self.geometry))
         return ca.Function("wrench", [q], [_rows_to_sx(rows), det, e_z], ["q"], ["E", "det_E", "e_z"])
 
     def _build_pressure(self) -> ca.Function:
@@ -122,7 +122,7 @@ class SymbolicModel:
         q, A, theta, margin, rows = self._pose()
         det, adj = screws.det_and_adjugate(rows)
         alpha = pressure.pressure_angles(rows, adj, A)
-        e_z = ca.vertcat(*[r[2] for r in rows])
+        e_z = ca.vertcat(*transmission(rows, self.geometry))
         return ca.Function(
             "analysis",
             [q],
@@ -165,7 +165,7 @@ class SymbolicModel:
     def _build_decoupling(self) -> ca.Function:
         q, _, _, _, rows = self._pose()
         rows_c = screws.shift_moment_origin(rows, dynamics.centre_of_mass(q, self.geometry))
-        G = ca.diag(ca.vertcat(*[r[2] for r in rows]))
+        G = ca.diag(ca.vertcat(*transmission(rows, self.geometry)))
         R = rotation_matrix(q[3:6])
         J_sqrt = ca.mtimes(ca.mtimes(R, ca.diag(ca.sqrt(ca.DM(self.mass.J)))), R.T)
         D = decoupling.decoupling_matrix(rows_c, G, self.mass.m, J_sqrt)
@@ -455,6 +455,31 @@ class Model:
             f"{run.closure[0]:.3g} m after {int(run.iterations[0])} damped Newton iterations, limit {tol:.1g} m), "
             f"nor by continuation from home: no pose of the nominal assembly mode found"
         )
+
+    def forward_kinematics_batch(
+        self, theta: np.ndarray, q0: np.ndarray | None = None, tol: float = 1e-12, max_iter: int = 50
+    ) -> fk.FKBatch:
+        """Forward kinematics of each row of theta (N, 6), damped Newton from q0 ((6,) or (N, 6),
+        default home) for all rows at once. No continuation and no exception for a row: each
+        row reports whether it converged and whether it is in the nominal mode (``ok`` = both);
+        :meth:`forward_kinematics` is the checked answer for one row."""
+        th = np.array(theta, dtype=float)
+        if th.ndim != 2 or th.shape[1] != 6 or not np.all(np.isfinite(th)):
+            raise PoseInputError(f"theta: expected a finite (N, 6) array of actuator positions (m), got shape {th.shape}")
+        start = self.machine.home if q0 is None else np.array(q0, dtype=float)
+        start = np.broadcast_to(start, th.shape) if start.shape in ((6,), th.shape) else None
+        if start is None or not np.all(np.isfinite(start)):
+            raise PoseInputError(f"q0: expected a finite pose (6,) or one per row ({th.shape[0]}, 6)")
+        geometry = self.machine.geometry
+        run = fk.solve(geometry, th, start, tol, max_iter)
+        ik_theta, _ = fk.ik(run.q, geometry)
+        with np.errstate(invalid="ignore"):
+            res = np.max(np.abs(ik_theta - th), axis=1)
+        res = np.where(np.isfinite(res), res, np.inf)
+        det = fk.det_E(run.q, th, geometry)
+        converged = run.converged & run.branch_ok & (res <= max(1e3 * tol, 1e-9))
+        return fk.FKBatch(q=run.q, residual=res, det_E=det, sigma_det_E=self.sigma * det,
+                          nominal=self.sigma * det > 0, converged=converged, iterations=run.iterations)
 
     def assembly_modes(self, theta: np.ndarray, starts: int = 512, tol: float = 1e-12, max_iter: int = 80) -> list[FKResult]:
         """Every real pose with IK(q) = theta that damped Newton finds from a fixed set of starts.

@@ -249,7 +249,7 @@ def smooth_friction(dtheta, coulomb, viscous, width) -> np.ndarray:
 
 
 def newton_euler_forces(q, dq, ddq, a, b, l, com, m, J, m_s, rod_mass=0.0, reflected=0.0,
-                        coulomb=0.0, viscous=0.0, width=1e-3, gravity=GRAVITY) -> np.ndarray:
+                        coulomb=0.0, viscous=0.0, width=1e-3, gravity=GRAVITY, u=None, leg_ik=None) -> np.ndarray:
     """Actuator forces Q (along +z on each slider) for the motion (q, dq, ddq), body by body.
 
     Rod i (uniform slender rod C_i -> A_i, length L, mass m_r, centre G_i): the platform pushes it
@@ -257,14 +257,17 @@ def newton_euler_forces(q, dq, ddq, a, b, l, com, m, J, m_s, rod_mass=0.0, refle
     G_i, with H_G = m_r L^2/12 e x de/dt exactly (no inertia about the rod's axis):
     (L/2) e x (-F_i - K_i) = m_r L^2/12 e x d2e/dt2. These fix F_i up to its component t_i e_i
     along the rod. Platform: sum F_i + m g = m a_c and sum (A_i - p_c) x F_i = J_b alpha +
-    omega x J_b omega, six linear equations in t. Slider i along its rail: (m_s + m_d) d2theta_i =
-    Q_i - K_i . z + m_s g_z - f_i(dtheta_i). Kinematics by finite differences along the path.
+    omega x J_b omega, six linear equations in t. Slider i along its rail u_i (default +z):
+    (m_s + m_d) d2theta_i = Q_i - K_i . u_i + m_s g . u_i - f_i(dtheta_i), C_i = b_i + theta_i u_i
+    (``leg_ik(q)`` gives theta on such rails). Kinematics by finite differences along the path.
     """
     gravity = np.asarray(gravity, dtype=float)
     a, b, l, com = (np.asarray(v, dtype=float) for v in (a, b, l, com))
     A, vA, aA = _path_derivatives(lambda x: platform_points(x, a), q, dq, ddq)
-    th, dth, ddth = _path_derivatives(lambda x: ik(x, a, b, l)[0], q, dq, ddq)
-    C, vC, aC = (np.column_stack([b[:, 0] * s, b[:, 1] * s, t]) for s, t in ((1, th), (0, dth), (0, ddth)))
+    th, dth, ddth = _path_derivatives(leg_ik or (lambda x: ik(x, a, b, l)[0]), q, dq, ddq)
+    u = np.tile([0.0, 0.0, 1.0], (6, 1)) if u is None else np.asarray(u, dtype=float)
+    base = b if leg_ik is not None else np.column_stack([b[:, 0], b[:, 1], np.zeros(6)])
+    C, vC, aC = base + th[:, None] * u, dth[:, None] * u, ddth[:, None] * u
     pc, _, a_c = _path_derivatives(lambda x: centre_of_mass(x, com), q, dq, ddq)
     R, dR, ddR = _path_derivatives(lambda x: rotation(x[3:]), q, dq, ddq)
     omega = vee(dR @ R.T)
@@ -283,7 +286,8 @@ def newton_euler_forces(q, dq, ddq, a, b, l, com, m, J, m_s, rod_mass=0.0, refle
     t = np.linalg.solve(M, rhs)
     F = t[:, None] * e + F_perp
     K = F + rod_mass * (aG - gravity)
-    return (m_s + np.asarray(reflected)) * ddth - m_s * gravity[2] + K[:, 2] + smooth_friction(dth, coulomb, viscous, width)
+    return ((m_s + np.asarray(reflected)) * ddth - m_s * (u @ gravity) + np.einsum("ij,ij->i", K, u)
+            + smooth_friction(dth, coulomb, viscous, width))
 
 
 def rod_kinetic_energy(q, dq, a, b, l, rod_mass) -> float:

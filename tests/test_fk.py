@@ -158,3 +158,15 @@ def test_cli_fk(capsys):
     assert "no pose found" in capsys.readouterr().err
     assert main(["fk", "0", "0", "x", "0.3", "0.3", "0.3"]) == 2
     assert "T3 = 'x'" in capsys.readouterr().err
+
+
+def test_fk_batch_matches_numpy_ik(model_vm):
+    poses = _wide_limit_poses(40, seed=11)
+    thetas = np.array([_ik(q) for q in poses])
+    thetas[-1] = [0.0, 0.0, 0.0, 0.3, 0.3, 0.3]  # no pose: reported, not raised
+    out = model_vm.forward_kinematics_batch(thetas)
+    assert out.ok[:-1].all() and not out.converged[-1] and not out.ok[-1]
+    np.testing.assert_allclose(out.q[:-1], poses[:-1], atol=1e-9)
+    np.testing.assert_allclose(out.det_E[:-1], [_det(q) for q in poses[:-1]], rtol=1e-9)
+    with pytest.raises(PoseInputError, match="theta"):
+        model_vm.forward_kinematics_batch(thetas[:, :5])
