@@ -179,7 +179,10 @@ MACHINE_KEYS: dict[str, Key | Table] = {
         "coulomb": Key("force", "N", lo=0.0, length=6), "viscous": Key("damping", "N*s/m", lo=0.0, length=6),
         "width": Key("velocity", "m/s", lo=0.0, lo_open=True),
     }),
-    "limits": Table({k: dataclasses.replace(v, required=True) for k, v in LIMIT_KEYS.items()}, required=True),
+    "limits": Table({
+        **{k: dataclasses.replace(v, required=k != "eps_star") for k, v in LIMIT_KEYS.items()},
+        "eps_star_rel": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+    }, required=True),
     "home": Table({"pose": Key("pose", length=6, required=True)}, required=True),
     "drive": Table({"cycle": Key("time", "s", lo=0.0, lo_open=True), "reflected_mass": Key("mass", "kg", lo=0.0, length=6)}),
 }
@@ -213,6 +216,9 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
     """Validate a parsed machine TOML document and build the :class:`Machine`."""
     top = read_table(data, MACHINE_KEYS)
     g, s, d, lim = (read_table(top[k], MACHINE_KEYS[k].keys, k) for k in ("geometry", "stroke", "dynamics", "limits"))
+    if ("eps_star" in lim) == ("eps_star_rel" in lim):
+        raise InputError("limits.eps_star, limits.eps_star_rel: expected exactly one (m^3, or relative to |det(E)| at the home pose)"
+                         + (f"; got eps_star = {lim['eps_star']!r} and eps_star_rel = {lim['eps_star_rel']!r}" if "eps_star" in lim else ""))
     home = read_table(top["home"], MACHINE_KEYS["home"].keys, "home")
     drive = read_table(top.get("drive", {}), MACHINE_KEYS["drive"].keys, "drive")
     friction = read_table(top.get("friction", {}), MACHINE_KEYS["friction"].keys, "friction")
@@ -247,17 +253,22 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
             coulomb=tuple(friction.get("coulomb", (0.0,) * 6)), viscous=tuple(friction.get("viscous", (0.0,) * 6)),
             coulomb_width=friction.get("width", 1e-3),
         ),
-        limits=Limits(stroke_min=s["min"], stroke_max=s["max"], **lim),
+        limits=Limits(stroke_min=s["min"], stroke_max=s["max"], **{k: v for k, v in lim.items() if k != "eps_star_rel"},
+                      **({"eps_star": math.nan} if "eps_star" not in lim else {})),
         home=np.array(home["pose"], dtype=float),
         drive_cycle=cycle,
     )
-    _check_home(machine)
+    det = _check_home(machine)
+    if "eps_star_rel" in lim:
+        machine = dataclasses.replace(machine, limits=dataclasses.replace(machine.limits, eps_star=lim["eps_star_rel"] * abs(det)))
+    _check_home_transmission(machine, det)
     return machine
 
 
-def _check_home(machine: Machine) -> None:
-    """The home pose must be reachable and inside the stroke (a plain numpy check, no CasADi)."""
-    from .fk import ik
+def _check_home(machine: Machine) -> float:
+    """The home pose must be reachable and inside the stroke (a plain numpy check, no CasADi);
+    returns det(E) there."""
+    from .fk import det_E, ik
     from .limits import POSE_CHECKS, describe, pose_violations
 
     theta, margin = ik(machine.home[None], machine.geometry)
@@ -265,3 +276,34 @@ def _check_home(machine: Machine) -> None:
     violations = pose_violations(res, machine.limits, checks=POSE_CHECKS[:3])[0]
     if violations:
         raise InputError(f"home.pose: {describe(violations[0], machine.limits)}")
+    return float(det_E(machine.home[None], theta, machine.geometry)[0])
+
+
+def _check_home_transmission(machine: Machine, det: float) -> None:
+    """The home pose must be clear of singularity (|det(E)| >= eps_star, so that sigma, the sign of
+    det(E) there, is not round-off), inside alpha_KP and above e_z_min: numpy, no CasADi."""
+    from .fk import closure, ik
+
+    lim, q = machine.limits, machine.home
+    if not abs(det) >= lim.eps_star or det == 0:
+        raise InputError(
+            f"home.pose: |det(E)| = {abs(det):.4g} m^3 < eps_star = {lim.eps_star:.4g} m^3: the home pose is (nearly) "
+            f"singular, so the assembly mode sigma = sign(det(E)) there is not defined")
+    theta, _ = ik(q[None], machine.geometry)
+    _, _, d = closure(q[None], theta, machine.geometry, jacobian=False)
+    e = d[0] / machine.geometry.l[:, None]
+    origin, u = np.asarray(machine.geometry.b), np.asarray(machine.geometry.u)
+    C = origin + theta[0][:, None] * u
+    E = np.hstack([e, np.cross(C, e)])
+    A = C + d[0]
+    Omega = np.linalg.inv(E)  # column i: the twist (v_O, omega) reciprocal to the other five wrenches
+    for i in range(6):
+        v, w = Omega[:3, i], Omega[3:, i]
+        V = v + np.cross(w, A[i])
+        alpha = math.acos(min(1.0, abs(V @ e[i]) / np.linalg.norm(V)))
+        if alpha > lim.alpha_kp:
+            raise InputError(f"home.pose: leg {i + 1} pressure angle alpha = {math.degrees(alpha):.3f} deg > "
+                             f"alpha_kp = {math.degrees(lim.alpha_kp):.3f} deg")
+        t = float(e[i] @ u[i])
+        if t < lim.e_z_min:
+            raise InputError(f"home.pose: leg {i + 1} e_z = {t:.4g} < e_z_min = {lim.e_z_min:g}")

@@ -128,3 +128,45 @@ def test_design_dataclass_validates():
         Design(l=-1, psi_p=0.3, psi_b=1.5, R_p=0.15, R_b=0.3)
     d = Design.from_H(0.35, math.radians(20), math.radians(90), 0.5, 0.30)
     assert d.R_p == pytest.approx(0.15) and d.ratio == pytest.approx(0.5)
+
+
+# -- a sound home pose and the size of eps_star ------------------------------------------------------
+@pytest.mark.parametrize("changes, words", [
+    # psi_p = psi_b: the joints of a pair lie on lines through the centre, E singular at home
+    # (numpy det(E) = 0 there), so sigma would be a sign of round-off
+    ({"geometry.psi_p": 90}, ["home.pose", "|det(E)|", "< eps_star = 0.004 m^3", "singular"]),
+    # the home pose's pressure angles are 32.31 deg, its e_z 0.8267 (numpy, docs/conventions.md §6)
+    ({"limits.alpha_kp": 30}, ["home.pose", "leg 1 pressure angle alpha = 32.315 deg > alpha_kp = 30.000 deg"]),
+    ({"limits.e_z_min": 0.9}, ["home.pose", "leg 1 e_z = 0.8267 < e_z_min = 0.9"]),
+    ({"limits.eps_star": 0.013}, ["|det(E)| = 0.01224 m^3 < eps_star = 0.013 m^3"]),
+    ({"limits.eps_star_rel": 0.5}, ["limits.eps_star, limits.eps_star_rel: expected exactly one", "eps_star = 0.004"]),
+    ({"limits.eps_star": _DELETE}, ["limits.eps_star, limits.eps_star_rel: expected exactly one"]),
+])
+def test_unsound_home_is_refused_naming_the_quantity(changes, words):
+    data = reference_dict()
+    for key, value in changes.items():
+        data = _set(data, key, value)
+    with pytest.raises(InputError) as info:
+        machine_from_dict(data)
+    for w in words:
+        assert w in str(info.value), (w, str(info.value))
+
+
+def test_eps_star_rel_scales_with_the_machine():
+    """det(E) is a length^3: a machine k times larger has k^3 times det(E) at its home pose, so an
+    absolute eps_star is a different criterion there, a relative one the same."""
+    from tests import reference_numpy as rn
+    from tests.conftest import REF
+
+    det_home = rn.det_E(REF.home, REF.a, REF.b, REF.l)
+    k = 2.0
+    for scale in (1.0, k):
+        data = reference_dict()
+        for key in ("R_b", "R_p", "l"):
+            data["geometry"][key] *= scale
+        data["stroke"]["max"] *= scale
+        data["home"]["pose"][2] *= scale
+        del data["limits"]["eps_star"]
+        data["limits"]["eps_star_rel"] = 0.25
+        m = machine_from_dict(data)
+        assert m.limits.eps_star == pytest.approx(0.25 * det_home * scale**3, rel=1e-12)
