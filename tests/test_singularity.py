@@ -91,21 +91,41 @@ def test_singular_twists(paper_model, leg_model):
 
 
 def test_paper_twists_span_printed_ones(paper_model):
-    """The printed twists $1..$4 and the gradient direction lie where expected (locked model).
+    """What the paper's Section 4 example reproduces, exactly (locked model, as the paper computes):
 
-    The paper's $5 = (0, 4.433, 0, 1, 0, 0) comes with garbled labels; with the locked gradient
-    (0, g_ry, 0, g_phix, 0, 0) the twist (0, -g_phix, 0, g_ry, 0, 0) is the null direction in
-    the (dr_y, dphi_x) plane.
+    - $1..$4, unit dr_x, dr_z, dphi_y, dphi_z, lie in the null space of the gradient;
+    - the gradient is (0, g_ry, 0, g_phix, 0, 0) with g_ry = 0.0024, g_phix = -0.0204 as printed;
+    - $5 = (0, 4.433, 0, 1, 0, 0) is the null direction in the (dr_y, dphi_x) plane with its
+      translation taken at the platform centre P = (0, 0, 4), not at O: dr_P = dr_O + dphi x P
+      takes the direction (0, -g_phix/g_ry, 0, 1) about O (8.49) to (0, -g_phix/g_ry - 4, 0, 1)
+      about P (4.49). The printed 4.433 is within what the printed partials allow (0.0204 and
+      0.0024 to their last digit give 4.33 .. 4.68) but not closer: the model's 4.489 is 1.3 %
+      above it. About O the printed $5 is not a null twist (8.49, not 4.433).
+    The gradient here is the numpy finite-difference one (independent of the model's).
     """
+    l = np.linalg.norm(PAPER_R - PAPER_S, axis=1)
+    g = rn.det_gradient_fd(PAPER_R, paper_geometry().b, l, "locked", C_nominal=PAPER_S)
     grad, twists = paper_model.singular_twists(Q0, "locked")
+    np.testing.assert_allclose(grad, g, atol=1e-9)
     P = twists.T @ twists  # projector on the null space of the gradient
     for k in (0, 2, 4, 5):  # dr_x, dr_z, dphi_y, dphi_z
         e = np.zeros(6)
         e[k] = 1.0
         np.testing.assert_allclose(P @ e, e, atol=1e-9)
-    w = np.array([0.0, 0.0204, 0.0, 0.0024, 0.0, 0.0])
-    w /= np.linalg.norm(w)
-    np.testing.assert_allclose(P @ w, w, atol=5e-3)
+    assert g[1] == pytest.approx(0.0024, abs=5e-5) and g[3] == pytest.approx(-0.0204, abs=5e-5)
+    centre = PAPER_R.mean(axis=0)
+    np.testing.assert_allclose(centre, [0.0, 0.0, 4.0], atol=1e-15)
+    ratio_O = -g[3] / g[1]
+    ratio_P = ratio_O - centre[2]  # (dphi_x e_x) x P = (0, -4 dphi_x, 0)
+    lo, hi = 0.02035 / 0.00245 - 4.0, 0.02045 / 0.00235 - 4.0  # from the printed partials' last digits
+    assert lo < 4.433 < hi and lo < ratio_P < hi
+    assert ratio_P == pytest.approx(4.489, abs=1e-3)
+    assert abs(ratio_P - 4.433) / 4.433 == pytest.approx(0.0127, abs=5e-4)
+    # the printed $5 moved to O is (0, 4.433 + 4, 0, 1, 0, 0): nearly null; as printed about O it is not
+    printed_at_O = np.array([0.0, 4.433 + 4.0, 0.0, 1.0, 0.0, 0.0])
+    printed_raw = np.array([0.0, 4.433, 0.0, 1.0, 0.0, 0.0])
+    cos = lambda v: abs(v @ g) / np.linalg.norm(v) / np.linalg.norm(g)  # noqa: E731
+    assert cos(printed_at_O) < 0.002 and cos(printed_raw) > 0.1  # 0.0008 vs 0.104 (6 deg off the null space)
 
 
 @pytest.mark.parametrize("leg_model", ["locked", "ik"])
