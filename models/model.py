@@ -389,6 +389,7 @@ class Model:
         self.sym = _Namespace(lambda n: getattr(self.symbolic, n), self.symbolic.names)
         self.num = _Namespace(self.numeric, self.symbolic.names)
         self._sigma: float | None = None
+        self._fk_solver: ca.Function | None = None
 
     def numeric(self, name: str) -> NumericFunction:
         """The numpy callable of the model function ``name``."""
@@ -414,15 +415,20 @@ class Model:
     ) -> FKResult:
         """The pose of the nominal assembly mode with IK(q) = theta (:mod:`hexapod.models.fk`).
 
-        Damped Newton with a line search from q0 (default home); when that ends in another
-        assembly mode, on the other branch of a leg or nowhere, the nominal mode is followed
-        by continuation from home (theta moved from IK(home) to theta in steps, halved where
+        Newton's method on IK(q) = theta from q0 (default home) first (CasADi's rootfinder: fast,
+        and the answers the model gave before the mode check), kept when it converges to a pose
+        of the nominal mode; otherwise damped Newton with a line search from q0; when that ends
+        in another assembly mode, on the other branch of a leg or nowhere, the nominal mode is
+        followed by continuation from home (theta moved from IK(home) to theta in steps, halved where
         Newton fails or sigma * det(E) changes sign). Raises :class:`ForwardKinematicsError`
         when neither gives a pose of the nominal mode, saying which mode Newton found if any.
         """
         theta = self._check_vector("theta", theta, "actuator positions (m)")
         start = self.machine.home if q0 is None else self._check_vector("q0", q0, "pose")
         limit = max(1e3 * tol, 1e-9)
+        plain = self._plain_newton(theta, start, tol, max_iter, limit)
+        if plain is not None:
+            return plain
         run = fk.solve(self.machine.geometry, theta, start[None], tol, max_iter)
         direct = self._fk_result(theta, run.q[0], int(run.iterations[0]))
         if run.branch_ok[0] and direct.residual <= limit and direct.nominal:
@@ -531,6 +537,23 @@ class Model:
         sd = self.sigma * det
         return FKResult(q=q, residual=res if np.isfinite(res) else math.inf, det_E=det, sigma_det_E=sd,
                         nominal=bool(sd > 0), iterations=iterations)
+
+    def _plain_newton(self, theta: np.ndarray, start: np.ndarray, tol: float, max_iter: int, limit: float) -> FKResult | None:
+        """Newton's method on IK(q) - theta (CasADi's rootfinder) from start: the fast first try,
+        whose answers are those the model gave before the mode check; kept only when it converges
+        within the limit to a pose of the nominal mode."""
+        if self._fk_solver is None:
+            q, p = ca.SX.sym("q", 6), ca.SX.sym("theta", 6)
+            rf = ca.Function("fk_residual", [q, p], [self.symbolic.ik(q)[0] - p])
+            self._fk_solver = ca.rootfinder("fk", "newton", rf, {"abstol": tol, "max_iter": max_iter, "error_on_fail": False})
+        try:
+            sol = np.asarray(self._fk_solver(start, theta)).reshape(6)
+        except RuntimeError:
+            return None
+        if not (self._fk_solver.stats().get("success", False) and np.all(np.isfinite(sol))):
+            return None
+        result = self._fk_result(theta, sol, int(self._fk_solver.stats().get("iter_count", 0)))
+        return result if result.residual <= limit and result.nominal else None
 
     def _fk_continuation(self, theta: np.ndarray, tol: float, max_iter: int, limit: float) -> FKResult | None:
         """Follow the nominal mode from home along theta(s) = (1 - s) IK(home) + s theta."""
