@@ -25,6 +25,7 @@ EXIT_INTERRUPTED = 130
 COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("analyze", "inverse kinematics, det(E), pressure angles and every limit at given poses"),
     "fk": ("fk", "forward kinematics: the pose of six slider positions, its assembly mode, or every mode"),
+    "calibrate": ("calibrate", "identify the per-leg geometry from measured poses (laser tracker) and slider readings"),
     "workspace": ("workspace", "map of the (x, y) positions where every limit holds, at a height and orientation"),
     "sweep": ("sweep", "design sweep over H1..H4 and its Pareto-optimal designs (Section 3)"),
     "plan": ("plan", "validate a platform motion and produce the actuator profiles"),

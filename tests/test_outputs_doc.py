@@ -42,6 +42,20 @@ def documented() -> dict[str, list[tuple[str, str]]]:
     return tables
 
 
+def _calibration_measurements(path: Path) -> None:
+    """Twelve poses of the reference machine with their slider readings (numpy IK)."""
+    import numpy as np
+    from tests import reference_numpy as rn
+    from tests.conftest import REF, reference_box_poses
+
+    poses = reference_box_poses(np.random.default_rng(1), 12)
+    lines = ["theta1,theta2,theta3,theta4,theta5,theta6,x,y,z,roll,pitch,yaw"]
+    for q in poses:
+        values = [*rn.ik(q, REF.a, REF.b, REF.l)[0].tolist(), *q[:3].tolist(), *np.degrees(q[3:]).tolist()]
+        lines.append(",".join(repr(float(v)) for v in values))
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
 @pytest.fixture(scope="module")
 def written(tmp_path_factory) -> dict[str, Path]:
     """Every CSV file of a short run of each command that writes one."""
@@ -50,6 +64,9 @@ def written(tmp_path_factory) -> dict[str, Path]:
     assert main(["hil", "figure8", "--duration", "0.02", "--out", str(out / "hil")]) == 0
     assert main(["plan", str(ROOT / "examples" / "plan_two_moves.toml"), "--out", str(out / "plan")]) == 0
     assert main(["workspace", "--points", "3", "--out", str(out / "ws")]) == 0
+    _calibration_measurements(out / "tracker.csv")
+    assert main(["calibrate", str(out / "tracker.csv"), "--out", str(out / "cal")]) == 0
+    (out / "tracker.csv").unlink()
     study = study_from_dict(TINY)  # the sweep's writers, without starting a Dask cluster
     journal = Journal(out / "sweep" / JOURNAL, study)
     (out / "sweep").mkdir()
