@@ -3,6 +3,8 @@
 Where each equation of the paper lives:
 
 - Eqs. 1-4 (inverse kinematics), A_i(q), rotation convention: :mod:`.kinematics`
+- Forward kinematics, assembly modes (damped Newton):          :mod:`.fk`
+- Identification of the per-leg geometry (calibration):       :mod:`.calibration`
 - Eq. 5 (wrench matrix E, det(E), G, e_z):                     :mod:`.screws`
 - Eqs. 6-10 (gradient of det(E), twists inside singularity):   :mod:`.singularity`
 - Eqs. 11-13 (kinetic energy, Lagrange equations):             :mod:`.dynamics`
