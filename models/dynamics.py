@@ -137,8 +137,23 @@ def kinetic_energy_actuator(q: ca.SX, dtheta: ca.SX, geometry: Geometry, mass: M
     return 0.5 * ca.dot(dtheta, ca.mtimes(actuator_mass_matrix(q, geometry, mass), dtheta))
 
 
+def has_extra_physics(mass: MassProperties) -> bool:
+    """Rod mass, reflected drive mass or friction given (all zero: the plain model's expressions)."""
+    return bool(mass.rod_mass or any(mass.reflected_mass) or mass.has_friction)
+
+
 def pose_dynamics(q: ca.SX, dq: ca.SX, geometry: Geometry, mass: MassProperties):
-    """(M_q, h, J_theta) with M_q ddq + h = J_theta^T Q."""
+    """(M_q, h, J_theta) with M_q ddq + h = J_theta^T Q.
+
+    The plain model takes M_q and h from the Hessian of T; with rods, drive mass or friction
+    they come from :func:`pose_residual` (linear in ddq: M_q = dr/d ddq, h = r at ddq = 0,
+    Q = 0), the same equations at a third of the expression size.
+    """
+    if has_extra_physics(mass):
+        ddq = ca.SX.sym("ddq_", 6)
+        r = pose_residual(q, dq, ddq, ca.SX.zeros(6), geometry, mass)
+        J_theta = ca.jacobian(_theta(q, geometry), q)
+        return ca.jacobian(r, ddq), ca.substitute(r, ddq, ca.SX.zeros(6)), J_theta
     T = kinetic_energy_pose(q, dq, geometry, mass)
     V = potential_energy(q, geometry, mass)
     M_q = ca.hessian(T, dq)[0]
