@@ -38,6 +38,35 @@ class MassProperties:
     """Mass of one slider, kg (moves with dtheta_i/dt)."""
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     """Gravity in the base frame, m/s^2."""
+    rod_mass: float = 0.0
+    """Mass of one rod, kg: a uniform slender rod between its slider joint C_i and its platform
+    joint A_i (kinetic energy m/6 (|v_A|^2 + v_A.v_C + |v_C|^2), exact; weight at the midpoint)."""
+    reflected_mass: tuple[float, ...] = (0.0,) * 6
+    """Per actuator, kg: the motor's and screw's inertia seen at the slider (kinetic only, no weight)."""
+    coulomb: tuple[float, ...] = (0.0,) * 6
+    """Per actuator, N: Coulomb friction of the rail, smoothed as coulomb * tanh(dtheta / coulomb_width)."""
+    viscous: tuple[float, ...] = (0.0,) * 6
+    """Per actuator, N*s/m: viscous friction of the rail, viscous * dtheta."""
+    coulomb_width: float = 1e-3
+    """Slider speed, m/s, over which the smooth Coulomb force rises to tanh(1) = 76 % of its value."""
+
+    def __post_init__(self) -> None:
+        for name in ("reflected_mass", "coulomb", "viscous"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 6:
+                raise InputError(f"{name}: expected 6 values (one per actuator), got {len(value)}")
+            for i, v in enumerate(value):
+                if not (math.isfinite(v) and v >= 0):
+                    raise InputError(f"{name}[{i}] (actuator {i + 1}) = {v!r}: expected a finite value >= 0")
+            object.__setattr__(self, name, value)
+        if not (math.isfinite(self.rod_mass) and self.rod_mass >= 0):
+            raise InputError(f"rod_mass = {self.rod_mass!r} kg: expected a finite mass >= 0 kg")
+        if not (math.isfinite(self.coulomb_width) and self.coulomb_width > 0):
+            raise InputError(f"coulomb_width = {self.coulomb_width!r} m/s: expected a finite speed > 0 m/s")
+
+    @property
+    def has_friction(self) -> bool:
+        return any(self.coulomb) or any(self.viscous)
 
 
 @dataclass(frozen=True)
@@ -108,22 +137,54 @@ LIMIT_KEYS: dict[str, Key | Table] = {
 }
 """The [limits] keys: required in a machine file, overrides in a scenario's [limits]."""
 _PSI = Key("angle", "deg", lo=0.0, hi=120 * _DEG, hi_open=True, required=True)
+LEG_KEYS: dict[str, Key | Table] = {
+    "rail_origin": Key("length", "m", length=6),
+    "rail_direction": Key("ratio", length=6),
+    "platform_joint": Key("length", "m", length=6),
+    "l": Key("length", "m", length=6, **{k: v for k, v in _POSITIVE.items() if k != "required"}),
+}
+"""[geometry.legs]: per leg, rows of 3 numbers (the first three) or a number (l); each defaults to
+the value of the symmetric keys."""
+
+
+def _read_rows(name: str, key: Key, raw: Any) -> Any:
+    """A [geometry.legs] value: six rows of three numbers (``l``: six numbers)."""
+    if name.endswith(".l"):
+        return key.read(name, raw)
+    if not isinstance(raw, list) or len(raw) != 6:
+        raise InputError(f"{name} = {raw!r}: expected 6 rows (one per leg) of 3 numbers" + (f" in {key.unit}" if key.unit else ""))
+    row = dataclasses.replace(key, length=3)
+    rows = np.array([row.read(f"{name}[{i}]", r) for i, r in enumerate(raw)], dtype=float)
+    if name.endswith("rail_direction"):
+        for i, r in enumerate(rows):
+            if not np.linalg.norm(r) > 1e-12:
+                raise InputError(f"{name}[{i}] = {raw[i]!r}: rail of leg {i + 1} has no direction (expected a non-zero vector)")
+    return rows
 MACHINE_KEYS: dict[str, Key | Table] = {
     "name": Key("str"),
     "geometry": Table({
         "R_b": Key("length", "m", **_POSITIVE), "R_p": Key("length", "m", **_POSITIVE),
         "psi_b": _PSI, "psi_p": _PSI, "l": Key("length", "m", **_POSITIVE),
         "com": Key("length", "m", length=3),
+        "legs": Table(LEG_KEYS),
     }, required=True),
     "stroke": Table({"min": Key("length", "m", lo=0.0, required=True), "max": Key("length", "m", required=True)},
                     required=True),
     "dynamics": Table({
         "m": Key("mass", "kg", **_POSITIVE), "J": Key("inertia", "kg*m^2", length=3, **_POSITIVE),
         "m_s": Key("mass", "kg", lo=0.0, required=True), "gravity": Key("acceleration", "m/s^2", length=3),
+        "rod_mass": Key("mass", "kg", lo=0.0),
     }, required=True),
-    "limits": Table({k: dataclasses.replace(v, required=True) for k, v in LIMIT_KEYS.items()}, required=True),
+    "friction": Table({
+        "coulomb": Key("force", "N", lo=0.0, length=6), "viscous": Key("damping", "N*s/m", lo=0.0, length=6),
+        "width": Key("velocity", "m/s", lo=0.0, lo_open=True),
+    }),
+    "limits": Table({
+        **{k: dataclasses.replace(v, required=k != "eps_star") for k, v in LIMIT_KEYS.items()},
+        "eps_star_rel": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+    }, required=True),
     "home": Table({"pose": Key("pose", length=6, required=True)}, required=True),
-    "drive": Table({"cycle": Key("time", "s", lo=0.0, lo_open=True)}),
+    "drive": Table({"cycle": Key("time", "s", lo=0.0, lo_open=True), "reflected_mass": Key("mass", "kg", lo=0.0, length=6)}),
 }
 """Every key of a machine file (``docs/files.md``)."""
 
@@ -155,8 +216,13 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
     """Validate a parsed machine TOML document and build the :class:`Machine`."""
     top = read_table(data, MACHINE_KEYS)
     g, s, d, lim = (read_table(top[k], MACHINE_KEYS[k].keys, k) for k in ("geometry", "stroke", "dynamics", "limits"))
+    if ("eps_star" in lim) == ("eps_star_rel" in lim):
+        raise InputError("limits.eps_star, limits.eps_star_rel: expected exactly one (m^3, or relative to |det(E)| at the home pose)"
+                         + (f"; got eps_star = {lim['eps_star']!r} and eps_star_rel = {lim['eps_star_rel']!r}" if "eps_star" in lim else ""))
     home = read_table(top["home"], MACHINE_KEYS["home"].keys, "home")
-    cycle = read_table(top.get("drive", {}), MACHINE_KEYS["drive"].keys, "drive").get("cycle", 0.001)
+    drive = read_table(top.get("drive", {}), MACHINE_KEYS["drive"].keys, "drive")
+    friction = read_table(top.get("friction", {}), MACHINE_KEYS["friction"].keys, "friction")
+    cycle = drive.get("cycle", 0.001)
     if s["min"] >= s["max"]:
         raise InputError(f"stroke.min = {s['min']!r} m, stroke.max = {s['max']!r} m: expected min < max")
     J = d["J"]
@@ -168,30 +234,76 @@ def machine_from_dict(data: dict[str, Any]) -> Machine:
             )
     design = Design(l=g["l"], psi_p=g["psi_p"], psi_b=g["psi_b"], R_p=g["R_p"], R_b=g["R_b"])
     geometry = design.geometry()
-    geometry = Geometry(a=geometry.a, b=geometry.b, l=geometry.l, com=np.array(g.get("com", [0.0] * 3)))
+    com = np.array(g.get("com", [0.0] * 3))
+    if "legs" in g:
+        legs = read_table(g["legs"], LEG_KEYS, "geometry.legs", read=_read_rows)
+        geometry = Geometry(
+            a=legs.get("platform_joint", geometry.a), b=legs.get("rail_origin", geometry.b),
+            l=np.array(legs.get("l", geometry.l)), com=com, u=legs.get("rail_direction"),
+        )
+    else:
+        geometry = Geometry(a=geometry.a, b=geometry.b, l=geometry.l, com=com)
     machine = Machine(
         name=top.get("name", "custom"),
         design=design,
         geometry=geometry,
-        mass=MassProperties(m=d["m"], J=J, m_s=d["m_s"], gravity=d.get("gravity", (0.0, 0.0, -9.81))),
-        limits=Limits(stroke_min=s["min"], stroke_max=s["max"], **lim),
+        mass=MassProperties(
+            m=d["m"], J=J, m_s=d["m_s"], gravity=d.get("gravity", (0.0, 0.0, -9.81)), rod_mass=d.get("rod_mass", 0.0),
+            reflected_mass=tuple(drive.get("reflected_mass", (0.0,) * 6)),
+            coulomb=tuple(friction.get("coulomb", (0.0,) * 6)), viscous=tuple(friction.get("viscous", (0.0,) * 6)),
+            coulomb_width=friction.get("width", 1e-3),
+        ),
+        limits=Limits(stroke_min=s["min"], stroke_max=s["max"], **{k: v for k, v in lim.items() if k != "eps_star_rel"},
+                      **({"eps_star": math.nan} if "eps_star" not in lim else {})),
         home=np.array(home["pose"], dtype=float),
         drive_cycle=cycle,
     )
-    _check_home(machine)
+    det = _check_home(machine)
+    if "eps_star_rel" in lim:
+        machine = dataclasses.replace(machine, limits=dataclasses.replace(machine.limits, eps_star=lim["eps_star_rel"] * abs(det)))
+    _check_home_transmission(machine, det)
     return machine
 
 
-def _check_home(machine: Machine) -> None:
-    """The home pose must be reachable and inside the stroke (a plain numpy check, no CasADi)."""
-    from .kinematics import rotation_matrix_np
+def _check_home(machine: Machine) -> float:
+    """The home pose must be reachable and inside the stroke (a plain numpy check, no CasADi);
+    returns det(E) there."""
+    from .fk import det_E, ik
     from .limits import POSE_CHECKS, describe, pose_violations
 
-    q = machine.home
-    A = q[:3] + machine.geometry.a @ rotation_matrix_np(q[3:]).T
-    margin = machine.geometry.l**2 - np.sum((A[:, :2] - machine.geometry.b[:, :2]) ** 2, axis=1)
-    with np.errstate(invalid="ignore"):
-        res = {"reach_margin": margin[None], "theta": (A[:, 2] - np.sqrt(margin))[None]}
+    theta, margin = ik(machine.home[None], machine.geometry)
+    res = {"reach_margin": margin, "theta": theta}
     violations = pose_violations(res, machine.limits, checks=POSE_CHECKS[:3])[0]
     if violations:
         raise InputError(f"home.pose: {describe(violations[0], machine.limits)}")
+    return float(det_E(machine.home[None], theta, machine.geometry)[0])
+
+
+def _check_home_transmission(machine: Machine, det: float) -> None:
+    """The home pose must be clear of singularity (|det(E)| >= eps_star, so that sigma, the sign of
+    det(E) there, is not round-off), inside alpha_KP and above e_z_min: numpy, no CasADi."""
+    from .fk import closure, ik
+
+    lim, q = machine.limits, machine.home
+    if not abs(det) >= lim.eps_star or det == 0:
+        raise InputError(
+            f"home.pose: |det(E)| = {abs(det):.4g} m^3 < eps_star = {lim.eps_star:.4g} m^3: the home pose is (nearly) "
+            f"singular, so the assembly mode sigma = sign(det(E)) there is not defined")
+    theta, _ = ik(q[None], machine.geometry)
+    _, _, d = closure(q[None], theta, machine.geometry, jacobian=False)
+    e = d[0] / machine.geometry.l[:, None]
+    origin, u = np.asarray(machine.geometry.b), np.asarray(machine.geometry.u)
+    C = origin + theta[0][:, None] * u
+    E = np.hstack([e, np.cross(C, e)])
+    A = C + d[0]
+    Omega = np.linalg.inv(E)  # column i: the twist (v_O, omega) reciprocal to the other five wrenches
+    for i in range(6):
+        v, w = Omega[:3, i], Omega[3:, i]
+        V = v + np.cross(w, A[i])
+        alpha = math.acos(min(1.0, abs(V @ e[i]) / np.linalg.norm(V)))
+        if alpha > lim.alpha_kp:
+            raise InputError(f"home.pose: leg {i + 1} pressure angle alpha = {math.degrees(alpha):.3f} deg > "
+                             f"alpha_kp = {math.degrees(lim.alpha_kp):.3f} deg")
+        t = float(e[i] @ u[i])
+        if t < lim.e_z_min:
+            raise InputError(f"home.pose: leg {i + 1} e_z = {t:.4g} < e_z_min = {lim.e_z_min:g}")
