@@ -49,6 +49,8 @@ class DriveSimulator:
         self.injector = injector
         gains = ServoGains() if gains is None else gains
         self.cycle = float(machine.drive_cycle)
+        self.substeps = gains.substeps(self.cycle)
+        """Servo periods of the drives per drive cycle (:attr:`ServoGains.period`)."""
         self.network = canopen.Network(bus)  # fed by pump(): no notifier thread of its own
         self.frame_cycle = -1
         """The drive cycle the frames on the bus belong to: k during tick k, the next one between
@@ -78,7 +80,8 @@ class DriveSimulator:
         self.frames_received: dict[int, int] = {d.node_id: 0 for d in self.drives}
         self.history: dict[str, list[Any]] = {k: [] for k in ("t", "theta", "q", "target", "force", "state")}
         """Per drive cycle, at the sample: time, true actuator positions, pose, the drives'
-        internal targets, the forces applied from then on, the CiA 402 states."""
+        internal targets, the forces applied over the cycle (their mean over its servo periods),
+        the CiA 402 states."""
         self._pending_forces: np.ndarray | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -205,9 +208,26 @@ class DriveSimulator:
     def advance_plant(self) -> None:
         """The plant's step over the last drive cycle with its forces, if not taken yet."""
         forces = self._pending_forces
-        if forces is not None:
-            self._pending_forces = None
+        if forces is None:
+            return
+        self._pending_forces = None
+        n = self.substeps
+        if n == 1:
             self.plant.step(forces)
+            return
+        # the drives' servo periods within the cycle: each reads its encoder and sets its force
+        plant, axes, dt = self.plant, [d.axis for d in self.drives], self.cycle / n
+        total = forces.copy()
+        plant.step(forces, dt)
+        for j in range(2, n + 1):
+            encoder = plant.measure().tolist()
+            forces = np.array([axis.substep(j, encoder[leg]) for leg, axis in enumerate(axes)])
+            plant.step(forces, dt)
+            total += forces
+        mean = total / n
+        for leg, axis in enumerate(axes):
+            axis.applied = float(mean[leg])
+        self.history["force"][-1] = mean
 
     def _send(self, node: int, cob: int, data: bytes) -> None:
         self.bus.send(frame(cob, data))

@@ -310,7 +310,7 @@ class SimulatedDrive:
         axis, sc, live = self.axis, self.config.scaling, self.live
         live[_POS] = sc.counts(axis.encoder)
         live[_VEL] = 0 if axis.first else sc.counts((axis.encoder - axis.prev_encoder) / axis.dt)
-        live[_TORQUE] = sc.force_units(axis.force)
+        live[_TORQUE] = sc.force_units(axis.applied)
         live[_SAMPLE] = counter
 
     def _report(self, k: int) -> list[tuple[int, bytes]]:

@@ -3,7 +3,10 @@
 The target is latched from the RPDO (clamped to the software limits 0x607D), extrapolated at its
 last velocity and acceleration without one, held, or ramped down on the quick-stop ramp (ruckig,
 jerk-limited). The servo is :class:`hexapod.controller.DriveServo`'s law, per drive in scalar
-arithmetic; with the power stage off a brake holds the slider where it engaged.
+arithmetic, closed in the servo's own period (:attr:`ServoGains.period`): a drive cycle (the CSP
+interpolation period) is split into whole servo periods, the target interpolated linearly from
+the last cycle's to this one's, as :class:`hexapod.controller.sim.link.DirectLink` does. With the
+power stage off a brake holds the slider where it engaged.
 """
 
 from __future__ import annotations
@@ -52,6 +55,10 @@ class Axis:
     def __init__(self, dt: float, gains: ServoGains, force_limit: float, encoder: float):
         self.dt = dt
         self.gains = gains
+        self.substeps = gains.substeps(dt)
+        """Servo periods per drive cycle."""
+        self.servo_dt = dt / self.substeps
+        """The servo's own period, s."""
         self.brake_kp = 5.0 * gains.kp
         self.brake_kd = 2.0 * gains.kd
         self.force_limit = force_limit
@@ -66,7 +73,13 @@ class Axis:
         self.prev_encoder = math.nan
         self.first = True
         self.force = 0.0
-        """Applied over the cycle that starts at the last sample."""
+        """Applied over the servo period that starts at the last encoder reading."""
+        self.applied = 0.0
+        """The mean force over the last cycle's servo periods (torque actual 0x6077 at the sample)."""
+        self._reading = encoder
+        """The encoder reading of the last servo period (its velocity is a finite difference)."""
+        self._torque_on = False
+        self._at_rest = False
         self.ramp: QuickStopRamp | None = None
         self.ramp_done = False
         self.ramp_v: float | None = None
@@ -130,22 +143,35 @@ class Axis:
 
     # -- the force -------------------------------------------------------------------------------
     def servo(self, torque_on: bool, at_rest: bool, load: float | None) -> float:
-        """The force over the next cycle: the servo with the power stage on (``at_rest``: holding
-        the end of a quick stop), else the brake (engaged at the first such cycle against
-        ``load``, the static load there)."""
-        encoder = self.encoder
-        v_enc = 0.0 if self.first else (encoder - self.prev_encoder) / self.dt  # finite difference
-        if torque_on:
+        """The force over the first servo period of the cycle: the servo with the power stage on
+        (``at_rest``: holding the end of a quick stop), else the brake (engaged at the first such
+        cycle against ``load``, the static load there). The cycle's other periods:
+        :meth:`substep`."""
+        self._torque_on, self._at_rest = torque_on, at_rest
+        if not torque_on and self.brake_at is None:
+            self.brake_at = self.encoder
+            self.brake_force = load if load is not None else 0.0
+        self.applied = self._law(self.encoder, 1)  # the cycle's mean once its other periods ran
+        return self.applied
+
+    def substep(self, j: int, encoder: float) -> float:
+        """The force over servo period j (2 .. substeps) of the cycle, from the encoder reading at
+        its start; the power stage as :meth:`servo` found it at the sample."""
+        return self._law(encoder, j)
+
+    def _law(self, encoder: float, j: int) -> float:
+        v_enc = 0.0 if self.first else (encoder - self._reading) / self.servo_dt  # finite difference
+        self._reading = encoder
+        if self._torque_on:
             self.brake_at = None
             g = self.gains
             v_sp = self.ramp_v if self.ramp_v is not None else (self.target - self.prev_target) / self.dt
-            if at_rest:
+            if self._at_rest:
                 v_sp = 0.0
-            F = self.ff + g.kp * (self.target - encoder) + g.kd * (v_sp - v_enc)
+            n = self.substeps
+            target = self.target if j == n else self.prev_target + (self.target - self.prev_target) * (j / n)
+            F = self.ff + g.kp * (target - encoder) + g.kd * (v_sp - v_enc)
         else:
-            if self.brake_at is None:
-                self.brake_at = encoder
-                self.brake_force = load if load is not None else 0.0
             F = self.brake_force + self.brake_kp * (self.brake_at - encoder) - self.brake_kd * v_enc
         limit = self.force_limit
         self.force = min(max(F, -limit), limit)

@@ -8,6 +8,7 @@ Every run is lockstep (deterministic); the frames' timestamps are HIL time.
 from __future__ import annotations
 
 import json
+import math
 import struct
 import threading
 from collections import defaultdict
@@ -23,7 +24,7 @@ from hexapod.hil import HilSettings, parse_fault, run_hil
 from hexapod.hil.baseline import PoseLoop
 from hexapod.models import Model, load_machine
 
-DT = 1e-3
+DT = load_machine().drive_cycle  # s: every time below is derived from it
 SCALE = 1e-7       # m per count (documented default)
 RATED = 100.0      # N (0x6076 default): force unit = 0.1 N
 NODES = (1, 2, 3, 4, 5, 6)
@@ -170,14 +171,18 @@ def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path)
     assert any(cob == 0x000 and data == b"\x01\x00" for _, cob, data, _ in dec["all"])
     for node in (*NODES, 127):
         ts = np.array([t for t, state in dec["hb"][node] if state == 0x05])
-        assert len(ts) >= result.cycles // 10 - 1 and np.allclose(np.diff(ts), 0.010, atol=2e-5)
+        assert len(ts) >= round(result.cycles * DT / 0.010) - 1 and np.allclose(np.diff(ts), 0.010, atol=2e-5)
     _check_limits(result, machine, dec)
     # tracking: the platform ends where the last move went, and never far from the reference
     np.testing.assert_allclose(result.plant["q"][-1], machine.home, atol=5e-5)
     assert not _events(result, "feedback_gap") and not _events(result, "emcy")
 
 
-@pytest.mark.parametrize("spec", ["loss:rate=0.05", "burst:at=0.2,cycles=5"])
+BURST = math.ceil(0.005 / DT - 1e-9)
+"""A 5 ms burst, in cycles (5 at 1 ms, 3 at 2 ms)."""
+
+
+@pytest.mark.parametrize("spec", ["loss:rate=0.05", f"burst:at=0.2,cycles={BURST}"])
 def test_short_gaps_are_bridged(machine, model, tmp_path, spec):
     result, dec = _run(machine, model, tmp_path, [spec])
     assert result.stop["normal_end"], result.stop
@@ -193,7 +198,7 @@ def test_short_gaps_are_bridged(machine, model, tmp_path, spec):
     assert result.frames["lost"] == missing > 0
     if spec.startswith("burst"):
         assert {e.node for e in gaps} == set(NODES) and all(e.time == pytest.approx(0.2) for e in gaps)
-        assert all("bridged 5 cycle" in e.reaction for e in gaps)
+        assert all(f"bridged {BURST} cycle" in e.reaction for e in gaps)
     _check_limits(result, machine, dec)
     np.testing.assert_allclose(result.plant["q"][-1], machine.home, atol=1e-4)
 
@@ -206,21 +211,21 @@ def _stopped(result, reason_part, t_stop):
     assert np.max(np.abs(result.setpoints["dtheta"][-1])) <= 1e-9
 
 
-@pytest.mark.parametrize("spec, t_stop", [("burst:at=0.2,cycles=20", 0.210), ("delay:cycles=2,at=0.2", 0.210),
-                                          ("stale:node=4,at=0.2", 0.210)])
-def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec, t_stop):
+@pytest.mark.parametrize("spec", ["burst:at=0.2,cycles=20", "delay:cycles=2,at=0.2", "stale:node=4,at=0.2"])
+def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec):
     result, dec = _run(machine, model, tmp_path, [spec])
-    # no fresh feedback from cycle 200 on: the gap counter passes max_gap = 10 in cycle 210
+    # no fresh feedback from the cycle at 0.2 s on: the gap counter passes max_gap = 10 ten cycles later
+    t_stop = 0.2 + 10 * DT
     _stopped(result, "no fresh feedback", t_stop)
     assert _events(result, "feedback_gap_limit")
     if spec.startswith("delay"):
         late = _events(result, "late_feedback")
-        assert {e.node for e in late} == set(NODES) and all(e.time == pytest.approx(0.202) for e in late)
-        # in the log: from 0.202 on each TPDO carries the counter of two SYNCs before
+        assert {e.node for e in late} == set(NODES) and all(e.time == pytest.approx(0.2 + 2 * DT) for e in late)
+        # in the log: from two cycles after 0.2 s on each TPDO carries the counter of two SYNCs before
         by_t = {round(t, 6): ctr for t, ctr in dec["sync"]}
         for t, _, _, ctr, _ in dec["tpdo1"][3]:
-            if 0.202 <= t < t_stop:
-                assert ctr == by_t[round(np.floor(t * 1000 + 1e-6) / 1000 - 0.002, 6)]
+            if 0.2 + 2 * DT - 1e-9 <= t < t_stop:
+                assert ctr == by_t[round((np.floor(t / DT + 1e-6) - 2) * DT, 6)]
     if spec.startswith("stale"):
         assert [e.time for e in _events(result, "stale_feedback") if e.node == 4][0] == pytest.approx(0.2)
         frames = [d for t, *_, d in dec["tpdo1"][4] if t >= 0.2]
@@ -230,11 +235,12 @@ def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec, t_stop):
 
 def test_heartbeat_loss_stops_all_drives(machine, model, tmp_path):
     result, dec = _run(machine, model, tmp_path, ["heartbeat:node=3,at=0.2"])
-    # node 3's last heartbeat is at 0.190; not heard for more than 50 ms first at 0.241
+    # node 3's last heartbeat is at 0.190; not heard for more than 50 ms first in the cycle after 0.240
     assert max(t for t, _ in dec["hb"][3]) == pytest.approx(0.190, abs=1e-4)  # + 1 us per frame of the cycle
+    t_lost = round((round(0.240 / DT) + 1) * DT, 6)
     ev = _events(result, "heartbeat_timeout")
-    assert [(e.node, round(e.time, 6)) for e in ev] == [(3, 0.241)]
-    _stopped(result, "heartbeat of node 3", 0.241)
+    assert [(e.node, round(e.time, 6)) for e in ev] == [(3, t_lost)]
+    _stopped(result, "heartbeat of node 3", t_lost)
     # after rest the master commands quick stop (controlword 0x0002) to every drive; they report QUICK STOP ACTIVE
     rest = result.stop["at_rest"]
     for node in NODES:
@@ -258,7 +264,7 @@ def test_drive_fault_emcy_and_controlled_stop(machine, model, tmp_path):
 
 def test_spike_is_rejected_by_the_estimator(machine, model, tmp_path):
     result, dec = _run(machine, model, tmp_path, ["spike:node=2,at=0.2,counts=50000"])
-    k = 200
+    k = round(0.2 / DT)
     t, sw, pos, ctr, _ = dec["tpdo1"][2][k]
     assert t == pytest.approx(0.2, abs=1e-4) and pos * SCALE - result.plant["theta"][k, 1] == pytest.approx(50000 * SCALE, abs=SCALE)
     rejected = _events(result, "measurement_rejected")
@@ -272,15 +278,17 @@ def test_bus_off_master_silent_drives_stop_themselves(machine, model, tmp_path):
     result, dec = _run(machine, model, tmp_path, ["bus-off:at=0.2"])
     assert not [1 for t, cob, data, rx in dec["all"] if t >= 0.2 - 1e-9 and not rx]  # nothing sent after bus-off
     assert [e.time for e in _events(result, "bus_off")] == [pytest.approx(0.2)]
-    # the drives fault on the missing setpoints (0x2103 = 10 cycles) and on the master's heartbeat
-    # (last at 0.190, not heard for more than 50 ms at 0.241), and stop on their own jerk-limited ramp
+    # the drives fault on the missing setpoints (0x2103 = 10 cycles: in the 11th cycle without one)
+    # and on the master's heartbeat (last at 0.190, not heard for more than 50 ms in the cycle after
+    # 0.240), and stop on their own jerk-limited ramp
+    t_setpoint, t_heartbeat = 0.2 + 11 * DT, (round(0.240 / DT) + 1) * DT
     faults = _events(result, "drive_fault", source="drive")
-    assert {e.node for e in faults if "0x8250" in e.detail and e.time == pytest.approx(0.211)} == set(NODES)
-    assert {e.node for e in faults if "0x8130" in e.detail and e.time == pytest.approx(0.241)} == set(NODES)
+    assert {e.node for e in faults if "0x8250" in e.detail and e.time == pytest.approx(t_setpoint)} == set(NODES)
+    assert {e.node for e in faults if "0x8130" in e.detail and e.time == pytest.approx(t_heartbeat)} == set(NODES)
     assert np.all(result.plant["state"][-1] == 7)  # FAULT
     target = result.plant["target"]
     t = result.plant["t"]
-    ramp = target[(t >= 0.211)]
+    ramp = target[(t >= t_setpoint - 1e-9)]
     assert np.abs(np.diff(ramp, n=3, axis=0)).max() / DT**3 <= machine.limits.jerk * (1 + 1e-6)
     assert np.abs(np.diff(target[-20:], axis=0)).max() == 0.0  # at rest, braked
     _check_limits(result, machine, dec)

@@ -27,7 +27,7 @@ def test_reference_machine_is_design_section_3():
     assert (lim.velocity, lim.acceleration, lim.jerk, lim.force) == (0.5, 10.0, 500.0, 400.0)
     assert lim.eps_star == 0.004 and math.isclose(lim.alpha_kp, math.radians(45))
     np.testing.assert_array_equal(m.home, [0, 0, 0.40, 0, 0, 0])
-    assert m.drive_cycle == 0.001
+    assert m.drive_cycle == 0.002  # the CSP interpolation period of models/machines/reference.toml
     # H1..H4 of Section 3
     assert d.H == pytest.approx((0.35, math.radians(20), math.radians(90), 0.5))
 

@@ -17,7 +17,7 @@ import pytest
 
 from hexapod.cli.main import main
 from hexapod.controller.scenario import ProfileReference, load_scenario
-from hexapod.models import POSE_NAMES
+from hexapod.models import POSE_NAMES, load_machine
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -171,7 +171,9 @@ def test_plant_leaving_its_domain_ends_the_log_there_exit_1(tmp_path, capsys, mo
     assert code == 1 and "Traceback" not in err
     assert "STOPPED at t = 0.250 s: plant at t = 0.250000 s: left the model's domain" in out
     _, log = read_csv(out_dir / "log.csv")
-    assert len(log) == 250 and np.allclose(log[:, 0], np.arange(250) * 1e-3)
+    dt = load_machine().drive_cycle
+    n = round(0.25 / dt)  # the cycles before the plant's step at 0.25 s
+    assert len(log) == n and np.allclose(log[:, 0], np.arange(n) * dt)
     assert json.loads((out_dir / "summary.json").read_text())["ending"] == "failed"
 
 
@@ -216,8 +218,9 @@ def test_sigint_mid_run_exits_130_with_the_log_up_to_then(tmp_path, command, log
     t_int = float(lines[0].split("t = ")[1].split(" s")[0])
     assert 0 < t_int < 60
     _, log = read_csv(out_dir / log_name)
-    assert len(log) > 0 and np.allclose(log[:, 0], np.arange(len(log)) * 1e-3)
-    assert abs(log[-1, 0] + 1e-3 - t_int) < 1.5e-3  # the rows end at the interruption
+    dt = load_machine().drive_cycle
+    assert len(log) > 0 and np.allclose(log[:, 0], np.arange(len(log)) * dt)
+    assert abs(log[-1, 0] + dt - t_int) < 1.5 * dt  # the rows end at the interruption
     summary = json.loads((out_dir / "summary.json").read_text())
     assert summary["ending"] == "interrupted" and summary["cycles"] == len(log)
     assert (out_dir / "tracking.png").exists()
