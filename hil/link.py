@@ -10,7 +10,8 @@ since the last SYNC, sample, send TPDO1/TPDO2 and drive the plant through the cy
 called here; real time: their own thread, on SYNC); the master reads the TPDOs (lockstep: all
 waiting; real time: until all twelve are in or the receive window closes), heartbeats and EMCYs.
 The reading has the six positions when all six TPDO1s are fresh (else None) and the forces of
-the fresh TPDO2s. ``write`` sends each drive's RPDO (controlword, target, feed-forward).
+the fresh TPDOs with the torque actual (without one mapped: the feed-forward last commanded).
+``write`` sends each drive's RPDO (controlword, target, and the feed-forward if mapped).
 """
 
 from __future__ import annotations
@@ -100,9 +101,10 @@ class CanLink:
         f1, f2 = master.fresh()
         master.account((f1, f2))
         Q, force, torque = self.Q_applied, self.scaling.force, master.torque
-        for leg in range(6):
-            if f2[leg]:
-                Q[leg] = force(torque[leg])
+        if master.has_torque:
+            for leg in range(6):
+                if f2[leg]:
+                    Q[leg] = force(torque[leg])
         theta = None
         if all(f1):
             theta = self.last_theta = np.array([self.scaling.position(p) for p in master.position])
@@ -111,6 +113,8 @@ class CanLink:
     def write(self, order: Order) -> np.ndarray:
         if order.send:
             self.master.send_setpoints(order.controlword, order.theta, order.Q_ff)
+            if not self.master.has_torque:  # no torque actual mapped: the estimator's force is the command's
+                self.Q_applied[:] = order.Q_ff
         return self.Q_applied.copy()
 
     def pose(self) -> np.ndarray | None:

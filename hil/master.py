@@ -37,9 +37,8 @@ from hexapod.models import Limits
 
 from .bus import frame
 from .exceptions import BusError, ConfigurationError
-from .protocol import (COB_NMT, COB_SYNC, DEVICE_TYPE, HEARTBEAT_BASE, MODE_CSP, OD, PDO_LAYOUTS, RPDO1, RPDO1_BASE,
-                       TPDO1_LAYOUT, TPDO2_LAYOUT, Controlword, DriveState, NmtState, Scaling, eds_path, frame_bits,
-                       state_from_statusword)
+from .protocol import (COB_NMT, COB_SYNC, DEVICE_TYPE, HEARTBEAT_BASE, MAPPINGS, MODE_CSP, OD, RPDO1_BASE, Controlword,
+                       DriveState, NmtState, Scaling, eds_path, frame_bits, state_from_statusword)
 from .settings import HilSettings
 
 __all__ = ["Cia402Master", "FrameLog"]
@@ -125,7 +124,6 @@ class FrameLog:
 
 
 _BITS = [frame_bits(n) for n in range(9)]
-_pack_rpdo = RPDO1.pack
 
 
 class Cia402Master:
@@ -154,21 +152,37 @@ class Cia402Master:
         self._leg_of = {nid: leg for leg, nid in enumerate(settings.node_ids)}
         self._ids = tuple(settings.node_ids)
         n = 6
-        # last TPDO1 / TPDO2 of each drive and the SYNC counter it carried (lists: cheaper than
-        # numpy for single-element updates at 12 frames per cycle)
+        self.mapping = MAPPINGS[settings.pdo_mapping]
+        rpdo = next(layout for layout in self.mapping if layout.receive)
+        self._rpdo_cob, self._pack_rpdo = rpdo.cob_base, rpdo.struct.pack
+        self._rpdo_ff = OD.TORQUE_OFFSET in rpdo.objects
+        tpdos = [layout for layout in self.mapping if not layout.receive]
+        self.counted = any(OD.SAMPLE_SYNC in layout.objects for layout in tpdos)
+        """The TPDOs carry the SYNC counter echo 0x2001 (freshness by counter, else by receive time)."""
+        self.has_torque = any(OD.TORQUE_ACTUAL in layout.objects for layout in tpdos)
+        # last value of each mapped object of each drive (lists: cheaper than numpy for
+        # single-element updates at a dozen frames per cycle)
         self.statusword = [0] * n
         self.position = [0] * n
-        self.counter1 = [-1] * n
         self.velocity = [0] * n
         self.torque = [0] * n
-        self.counter2 = [-1] * n
-        # TPDO COB-ID -> (leg, size, unpack, the three lists its fields go to, the last frames, judged late)
-        self._tpdos: dict[int, tuple[int, int, Any, tuple[list[int], ...], list[bytes | None], bool]] = {}
-        for layout, fields, late in ((TPDO1_LAYOUT, (self.statusword, self.position, self.counter1), True),
-                                     (TPDO2_LAYOUT, (self.velocity, self.torque, self.counter2), False)):
+        self.counters = [[-1] * n for _ in tpdos]
+        """Per TPDO: the SYNC counter of the last one received from each drive (the echoed one, or
+        this cycle's when received after its SYNC)."""
+        self._torque_tpdo = next((i for i, layout in enumerate(tpdos) if OD.TORQUE_ACTUAL in layout.objects), 0)
+        values = {OD.STATUSWORD: self.statusword, OD.POSITION_ACTUAL: self.position, OD.VELOCITY_ACTUAL: self.velocity,
+                  OD.TORQUE_ACTUAL: self.torque}
+        # TPDO COB-ID -> (leg, size, unpack, the lists its fields go to (None: the counter), its
+        # counters, the last frames, judged late)
+        self._tpdos: dict[int, tuple[int, int, Any, tuple[list[int] | None, ...], list[int], list[bytes | None], bool]] = {}
+        for i, layout in enumerate(tpdos):
+            fields = tuple(None if index == OD.SAMPLE_SYNC else values.get(index, [0] * n) for index in layout.objects)
             prev: list[bytes | None] = [None] * n
             for leg, nid in enumerate(self._ids):
-                self._tpdos[layout.cob_base + nid] = (leg, layout.struct.size, layout.struct.unpack, fields, prev, late)
+                self._tpdos[layout.cob_base + nid] = (leg, layout.struct.size, layout.struct.unpack, fields,
+                                                      self.counters[i], prev, i == 0)
+        self._sync_stamp = 0.0
+        """Receive-clock time (``msg.timestamp``) just before this cycle's SYNC was sent."""
         self.repeated = [False] * n
         """In the last collect, drive i sent a TPDO identical to its previous one (stale)."""
         self.late = [False] * n
@@ -193,19 +207,25 @@ class Cia402Master:
         return on_emcy
 
     def _dispatch(self, msg: can.Message) -> None:
+        stamp = msg.timestamp  # the receive time (the log stamps the frame with HIL time)
         self.log.log(msg, rx=True)
         if msg.is_error_frame or msg.is_remote_frame:
             return
         cob, data = msg.arbitration_id, msg.data
         tpdo = self._tpdos.get(cob)
         if tpdo is not None:
-            leg, size, unpack, (a, b, counter), prev, judged_late = tpdo
+            leg, size, unpack, fields, counter, prev, judged_late = tpdo
             self.received[self._ids[leg]] += 1
             if len(data) >= size:
                 raw = bytes(data) if len(data) == size else bytes(data[:size])
-                a[leg], b[leg], ctr = unpack(raw)
+                ctr = self._expected if stamp >= self._sync_stamp else -2  # received before this SYNC: older
+                for field, value in zip(fields, unpack(raw)):
+                    if field is None:
+                        ctr = value
+                    else:
+                        field[leg] = value
                 counter[leg] = ctr
-                if raw == prev[leg]:
+                if self.counted and raw == prev[leg]:  # with a counter, the same bytes again are stale
                     self.repeated[leg] = True
                 prev[leg] = raw
                 if judged_late and self._cyclic and ctr != self._expected:
@@ -317,12 +337,15 @@ class Cia402Master:
         self._map(node)
 
     def _map(self, node: canopen.RemoteNode) -> None:
-        """Write the PDO layouts of :mod:`.protocol` with canopen (disable, map, enable)."""
+        """Write the PDO mapping of the settings (:data:`.protocol.MAPPINGS`) with canopen (disable, map,
+        enable); every other PDO the drive has is disabled."""
         try:
             node.rpdo.read(from_od=True)
             node.tpdo.read(from_od=True)
-            for layout in PDO_LAYOUTS:
+            used = set()
+            for layout in self.mapping:
                 m = (node.rpdo if layout.receive else node.tpdo)[layout.number]
+                used.add((layout.receive, layout.number))
                 m.clear()
                 for index in layout.objects:
                     m.add_variable(index, 0)
@@ -330,6 +353,11 @@ class Cia402Master:
                 m.trans_type = 1  # synchronous, every SYNC
                 m.enabled = True
                 m.save()
+            for receive, maps in ((True, node.rpdo), (False, node.tpdo)):
+                for number, m in maps.map.items():
+                    if (receive, number) not in used and m.enabled:  # an unused PDO stays off the bus
+                        m.enabled = False
+                        m.save()
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
             raise ConfigurationError(f"node {node.id}: PDO mapping refused ({err})") from err
 
@@ -377,6 +405,7 @@ class Cia402Master:
         self._expected = counter
         self.late = [False] * 6
         self.repeated = [False] * 6
+        self._sync_stamp = time.time()  # the receive clock of python-can's frames (virtual, socketcan)
         self._send(frame(COB_SYNC, bytes((counter,))), None)
         if k % self._heartbeat_every == 0:
             self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes((NmtState.OPERATIONAL,))), None)
@@ -409,35 +438,39 @@ class Cia402Master:
     def complete(self) -> bool:
         """Both TPDOs of every drive carry this cycle's SYNC counter."""
         e = self._expected
-        return self.counter1.count(e) == 6 and self.counter2.count(e) == 6
+        return all(c.count(e) == 6 for c in self.counters)
 
     def fresh(self) -> tuple[list[bool], list[bool]]:
-        """(TPDO1 fresh, TPDO2 fresh) per leg: received with this cycle's counter and not a repeat."""
+        """(positions fresh, forces fresh) per leg: the TPDO with the position (TPDO1), and the one
+        with the torque actual (TPDO2 of the vendor mapping, else TPDO1; TPDO1's freshness when no
+        TPDO carries it), received with this cycle's counter and not a repeat."""
         e, rep = self._expected, self.repeated
-        f1 = [c == e and not r for c, r in zip(self.counter1, rep)]
-        f2 = [c == e and not r for c, r in zip(self.counter2, rep)]
-        return f1, f2
+        f = [[c == e and not r for c, r in zip(counter, rep)] for counter in self.counters]
+        return f[0], f[self._torque_tpdo]
 
     def account(self, fresh: tuple[list[bool], list[bool]]) -> None:
         """Count this cycle's lost feedback: each TPDO not received fresh (``fresh``: :meth:`fresh`)."""
         f1, f2 = fresh
+        two = len(self.counters) > 1
         ids, lost, late_frames, late = self._ids, self.lost, self.late_frames, self.late
         for leg in range(6):
             if f1[leg] and f2[leg] and not late[leg]:
                 continue
             nid = ids[leg]
-            lost[nid] += (not f1[leg]) + (not f2[leg])
+            lost[nid] += (not f1[leg]) + (two and not f2[leg])
             late_frames[nid] += late[leg]
 
     def send_setpoints(self, controlword: int, theta: list[float], force: list[float]) -> None:
-        """RPDO1 of every drive: controlword, target position (m -> counts), torque offset (N)."""
+        """RPDO1 of every drive: controlword, target position (m -> counts), torque offset (N, when
+        the mapping has it)."""
         cw = int(controlword)
         if self.bus_failure is not None:
             return
         send, log, sent = self.bus.send, self.log.log, self.sent
-        counts, units = self.scaling.counts, self.scaling.force_units
+        counts, units, pack, cob, ff = self.scaling.counts, self.scaling.force_units, self._pack_rpdo, self._rpdo_cob, self._rpdo_ff
         for leg, nid in enumerate(self._ids):
-            msg = frame(RPDO1_BASE + nid, _pack_rpdo(cw, counts(theta[leg]), units(force[leg])))
+            data = pack(cw, counts(theta[leg]), units(force[leg])) if ff else pack(cw, counts(theta[leg]))
+            msg = frame(cob + nid, data)
             try:
                 send(msg)
             except can.CanError as err:

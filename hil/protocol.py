@@ -25,7 +25,7 @@ from canopen.profiles.p402 import State402
 
 __all__ = [
     "COB_NMT", "COB_SYNC", "EMCY_BASE", "TPDO1_BASE", "TPDO2_BASE", "RPDO1_BASE", "SDO_TX_BASE",
-    "SDO_RX_BASE", "HEARTBEAT_BASE", "OD", "PdoLayout", "PDO_LAYOUTS", "RPDO1_LAYOUT", "TPDO1_LAYOUT", "TPDO2_LAYOUT", "TPDO1", "TPDO2", "RPDO1", "EMCY", "Controlword",
+    "SDO_RX_BASE", "HEARTBEAT_BASE", "OD", "PdoLayout", "PDO_LAYOUTS", "MAPPINGS", "RPDO1_LAYOUT", "TPDO1_LAYOUT", "TPDO2_LAYOUT", "TPDO1", "TPDO2", "RPDO1", "EMCY", "Controlword",
     "DriveState", "EmcyCode", "NmtState", "Scaling", "state_from_statusword", "frame_bits", "eds_path", "MODE_CSP",
     "DEVICE_TYPE", "SW_FOLLOWING_ERROR", "SW_INTERNAL_LIMIT", "SW_REMOTE", "SW_TARGET_REACHED", "SW_FOLLOWS_COMMAND",
     "SW_WARNING", "SW_FAULT",
@@ -108,7 +108,28 @@ RPDO1_LAYOUT = PdoLayout(True, 1, RPDO1_BASE, (OD.CONTROLWORD, OD.TARGET_POSITIO
 TPDO1_LAYOUT = PdoLayout(False, 1, TPDO1_BASE, (OD.STATUSWORD, OD.POSITION_ACTUAL, OD.SAMPLE_SYNC), TPDO1)
 TPDO2_LAYOUT = PdoLayout(False, 2, TPDO2_BASE, (OD.VELOCITY_ACTUAL, OD.TORQUE_ACTUAL, OD.SAMPLE_SYNC), TPDO2)
 PDO_LAYOUTS = (RPDO1_LAYOUT, TPDO1_LAYOUT, TPDO2_LAYOUT)
-"""What the master maps (the EDS defaults too)."""
+"""The vendor mapping (the EDS defaults): the SYNC counter echo 0x2001 in both TPDOs."""
+MAPPINGS: dict[str, tuple[PdoLayout, ...]] = {
+    "csp-ff": (RPDO1_LAYOUT,
+               PdoLayout(False, 1, TPDO1_BASE, (OD.STATUSWORD, OD.POSITION_ACTUAL, OD.TORQUE_ACTUAL), struct.Struct("<Hih"))),
+    "csp": (PdoLayout(True, 1, RPDO1_BASE, (OD.CONTROLWORD, OD.TARGET_POSITION), struct.Struct("<Hi")),
+            PdoLayout(False, 1, TPDO1_BASE, (OD.STATUSWORD, OD.POSITION_ACTUAL), struct.Struct("<Hi"))),
+    "vendor": PDO_LAYOUTS,
+}
+"""The PDO mappings the master can set up, by name (``hil.pdo_mapping``; docs/hil.md):
+
+- ``csp-ff``: RPDO1 {controlword, target position, torque offset 0x60B2}, TPDO1 {statusword,
+  position actual, torque actual 0x6077}: CiA 402 objects only, 8 + 8 bytes per drive; the
+  force feed-forward reaches the drive and the force it applied comes back for the estimator;
+- ``csp``: RPDO1 {controlword, target position}, TPDO1 {statusword, position actual}, 6 + 6
+  bytes: the smallest CSP mapping; no force feed-forward, the estimator predicts with the
+  commanded feed-forward;
+- ``vendor``: the project's own drive: RPDO1 as ``csp-ff``, TPDO1 {statusword, position, SYNC
+  counter echo 0x2001}, TPDO2 {velocity, torque, 0x2001}: 8 + 7 + 7 bytes, needs the
+  manufacturer object 0x2001.
+
+Feedback freshness: with 0x2001 mapped, by the echoed counter; otherwise by receive time (a
+TPDO received after this cycle's SYNC was sent is this cycle's)."""
 EMCY = struct.Struct("<HBIB")
 """error code, error register, time of the fault (ms since the first SYNC), 0."""
 

@@ -38,6 +38,7 @@ from .faultbus import FaultInjector
 from .faults import Fault
 from .link import CanLink
 from .master import Cia402Master, FrameLog
+from .schedule import check_schedule
 from .settings import HilSettings
 from .supervisor import Event, Events, HilSupervisor
 
@@ -107,7 +108,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         recorder = Recorder(loop, setpoints=True)
         with _cyclic_phase(realtime, cpu, rt_priority, switch_interval, link.sim):
             cycles = run_cycles(loop, link, clock, supervisor, recorder, on_cycle)
-        frames, bus_load = _frames(link.master, settings), _bus_load(frame_log, cycles, cycle, settings.bitrate)
+        frames, bus_load = _frames(link.master, settings), _bus_load(frame_log, cycles, cycle, settings)
     sp = recorder.setpoints()
     n = len(sp["t"])  # an aborted cycle sent its order but logged no row
     sp.update(sent=np.array(supervisor.sent[:n]), controlword=np.array(supervisor.controlwords[:n]))
@@ -136,6 +137,7 @@ def _checked(machine: Machine, settings: HilSettings, duration: float, plant: Pl
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise InputError(f"duration = {duration!r} s: expected > 0 s")
     settings.check_machine(machine.limits, float(machine.drive_cycle))
+    check_schedule(settings, float(machine.drive_cycle))  # the bus can carry it (before any bus is opened)
     simulated = settings.drives == "simulated"
     if simulated and plant is None:
         raise InputError("drives = 'simulated' needs the plant to simulate (plant=Plant(...))")
@@ -203,10 +205,14 @@ def _frames(master: Cia402Master, s: HilSettings) -> dict[str, Any]:
                     "received fresh in it (late and repeated ones included)"}
 
 
-def _bus_load(frame_log: FrameLog, cycles: int, dt: float, bitrate: int) -> dict[str, Any]:
+def _bus_load(frame_log: FrameLog, cycles: int, dt: float, settings: HilSettings) -> dict[str, Any]:
     nominal, worst = frame_log.bits
     T = max(cycles, 1) * dt
+    bitrate = settings.bitrate
+    load, warning = check_schedule(settings, dt)
     return {"bitrate": bitrate, "nominal": nominal / T / bitrate, "worst_case": worst / T / bitrate,
-            "note": "bits of every logged frame (11-bit id, classical CAN, 3-bit intermission; worst case with "
-                    "maximal bit stuffing) per second of HIL time over the bit rate"}
+            "schedule": {**load.as_dict(), "max_bus_load": settings.max_bus_load, "warning": warning},
+            "note": "nominal / worst_case: bits of every logged frame (11-bit id, classical CAN, 3-bit intermission; "
+                    "worst case with maximal bit stuffing) per second of HIL time over the bit rate; schedule: the "
+                    "load of the configured schedule, computed before the bus was opened"}
 

@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 
 __all__ = ["DRIVES", "HIL_CONFIG_KEYS", "HilSettings", "known_interfaces", "read_hil_config"]
 
+MAPPING_NAMES = ("csp-ff", "csp", "vendor")
+"""The names of :data:`hexapod.hil.protocol.MAPPINGS`."""
 DRIVES = ("simulated", "external")
 """``simulated``: this process runs six simulated CiA 402 drives and the plant on the same bus;
 ``external``: the drives are real (or another program's) and only the master runs here."""
@@ -98,6 +100,14 @@ class HilSettings(Settings):
     this long, so the drives' own reactions are in the log, then ends, s."""
     seed: int = 0
     """Seed of the fault injector's random numbers (frame loss)."""
+    pdo_mapping: str = "csp-ff"
+    """The cyclic PDOs the master maps (:data:`~.protocol.MAPPINGS`): ``csp-ff`` (CiA 402
+    objects, force feed-forward and torque actual), ``csp`` (the smallest), ``vendor`` (with
+    the SYNC counter echo 0x2001 of the project's own drive)."""
+    max_bus_load: float = 0.80
+    """Highest nominal bus load of the schedule a run accepts (a fraction of the bit rate); a run
+    above it is refused before any bus is opened. Raising it past 1 forces a schedule that the
+    bus cannot carry (to rehearse what an overloaded bus does)."""
 
     _WHERE: ClassVar[str] = "hil"
     KEYS: ClassVar[dict[str, Key]] = {
@@ -110,6 +120,8 @@ class HilSettings(Settings):
         "sync_overflow": Key("int", lo=2, hi=240), "sdo_timeout": Key("time", "s", lo=0.0, lo_open=True, hi=60.0),
         "receive_window": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
         "stop_tail": Key("time", "s", lo=0.0, hi=3600.0), "seed": Key("int", lo=0, hi=2**63 - 1),
+        "pdo_mapping": Key("choice", choices=MAPPING_NAMES),
+        "max_bus_load": Key("ratio", lo=0.0, lo_open=True, hi=10.0),
     }
 
     @classmethod

@@ -61,6 +61,11 @@ def _moves(machine):
     return [(0.0, h), (0.05, q1), (0.25, q2), (0.45, h)]
 
 
+VENDOR = HilSettings(pdo_mapping="vendor", max_bus_load=1.5)
+"""The vendor mapping (SYNC counter echo 0x2001 in two TPDOs), forced past the bus load limit:
+the virtual bus carries it, a real one would not (102 % at 2 ms)."""
+
+
 def _run(machine, model, tmp_path, faults=(), duration=0.7, settings=None):
     log_path = tmp_path / "can.log"
     writer = can.Logger(str(log_path))
@@ -70,13 +75,16 @@ def _run(machine, model, tmp_path, faults=(), duration=0.7, settings=None):
                          duration=duration, plant=plant, faults=[parse_fault(f) for f in faults], can_writer=writer)
     finally:
         writer.stop()
-    return result, _decode(log_path)
+    return result, _decode(log_path, (settings or HilSettings()).pdo_mapping)
 
 
-def _decode(path: Path) -> dict:
-    """The cyclic frames of a candump log by COB-ID, decoded with struct as documented."""
+def _decode(path: Path, mapping: str = "csp-ff") -> dict:
+    """The cyclic frames of a candump log by COB-ID, decoded with struct as documented. TPDO1:
+    (t, statusword, position, counter, bytes) with counter the echoed one (vendor) or None;
+    ``torque``: (t, torque units) from TPDO2 (vendor) or TPDO1 (csp-ff)."""
     out = {"sync": [], "rpdo": defaultdict(list), "tpdo1": defaultdict(list), "tpdo2": defaultdict(list),
-           "emcy": defaultdict(list), "hb": defaultdict(list), "sent_after": [], "all": []}
+           "torque": defaultdict(list), "emcy": defaultdict(list), "hb": defaultdict(list), "sent_after": [], "all": []}
+    rpdo = "<Hi" if mapping == "csp" else "<Hih"
     for msg in can.LogReader(str(path)):
         cob, data, t = msg.arbitration_id, bytes(msg.data), msg.timestamp
         out["all"].append((t, cob, data, msg.is_rx))
@@ -85,14 +93,21 @@ def _decode(path: Path) -> dict:
         if cob == 0x080:
             out["sync"].append((t, data[0]))
         elif 0x201 <= cob <= 0x27F:
-            cw, target, ff = struct.unpack("<Hih", data)
-            out["rpdo"][cob - 0x200].append((t, cw, target, ff))
+            cw, target, *ff = struct.unpack(rpdo, data)
+            out["rpdo"][cob - 0x200].append((t, cw, target, ff[0] if ff else 0))
         elif 0x181 <= cob <= 0x1FF:
-            sw, pos, ctr = struct.unpack("<HiB", data)
+            if mapping == "vendor":
+                sw, pos, ctr = struct.unpack("<HiB", data)
+            else:
+                sw, pos, *tq = struct.unpack("<Hih" if mapping == "csp-ff" else "<Hi", data)
+                ctr = None
+                if tq:
+                    out["torque"][cob - 0x180].append((t, tq[0]))
             out["tpdo1"][cob - 0x180].append((t, sw, pos, ctr, data))
         elif 0x281 <= cob <= 0x2FF:
             vel, tq, ctr = struct.unpack("<ihB", data)
             out["tpdo2"][cob - 0x280].append((t, vel, tq, ctr))
+            out["torque"][cob - 0x280].append((t, tq))
         elif 0x081 <= cob <= 0x0FF:
             code, reg, ms, _ = struct.unpack("<HBIB", data)
             out["emcy"][cob - 0x80].append((t, code, reg, ms))
@@ -102,7 +117,8 @@ def _decode(path: Path) -> dict:
 
 
 def _per_cycle_feedback(dec) -> list[dict]:
-    """For each SYNC: the TPDOs (node -> counter) received before the next SYNC."""
+    """For each SYNC: the TPDOs (node -> counter) received before the next SYNC (without an echoed
+    counter: the SYNC's)."""
     syncs = dec["sync"]
     cycles = []
     for i, (t, ctr) in enumerate(syncs):
@@ -112,7 +128,8 @@ def _per_cycle_feedback(dec) -> list[dict]:
             for node, frames in dec[kind].items():
                 for f in frames:
                     if t <= f[0] < t_next:
-                        got[(kind, node)].append(f[-2] if kind == "tpdo1" else f[-1])
+                        echo = f[-2] if kind == "tpdo1" else f[-1]
+                        got[(kind, node)].append(ctr if echo is None else echo)
         cycles.append({"t": t, "counter": ctr, "got": got})
     return cycles
 
@@ -142,8 +159,11 @@ def _events(result, kind, source="master"):
 
 
 # ---------------------------------------------------------------------------------------------------
-def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path):
-    result, dec = _run(machine, model, tmp_path)
+@pytest.mark.parametrize("settings", [HilSettings(), VENDOR], ids=["csp-ff", "vendor"])
+def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path, settings):
+    result, dec = _run(machine, model, tmp_path, settings=settings)
+    kinds = ("tpdo1", "tpdo2") if settings.pdo_mapping == "vendor" else ("tpdo1",)
+    assert not dec["tpdo2"] or settings.pdo_mapping == "vendor"  # the unused TPDO2 was disabled
     assert result.stop["normal_end"] and result.stop["bridged_cycles"] == 0
     assert result.frames["lost"] == 0 and result.frames["late"] == 0
     # every SYNC answered by both TPDOs of all six drives, with the SYNC's counter, before the next SYNC
@@ -152,7 +172,7 @@ def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path)
     for i, c in enumerate(cycles):
         assert c["counter"] == i % 240 + 1
         for node in NODES:
-            assert c["got"][("tpdo1", node)] == [c["counter"]] and c["got"][("tpdo2", node)] == [c["counter"]]
+            assert all(c["got"][(kind, node)] == [c["counter"]] for kind in kinds)
     # drives in OPERATION ENABLED (statusword & 0x6F == 0x27) until the end of run, then SWITCHED ON
     stop_t = result.stop["at_rest"]
     for node in NODES:
@@ -165,7 +185,7 @@ def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path)
     for leg, node in enumerate(NODES):
         pos = np.array([p for _, _, p, _, _ in dec["tpdo1"][node]], dtype=float) * SCALE
         np.testing.assert_allclose(pos, theta[: len(pos), leg], atol=SCALE / 2 + 1e-12)
-        tq = np.array([q for _, _, q, _ in dec["tpdo2"][node]], dtype=float) * RATED / 1000
+        tq = np.array([q for _, q in dec["torque"][node]], dtype=float) * RATED / 1000
         np.testing.assert_allclose(tq[1:], force[: len(tq) - 1, leg], atol=0.05 + 1e-9)
     # NMT start, heartbeats every 10 ms from every node and from the master (127)
     assert any(cob == 0x000 and data == b"\x01\x00" for _, cob, data, _ in dec["all"])
@@ -191,9 +211,10 @@ def test_short_gaps_are_bridged(machine, model, tmp_path, spec):
     assert result.stop["bridged_cycles"] > 0
     # the master's lost count is what the log shows: TPDOs missing from their cycle
     missing = 0
+    kinds = [kind for kind in ("tpdo1", "tpdo2") if dec[kind]]
     for c in _per_cycle_feedback(dec):
         for node in NODES:
-            for kind in ("tpdo1", "tpdo2"):
+            for kind in kinds:
                 missing += c["counter"] not in c["got"][(kind, node)]
     assert result.frames["lost"] == missing > 0
     if spec.startswith("burst"):
@@ -211,9 +232,12 @@ def _stopped(result, reason_part, t_stop):
     assert np.max(np.abs(result.setpoints["dtheta"][-1])) <= 1e-9
 
 
-@pytest.mark.parametrize("spec", ["burst:at=0.2,cycles=20", "delay:cycles=2,at=0.2", "stale:node=4,at=0.2"])
-def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec):
-    result, dec = _run(machine, model, tmp_path, [spec])
+# late and stale feedback are told from fresh by the echoed SYNC counter (vendor mapping); with
+# the CiA 402 mappings a frame received after the SYNC is this cycle's, as on a real bus
+@pytest.mark.parametrize("spec, settings", [("burst:at=0.2,cycles=20", HilSettings()), ("delay:cycles=2,at=0.2", VENDOR),
+                                            ("stale:node=4,at=0.2", VENDOR)], ids=["burst", "delay", "stale"])
+def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec, settings):
+    result, dec = _run(machine, model, tmp_path, [spec], settings=settings)
     # no fresh feedback from the cycle at 0.2 s on: the gap counter passes max_gap = 10 ten cycles later
     t_stop = 0.2 + 10 * DT
     _stopped(result, "no fresh feedback", t_stop)
