@@ -58,6 +58,7 @@ def run_hil_command(args: argparse.Namespace) -> int:
     from hexapod.hil.faults import parse_fault
     from hexapod.hil.report import check_can_log, run_scenario
     from hexapod.hil.schedule import check_schedule
+    from hexapod.models.exceptions import InputError
     from hexapod.hil.settings import read_hil_config
 
     # every input is checked before anything is written or any bus is opened
@@ -68,6 +69,9 @@ def run_hil_command(args: argparse.Namespace) -> int:
                                        drives=args.drives, node_ids=tuple(args.node_ids) if args.node_ids else None,
                                        pdo_mapping=args.pdo_mapping, max_bus_load=args.max_bus_load)
     faults += [parse_fault(s, settings.node_ids) for s in args.fault]
+    if settings.drives == "external" and not args.realtime:
+        raise InputError("--drives external needs --realtime: real drives run on their own clock, "
+                         "a lockstep master would run against them unpaced")
     machine = scenario.machine
     settings.check_machine(machine.limits, machine.drive_cycle)
     check_can_log(args.can_log, "--can-log")

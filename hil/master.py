@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import errno
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -194,6 +195,10 @@ class Cia402Master:
         self.late_frames = {nid: 0 for nid in settings.node_ids}
         self.bus_failure: str | None = None
         """Why the bus failed (bus-off, send error), None while it works."""
+        self.tx_queue_full = 0
+        """Sends refused because the transmit queue was full (each retried once)."""
+        self.tx_lost = 0
+        """Frames not sent: the queue was still full on the retry."""
         self._notifier: can.Notifier | None = None
         self._heartbeat_every = max(1, int(round(settings.heartbeat_period / self.cycle)))
         self._cyclic = False
@@ -388,13 +393,33 @@ class Cia402Master:
             node.nmt.timestamp = 0.0  # supervised from the first SYNC on
         self._cyclic = True
 
-    def _send(self, msg: can.Message, node_id: int | None) -> bool:
-        if self.bus_failure is not None:
+    def _transmit(self, msg: can.Message, refused: can.CanError | None = None) -> bool:
+        """Send one frame (``refused``: the error its first send raised); a full transmit queue
+        (ENOBUFS, "Transmit buffer full") is retried once, waiting up to a tenth of the cycle for
+        room, and then counted as a lost frame: it is not bus-off. Any other send error is the bus
+        failing (:attr:`bus_failure`)."""
+        if refused is None:
+            try:
+                self.bus.send(msg)
+                return True
+            except can.CanError as err:
+                refused = err
+        if not _queue_full(refused):
+            self.bus_failure = str(refused) or type(refused).__name__
             return False
+        self.tx_queue_full += 1
         try:
-            self.bus.send(msg)
+            self.bus.send(msg, timeout=0.1 * self.cycle)
+            return True
         except can.CanError as err:
-            self.bus_failure = str(err) or type(err).__name__
+            if not _queue_full(err):
+                self.bus_failure = str(err) or type(err).__name__
+                return False
+        self.tx_lost += 1
+        return False
+
+    def _send(self, msg: can.Message, node_id: int | None) -> bool:
+        if self.bus_failure is not None or not self._transmit(msg):
             return False
         self.log.log(msg, rx=False)
         self.sent["broadcast" if node_id is None else node_id] += 1
@@ -474,8 +499,10 @@ class Cia402Master:
             try:
                 send(msg)
             except can.CanError as err:
-                self.bus_failure = str(err) or type(err).__name__
-                return
+                if not self._transmit(msg, err):  # retried once if the queue was full, else the bus failed
+                    if self.bus_failure is not None:
+                        return
+                    continue
             log(msg, rx=False)
             sent[nid] += 1
 
@@ -487,6 +514,12 @@ class Cia402Master:
             self._notifier = None
         self._send(frame(COB_NMT, bytes([0x80, 0x00])), None)  # enter pre-operational
         self._cyclic = False
+
+
+def _queue_full(err: can.CanError) -> bool:
+    """The error is a full transmit queue (socketcan's ENOBUFS, python-can's "Transmit buffer
+    full"), a transient condition, not the controller leaving the bus."""
+    return getattr(err, "error_code", None) == errno.ENOBUFS or "buffer" in str(err).lower()
 
 
 def _name(index: int, sub: int | None) -> str:

@@ -141,6 +141,9 @@ def _checked(machine: Machine, settings: HilSettings, duration: float, plant: Pl
     simulated = settings.drives == "simulated"
     if simulated and plant is None:
         raise InputError("drives = 'simulated' needs the plant to simulate (plant=Plant(...))")
+    if not simulated and not realtime:
+        raise InputError("drives = 'external' needs real time (--realtime): real drives run on their own clock, "
+                         "a lockstep master would run against them unpaced")
     faults = list(faults)
     if faults and not simulated:
         raise InputError(f"--fault {faults[0].describe()!r}: faults are injected into simulated drives only (drives = 'external')")
@@ -201,8 +204,10 @@ def _frames(master: Cia402Master, s: HilSettings) -> dict[str, Any]:
     return {"sent": sum(v for v in master.sent.values()), "received": sum(master.received.values()) + master.received_other,
             "lost": sum(master.lost.values()), "late": sum(master.late_frames.values()),
             "broadcast_sent": master.sent["broadcast"], "per_node": per,
+            "tx_queue_full": master.tx_queue_full, "tx_lost": master.tx_lost,
             "note": "master's view: sent and received by its bus handle; lost = TPDOs expected in their cycle and not "
-                    "received fresh in it (late and repeated ones included)"}
+                    "received fresh in it (late and repeated ones included); tx_queue_full: sends refused by a full transmit "
+                    "queue (each retried once), tx_lost: frames still refused on the retry (lost, not bus-off)"}
 
 
 def _bus_load(frame_log: FrameLog, cycles: int, dt: float, settings: HilSettings) -> dict[str, Any]:

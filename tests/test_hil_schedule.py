@@ -5,12 +5,21 @@ most one per four bits after the first five of the 34 + 8 n stuffed ones)."""
 
 from __future__ import annotations
 
+import errno
+
+import can
 import pytest
 
 from hexapod.cli.main import main
 from hexapod.hil import HilSettings
 from hexapod.hil.schedule import WARN_LOAD, check_schedule, schedule_load
+from hexapod.models import load_machine
 from hexapod.models.exceptions import InputError
+
+
+@pytest.fixture(scope="module")
+def machine():
+    return load_machine()
 
 
 def _bits(n: int) -> tuple[int, int]:
@@ -74,3 +83,54 @@ def test_cli_refuses_a_1_ms_machine_before_writing_anything(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "bus load 143 % nominal" in err and "1 ms cycle" in err and "a schedule that fits" in err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_external_drives_need_real_time(tmp_path, capsys):
+    code = main(["hil", "figure8", "--drives", "external", "--out", str(tmp_path / "o")])
+    assert code == 2 and "--drives external needs --realtime" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+class _QueueFull(can.BusABC):
+    """A virtual bus handle whose transmit queue is full for the next ``full`` sends."""
+
+    def __init__(self, channel: str, full: int, error: can.CanError | None = None):
+        self._inner = can.Bus(interface="virtual", channel=channel)
+        self.full, self.error = full, error
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        if self.full > 0:
+            self.full -= 1
+            raise self.error or can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self._inner.recv(timeout), False
+
+    def shutdown(self):
+        self._inner.shutdown()
+        super().shutdown()
+
+
+@pytest.mark.parametrize("full, error, arrive, queue_full, lost, failed", [
+    (1, None, 6, 1, 0, False),   # one ENOBUFS: retried, every RPDO arrives
+    (2, None, 5, 1, 1, False),   # still full on the retry: that frame is lost, the others go
+    (1, can.CanOperationError("bus-off"), 0, 0, 0, True),   # anything else: the bus failed
+])
+def test_full_transmit_queue_is_a_lost_frame_not_bus_off(machine, full, error, arrive, queue_full, lost, failed):
+    from hexapod.hil.master import Cia402Master
+
+    channel = f"test-enobufs-{full}-{failed}"
+    bus, other = _QueueFull(channel, full, error), can.Bus(interface="virtual", channel=channel)
+    try:
+        master = Cia402Master(HilSettings(), machine.limits, machine.drive_cycle, bus)
+        master.send_setpoints(0x0F, [0.1] * 6, [0.0] * 6)
+        got = []
+        while (msg := other.recv(0.0)) is not None:
+            got.append(msg.arbitration_id)
+        assert len(got) == arrive and all(0x201 <= cob <= 0x206 for cob in got)
+        assert (master.tx_queue_full, master.tx_lost, master.bus_failure is not None) == (queue_full, lost, failed)
+    finally:
+        bus.shutdown()
+        other.shutdown()
