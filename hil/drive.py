@@ -77,6 +77,8 @@ class DriveSimulator:
         self.events: list[dict[str, Any]] = []
         """What happened in the drives (ground truth): faults, state changes, quick stops."""
         self._sent: dict[int, int] = {d.node_id: 0 for d in self.drives}
+        self.tx_lost: dict[int, int] = {d.node_id: 0 for d in self.drives}
+        """Frames each drive could not queue (its transmit queue was full: the wire model)."""
         self.frames_received: dict[int, int] = {d.node_id: 0 for d in self.drives}
         self.history: dict[str, list[Any]] = {k: [] for k in ("t", "theta", "q", "target", "force", "state")}
         """Per drive cycle, at the sample: time, true actuator positions, pose, the drives'
@@ -182,7 +184,11 @@ class DriveSimulator:
                 if d.config is None:
                     d.load_configuration()
                 for cob, data in d.cycle(k, t, counter is not None, counter or 0, encoder[leg], None if load is None else load[leg]):
-                    send(frame(cob, data))
+                    try:
+                        send(frame(cob, data))
+                    except can.CanOperationError:  # the drive's transmit queue is full: the frame is lost
+                        self.tx_lost[nid] += 1
+                        continue
                     sent[nid] += 1
                 every = d.heartbeat_every
                 if every and k % every == 0:
@@ -230,7 +236,11 @@ class DriveSimulator:
         self.history["force"][-1] = mean
 
     def _send(self, node: int, cob: int, data: bytes) -> None:
-        self.bus.send(frame(cob, data))
+        try:
+            self.bus.send(frame(cob, data))
+        except can.CanOperationError:  # transmit queue full: lost
+            self.tx_lost[node] += 1
+            return
         self._sent[node] += 1
 
     def history_arrays(self) -> dict[str, np.ndarray]:

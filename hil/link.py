@@ -27,6 +27,8 @@ from hexapod.controller.sim import Plant
 from hexapod.models import Machine
 
 from .bus import open_bus
+from .protocol import COB_SYNC
+from .wire import WireBus
 from .drive import DriveSimulator
 from .faultbus import BusOffBus, FaultInjector
 from .faults import Fault
@@ -41,8 +43,10 @@ class CanLink:
     """Master, bus and drives over CAN (module docstring)."""
 
     def __init__(self, master: Cia402Master, sim: DriveSimulator | None, settings: HilSettings, clock: Clock,
-                 frame_log: FrameLog, theta0: np.ndarray):
+                 frame_log: FrameLog, theta0: np.ndarray, wire: tuple[WireBus, WireBus | None] | None = None):
         self.master, self.sim, self.clock, self.frame_log = master, sim, clock, frame_log
+        self.wire = wire
+        """The master's and the drives' handles on the wire model (None: another bus)."""
         self.theta0 = theta0
         """The drives' positions read at set-up, m."""
         self.realtime, self.scaling = clock.realtime, master.scaling
@@ -57,42 +61,60 @@ class CanLink:
         drives up through the master; closes everything on exit."""
         cycle = float(machine.drive_cycle)
         kwargs = settings.bus_kwargs()
-        bus: can.BusABC = open_bus(kwargs)
+        wired = settings.interface == "virtual" and settings.wire
+        handles: list[WireBus] = []
+
+        def opened(per_node: bool) -> can.BusABC:
+            if not wired:
+                return open_bus(kwargs)
+            handles.append(WireBus(kwargs["channel"], settings.bitrate, settings.tx_queue, per_node=per_node))
+            return handles[-1]
+
+        bus: can.BusABC = opened(False)
         off = [f.at for f in faults if f.kind == "bus-off"]
         if off:
             bus = BusOffBus(bus, min(off) - 0.5 * cycle, clock.now)
         drive_bus = sim = None
         try:
             if settings.drives == "simulated":
-                drive_bus = open_bus(kwargs)
+                drive_bus = opened(True)
                 sim = DriveSimulator(machine, settings, drive_bus, plant=plant, injector=injector)
                 sim.start_thread()
             master = Cia402Master(settings, machine.limits, cycle, bus, frame_log=frame_log, clock=clock.now)
+            if handles:
+                master.stamp = handles[0].now  # the wire's clock stamps the frames
             with master.receiving():
                 theta0 = master.setup()
             if sim is not None:
                 sim.stop_thread()
-            yield cls(master, sim, settings, clock, frame_log, theta0)
+            yield cls(master, sim, settings, clock, frame_log, theta0,
+                      (handles[0], handles[1] if len(handles) > 1 else None) if handles else None)
         finally:
             try:
                 if sim is not None:
                     sim.stop_thread()
             finally:
-                for b in (bus, drive_bus):
+                for b in (bus, drive_bus, *handles):
                     if b is not None:
                         b.shutdown()
 
     def start(self) -> None:
         if self.realtime:
             self.frame_log.defer()  # the CAN log is written in each cycle's idle time
+        elif self.wire is not None:
+            self.wire[0].wire.rebase(0.0)  # lockstep: the wire runs on HIL time from the first SYNC
         self.master.start()
 
     def read(self, k: int, t: float) -> Reading:
         master, sim, clock = self.master, self.sim, self.clock
         self.frame_log.set_time(clock.stamp)
+        if self.wire is not None and not self.realtime:
+            self.wire[0].wire.run(t)  # what the last cycle queued, carried up to this SYNC
         master.begin_cycle(k, k % self.overflow + 1)
         if self.realtime:
             master.collect(deadline=clock.started + self.window)
+        elif self.wire is not None:
+            self._wired_cycle(t)
         else:
             if sim is not None:
                 sim.pump()
@@ -109,6 +131,19 @@ class CanLink:
         if all(f1):
             theta = self.last_theta = np.array([self.scaling.position(p) for p in master.position])
         return Reading(theta, Q.copy(), self.last_theta, (f1, f2))
+
+    def _wired_cycle(self, t: float) -> None:
+        """Lockstep on the wire model: the SYNC reaches the drives when the bus carries it (after
+        what was queued before it), the drives answer then, the master reads what has arrived
+        when every TPDO is in or the receive window closes."""
+        (mine, drives), master, sim = self.wire, self.master, self.sim
+        wire = mine.wire
+        if sim is not None and drives is not None:
+            wire.run(t + self.clock.cycle, until=lambda: drives.delivered(COB_SYNC))
+            sim.pump()
+            sim.tick()
+        wire.run(t + self.window, until=lambda: (master.collect(), master.complete())[1])
+        master.collect()
 
     def write(self, order: Order) -> np.ndarray:
         if order.send:

@@ -184,6 +184,9 @@ class Cia402Master:
                                                       self.counters[i], prev, i == 0)
         self._sync_stamp = 0.0
         """Receive-clock time (``msg.timestamp``) just before this cycle's SYNC was sent."""
+        self.stamp: Callable[[], float] = time.time
+        """The clock of the received frames' time stamps (python-can's virtual and socketcan
+        interfaces: the wall clock; the wire model: its own)."""
         self.repeated = [False] * n
         """In the last collect, drive i sent a TPDO identical to its previous one (stale)."""
         self.late = [False] * n
@@ -430,7 +433,7 @@ class Cia402Master:
         self._expected = counter
         self.late = [False] * 6
         self.repeated = [False] * 6
-        self._sync_stamp = time.time()  # the receive clock of python-can's frames (virtual, socketcan)
+        self._sync_stamp = self.stamp()
         self._send(frame(COB_SYNC, bytes((counter,))), None)
         if k % self._heartbeat_every == 0:
             self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes((NmtState.OPERATIONAL,))), None)

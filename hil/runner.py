@@ -124,7 +124,8 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         for e in sim.events:
             events.add(e["time"], e["kind"], e["node"], _drive_reaction(e["kind"]), e["detail"], source="drive")
         result.plant = sim.history_arrays()
-        result.frames["drives"] = {nid: {"sent": sim.frames_sent[nid], "received": sim.frames_received[nid]} for nid in settings.node_ids}
+        result.frames["drives"] = {nid: {"sent": sim.frames_sent[nid], "received": sim.frames_received[nid],
+                                         "tx_lost": sim.tx_lost[nid]} for nid in settings.node_ids}
     if injector is not None:
         result.frames["injected"] = injector.summary()
     result.events = sorted(events.items, key=lambda e: (e.time, e.source != "injector"))

@@ -104,6 +104,12 @@ class HilSettings(Settings):
     """The cyclic PDOs the master maps (:data:`~.protocol.MAPPINGS`): ``csp-ff`` (CiA 402
     objects, force feed-forward and torque actual), ``csp`` (the smallest), ``vendor`` (with
     the SYNC counter echo 0x2001 of the project's own drive)."""
+    wire: bool = True
+    """``virtual`` interface only: model the wire (:mod:`~.wire`: each frame takes its bit time at
+    ``bitrate``, arbitration by identifier, transmit queues of ``tx_queue`` frames); False:
+    python-can's ``virtual`` bus, which delivers every frame at once."""
+    tx_queue: int = 10
+    """Wire model: frames each transmitter queues (socketcan's default txqueuelen)."""
     max_bus_load: float = 0.80
     """Highest nominal bus load of the schedule a run accepts (a fraction of the bit rate); a run
     above it is refused before any bus is opened. Raising it past 1 forces a schedule that the
@@ -122,6 +128,7 @@ class HilSettings(Settings):
         "stop_tail": Key("time", "s", lo=0.0, hi=3600.0), "seed": Key("int", lo=0, hi=2**63 - 1),
         "pdo_mapping": Key("choice", choices=MAPPING_NAMES),
         "max_bus_load": Key("ratio", lo=0.0, lo_open=True, hi=10.0),
+        "wire": Key("bool"), "tx_queue": Key("int", "frames", lo=1, hi=100_000),
     }
 
     @classmethod

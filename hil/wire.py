@@ -1,0 +1,316 @@
+"""A CAN wire for the in-process HIL: frames take their bit time, arbitrate, and queue.
+
+:class:`WireBus` is a python-can ``BusABC``: every handle opened on one channel shares one
+:class:`Wire`, as the handles of python-can's ``virtual`` interface share a channel, so the master
+and the drives cannot tell it from another bus. Unlike ``virtual`` it models what a classical CAN
+bus does with the frames:
+
+- a frame occupies the bus for its bit time at the bit rate: SOF, the 11-bit identifier, RTR,
+  IDE, r0, DLC, the data and the CRC-15, bit-stuffed as its actual bits require (a stuff bit after
+  five equal bits), then the CRC delimiter, ACK slot and delimiter, seven EOF bits and the 3-bit
+  intermission (:func:`frame_bit_time`); it reaches the other handles at the end of its EOF;
+- when the bus goes idle, the pending frame with the lowest identifier wins the arbitration;
+- each transmitter (the master's handle, and each node id on the drives' shared handle) has a
+  FIFO transmit queue of ``tx_queue`` frames: a full queue refuses the frame with
+  :class:`can.CanOperationError` and ``errno.ENOBUFS``, as socketcan does; a frame waits behind
+  the ones queued before it on the same transmitter.
+
+Time. A wire runs on a clock (s): the wall clock (``time.time``, the time stamps python-can's
+interfaces give) by default, or a time set by the caller (:meth:`Wire.run`, lockstep: the HIL's
+simulated time). ``recv`` returns the frames delivered by now, stamped with their delivery time.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import functools
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from .bus import frame
+
+__all__ = ["Wire", "WireBus", "crc15", "frame_bit_time", "stuffed_bits"]
+
+_WIRES: dict[str, "Wire"] = {}
+_WIRES_LOCK = threading.Lock()
+_TAIL = 1 + 1 + 1 + 7 + 3
+"""CRC delimiter, ACK slot, ACK delimiter, EOF, intermission: never stuffed."""
+
+
+def _table() -> list[int]:
+    table = []
+    for i in range(256):
+        crc = i << 7
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x4599) if crc & 0x4000 else crc << 1
+        table.append(crc & 0x7FFF)
+    return table
+
+
+_CRC_TABLE = _table()
+def _stuff_tables() -> tuple[list[list[tuple[int, int]]], list[int]]:
+    """The bit stuffing as a state machine over bytes: state = 2 * run length (0..4) + level of
+    the last bit; for each state and byte, the state after it and the stuff bits it inserts."""
+    def step(state: int, bit: int) -> tuple[int, int]:
+        count, last = state >> 1, state & 1
+        count = count + 1 if count and bit == last else 1
+        if count == 5:  # a stuff bit of the other level: it starts the next run
+            return (1 << 1) | (1 - bit), 1
+        return (count << 1) | bit, 0
+
+    table = []
+    for state in range(10):
+        row = []
+        for byte in range(256):
+            st, stuff = state, 0
+            for k in range(7, -1, -1):
+                st, added = step(st, (byte >> k) & 1)
+                stuff += added
+            row.append((st, stuff))
+        table.append(row)
+    return table, [step(state, bit)[0] | (step(state, bit)[1] << 8) for state in range(10) for bit in (0, 1)]
+
+
+_STUFF, _STUFF_BIT = _stuff_tables()
+
+
+def crc15(value: int, nbits: int) -> int:
+    """The CAN CRC-15 (generator x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1, 0x4599, initial
+    value 0) of the ``nbits`` bits of ``value`` (most significant first): the odd bits one at a
+    time, then whole bytes through a table."""
+    crc, head = 0, nbits % 8
+    for i in range(head):
+        bit = (value >> (nbits - 1 - i)) & 1
+        top = (crc >> 14) & 1
+        crc = (crc << 1) & 0x7FFF
+        if bit ^ top:
+            crc ^= 0x4599
+    table = _CRC_TABLE
+    for shift in range(nbits - head - 8, -1, -8):
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ (value >> shift)) & 0xFF]
+    return crc
+
+
+@functools.lru_cache(maxsize=8192)
+def stuffed_bits(arbitration_id: int, data: bytes, remote: bool = False) -> int:
+    """Bits of SOF .. CRC of a classical frame with an 11-bit identifier, stuff bits included
+    (after five equal bits one of the other level, which counts in the next run)."""
+    dlc = len(data)
+    value = (arbitration_id << 7) | ((1 if remote else 0) << 6) | dlc  # SOF 0, id, RTR, IDE 0, r0 0, DLC
+    nbits = 19
+    if not remote and dlc:
+        value = (value << (8 * dlc)) | int.from_bytes(data, "big")
+        nbits += 8 * dlc
+    value = (value << 15) | crc15(value, nbits)
+    nbits += 15
+    state, stuff, head = 0, 0, nbits % 8
+    for k in range(nbits - 1, nbits - 1 - head, -1):
+        packed = _STUFF_BIT[2 * state + ((value >> k) & 1)]
+        state, stuff = packed & 0xFF, stuff + (packed >> 8)
+    table = _STUFF
+    for shift in range(nbits - head - 8, -1, -8):
+        state, added = table[state][(value >> shift) & 0xFF]
+        stuff += added
+    return nbits + stuff
+
+
+def frame_bit_time(msg: can.Message) -> int:
+    """Bit times a classical frame with an 11-bit identifier occupies the bus, intermission
+    included (47 + 8 n without stuffing)."""
+    return stuffed_bits(msg.arbitration_id, bytes(msg.data), bool(msg.is_remote_frame)) + _TAIL
+
+
+class _Handle:
+    __slots__ = ("rx", "queues", "sources", "limit", "open")
+
+    def __init__(self, limit: int, sources: Callable[[can.Message], int] | None):
+        self.rx: collections.deque[tuple[float, can.Message]] = collections.deque()
+        self.queues: dict[int, collections.deque[tuple[float, int, can.Message]]] = {}
+        self.sources = sources
+        self.limit = limit
+        self.open = True
+
+
+class Wire:
+    """The shared state of one channel: the transmit queues, the bus, the delivered frames."""
+
+    def __init__(self, bitrate: int, tx_queue: int):
+        self.bitrate = int(bitrate)
+        self.tx_queue = int(tx_queue)
+        self.handles: list[_Handle] = []
+        self.lock = threading.Condition()
+        self.free = 0.0
+        """The bus is busy with a frame until this time."""
+        self.time: float | None = None
+        """The caller's time (lockstep), None: the wall clock."""
+        self._order = 0
+        self.frames = 0
+        self.busy = 0.0
+        """Seconds the bus carried frames (their bit times)."""
+
+    def now(self) -> float:
+        return time.time() if self.time is None else self.time
+
+    # -- the bus ---------------------------------------------------------------------------------
+    def _heads(self) -> list[tuple[float, int, can.Message, collections.deque, _Handle]]:
+        return [(q[0][0], q[0][1], q[0][2], q, h) for h in self.handles for q in h.queues.values() if q]
+
+    def _advance(self, to: float, until: Callable[[float], bool] | None = None) -> bool:
+        """Carry every frame that starts by ``to``; with ``until``, stop after the first delivery
+        at which it returns True (returns whether it did)."""
+        while True:
+            heads = self._heads()
+            if not heads:
+                return False
+            start = max(self.free, min(h[0] for h in heads))
+            if start > to:
+                return False
+            ready = [h for h in heads if h[0] <= start]
+            _, _, msg, queue, sender = min(ready, key=lambda h: (h[2].arbitration_id, h[1]))
+            queue.popleft()
+            bits = frame_bit_time(msg)
+            end = start + bits / self.bitrate
+            delivered = end - 3 / self.bitrate  # at the end of EOF; the intermission keeps the bus
+            self.free = end
+            self.frames += 1
+            self.busy += bits / self.bitrate
+            for h in self.handles:
+                if h is not sender and h.open:
+                    copy = frame(msg.arbitration_id, msg.data)
+                    copy.timestamp = delivered
+                    copy.is_remote_frame = msg.is_remote_frame
+                    h.rx.append((delivered, copy))
+            self.lock.notify_all()
+            if until is not None and until(delivered):
+                return True
+
+    def run(self, to: float, until: Callable[[], bool] | None = None) -> float:
+        """Lockstep: carry the frames up to time ``to`` (the caller's clock from now on), or until
+        ``until()`` is true after a delivery; returns the time reached."""
+        with self.lock:
+            if self.time is None:
+                self.time = to
+            stop: Callable[[float], bool] | None = None
+            if until is not None:
+                def stop(t: float) -> bool:
+                    self.time = t
+                    return until()
+            reached = self._advance(to, stop)
+            if not reached:
+                self.time = to
+            return self.time
+
+    def rebase(self, t: float) -> None:
+        """Switch to the caller's clock at time t: what is still queued or in flight is carried
+        at once (set-up frames), and the bus is free from t."""
+        with self.lock:
+            self._advance(float("inf"))
+            for h in self.handles:
+                h.rx = collections.deque((min(d, t), m) for d, m in h.rx)
+            self.free = t
+            self.time = t
+
+    # -- the handles -----------------------------------------------------------------------------
+    def send(self, handle: _Handle, msg: can.Message) -> None:
+        with self.lock:
+            now = self.now()
+            if self.time is None:
+                self._advance(now)
+            source = handle.sources(msg) if handle.sources is not None else 0
+            queue = handle.queues.setdefault(source, collections.deque())
+            if len(queue) >= handle.limit:
+                raise can.CanOperationError("Failed to transmit: No buffer space available (transmit queue full)",
+                                            errno.ENOBUFS)
+            self._order += 1
+            queue.append((now, self._order, msg))
+            if self.time is None:
+                self._advance(now)
+
+    def receive(self, handle: _Handle, timeout: float | None) -> can.Message | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self.lock:
+            while True:
+                now = self.now()
+                if self.time is None:
+                    self._advance(now)
+                if handle.rx and handle.rx[0][0] <= now + 1e-12:
+                    return handle.rx.popleft()[1]
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                # wait for the next delivery: the head of the queue, the next frame, or a send
+                wait = 1e-4 if self.time is None else 5e-3
+                if handle.rx and self.time is None:
+                    wait = max(0.0, min(wait, handle.rx[0][0] - now))
+                if deadline is not None:
+                    wait = min(wait, max(0.0, deadline - time.monotonic()))
+                self.lock.wait(wait)
+
+    def delivered(self, handle: _Handle, cob: int) -> bool:
+        """A frame with this COB-ID waits in the handle's receive queue, delivered by now."""
+        now = self.now()
+        return any(m.arbitration_id == cob and d <= now + 1e-12 for d, m in handle.rx)
+
+    def pending(self) -> int:
+        with self.lock:
+            return sum(len(q) for h in self.handles for q in h.queues.values())
+
+
+def _by_node(msg: can.Message) -> int:
+    """The transmitter of a frame on the drives' shared handle: its node id (COB-ID & 0x7F)."""
+    return msg.arbitration_id & 0x7F
+
+
+class WireBus(can.BusABC):
+    """A python-can bus handle on a :class:`Wire` (module docstring). ``per_node``: this handle
+    stands for several nodes, each with its own transmit queue (the simulated drives)."""
+
+    def __init__(self, channel: str, bitrate: int = 1_000_000, tx_queue: int = 10, per_node: bool = False,
+                 **kwargs: Any):
+        with _WIRES_LOCK:
+            wire = _WIRES.get(channel)
+            if wire is None:
+                wire = _WIRES[channel] = Wire(bitrate, tx_queue)
+        self.wire = wire
+        self._handle = _Handle(tx_queue, _by_node if per_node else None)
+        with wire.lock:
+            wire.handles.append(self._handle)
+        self.channel_id = channel
+        self.channel_info = f"wire model channel {channel} ({bitrate} bit/s, transmit queues of {tx_queue})"
+        super().__init__(channel=channel, **kwargs)
+
+    def now(self) -> float:
+        """The wire's time (the clock of the frames' time stamps)."""
+        return self.wire.now()
+
+    def delivered(self, cob: int) -> bool:
+        """A frame with this COB-ID has reached this handle and waits to be read."""
+        return self.wire.delivered(self._handle, cob)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.wire.send(self._handle, msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.wire.receive(self._handle, timeout), False
+
+    @property
+    def state(self) -> can.BusState:
+        return can.BusState.ACTIVE
+
+    def shutdown(self) -> None:
+        if not self._handle.open:
+            return
+        self._handle.open = False
+        wire = self.wire
+        with wire.lock:
+            wire.handles.remove(self._handle)
+            empty = not wire.handles
+        if empty:
+            with _WIRES_LOCK:
+                if _WIRES.get(self.channel_id) is wire:
+                    del _WIRES[self.channel_id]
+        super().shutdown()
