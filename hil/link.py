@@ -16,7 +16,7 @@ the fresh TPDOs with the torque actual (without one mapped: the feed-forward las
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 import can
@@ -56,9 +56,11 @@ class CanLink:
     @classmethod
     @contextmanager
     def open(cls, machine: Machine, settings: HilSettings, plant: Plant | None, faults: Sequence[Fault],
-             injector: FaultInjector | None, clock: Clock, frame_log: FrameLog) -> Iterator[CanLink]:
+             injector: FaultInjector | None, clock: Clock, frame_log: FrameLog,
+             check_start: Callable[[np.ndarray], list[str]] | None = None) -> Iterator[CanLink]:
         """Open the buses, start the simulated drives (``settings.drives == "simulated"``), set the
-        drives up through the master; closes everything on exit."""
+        drives up through the master (``check_start``: :meth:`Cia402Master.setup`); closes
+        everything on exit."""
         cycle = float(machine.drive_cycle)
         kwargs = settings.bus_kwargs()
         wired = settings.interface == "virtual" and settings.wire
@@ -84,12 +86,13 @@ class CanLink:
             if handles:
                 master.stamp = handles[0].now  # the wire's clock stamps the frames
             with master.receiving():
-                theta0 = master.setup()
+                theta0 = master.setup(check_start)
             if sim is not None:
                 sim.stop_thread()
             yield cls(master, sim, settings, clock, frame_log, theta0,
                       (handles[0], handles[1] if len(handles) > 1 else None) if handles else None)
         finally:
+            frame_log.start_cyclic()  # a set-up that failed leaves its frames in the log too
             try:
                 if sim is not None:
                     sim.stop_thread()

@@ -127,6 +127,21 @@ class FrameLog:
 _BITS = [frame_bits(n) for n in range(9)]
 
 
+class _LoggedNetwork(canopen.Network):
+    """canopen's network whose own transmissions (SDO requests, NMT commands) go to the CAN log
+    too (canopen sends them past the master's cyclic path)."""
+
+    def __init__(self, bus: can.BusABC, log: FrameLog):
+        super().__init__(bus)
+        self.frame_log = log
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        super().send_message(can_id, data, remote)
+        msg = frame(can_id, bytes(data))
+        msg.is_remote_frame = remote
+        self.frame_log.log(msg, rx=False)
+
+
 class Cia402Master:
     """CANopen master of the six drives of one machine (leg i = ``settings.node_ids[i]``)."""
 
@@ -140,7 +155,7 @@ class Cia402Master:
         self.clock = clock if clock is not None else (lambda: self.log.time)
         """HIL time now, s (stamps heartbeats and EMCYs handed to canopen)."""
         self.scaling = Scaling(settings.count_scale, settings.rated_force)
-        self.network = canopen.Network(bus)  # fed by _dispatch (Notifier in set-up, polled when cyclic)
+        self.network = _LoggedNetwork(bus, self.log)  # fed by _dispatch (Notifier in set-up, polled when cyclic)
         path = str(eds_path() if eds is None else eds)
         self.nodes: list[canopen.RemoteNode] = []
         self.emcys: list[tuple[float, int, int, int]] = []
@@ -202,6 +217,12 @@ class Cia402Master:
         """Sends refused because the transmit queue was full (each retried once)."""
         self.tx_lost = 0
         """Frames not sent: the queue was still full on the retry."""
+        self.error_frames = 0
+        self.bus_state = "error active"
+        """The controller's state as the interface's error frames report it: error active, error
+        warning, error passive, bus-off."""
+        self.bus_errors: list[tuple[float, str, str]] = []
+        """(HIL time, bus state, detail) of every error frame received."""
         self._notifier: can.Notifier | None = None
         self._heartbeat_every = max(1, int(round(settings.heartbeat_period / self.cycle)))
         self._cyclic = False
@@ -217,7 +238,10 @@ class Cia402Master:
     def _dispatch(self, msg: can.Message) -> None:
         stamp = msg.timestamp  # the receive time (the log stamps the frame with HIL time)
         self.log.log(msg, rx=True)
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        if msg.is_remote_frame:
             return
         cob, data = msg.arbitration_id, msg.data
         tpdo = self._tpdos.get(cob)
@@ -246,6 +270,29 @@ class Cia402Master:
             self.received_other += 1
         self.network.notify(cob, data, self.clock())
 
+    def _error_frame(self, msg: can.Message) -> None:
+        """An error frame of the interface (socketcan's CAN_ERR_*: the class in the identifier,
+        the controller's state in data[1]): the bus state it reports goes to :attr:`bus_errors`;
+        bus-off is the bus failing."""
+        err, data = msg.arbitration_id, bytes(msg.data)
+        ctrl = data[1] if len(data) > 1 else 0
+        state = None
+        if err & _CAN_ERR_BUSOFF:
+            state = "bus-off"
+        elif err & _CAN_ERR_CRTL and ctrl & (_CTRL_RX_PASSIVE | _CTRL_TX_PASSIVE):
+            state = "error passive"
+        elif err & _CAN_ERR_CRTL and ctrl & (_CTRL_RX_WARNING | _CTRL_TX_WARNING):
+            state = "error warning"
+        elif err & _CAN_ERR_CRTL and ctrl & _CTRL_ACTIVE or err & _CAN_ERR_RESTARTED:
+            state = "error active"
+        self.error_frames += 1
+        detail = f"error frame class 0x{err:08X}, data {data.hex(' ')}"
+        if state is not None and state != self.bus_state:
+            self.bus_state = state
+        self.bus_errors.append((self.clock(), state or self.bus_state, detail))
+        if state == "bus-off" and self.bus_failure is None:
+            self.bus_failure = "bus-off (error frame from the interface)"
+
     @contextlib.contextmanager
     def receiving(self) -> Iterator[None]:
         """Feed canopen from a python-can Notifier thread (for the blocking SDO and NMT calls of
@@ -258,12 +305,13 @@ class Cia402Master:
             self._notifier = None
 
     # -- set-up ------------------------------------------------------------------------------------
-    def setup(self) -> np.ndarray:
+    def setup(self, check_start: Callable[[np.ndarray], list[str]] | None = None) -> np.ndarray:
         """Reset, configure and enable every drive; returns their positions (m) read by SDO.
 
-        Raises :class:`ConfigurationError` naming the node, the object and the value when a drive
-        does not boot, refuses a value, is not a CiA 402 drive, does not accept CSP, or does not
-        reach OPERATION ENABLED.
+        ``check_start(theta0)``: what the start pose breaks (each limit in words); any, and no
+        drive is enabled. Raises :class:`ConfigurationError` naming the node, the object and the
+        value when a drive does not boot, refuses a value, is not a CiA 402 drive, does not accept
+        CSP, or does not reach OPERATION ENABLED, or naming the limits the start pose breaks.
         """
         s = self.settings
         booted = threading.Event()
@@ -293,6 +341,10 @@ class Cia402Master:
         for leg, node in enumerate(self.nodes):
             self._configure(node)
             theta0[leg] = self.scaling.position(self._sdo_read(node, OD.POSITION_ACTUAL))
+        broken = check_start(theta0) if check_start is not None else []
+        if broken:
+            raise ConfigurationError(f"start pose from the drives' positions {np.round(theta0, 6).tolist()} m breaks "
+                                     f"{'; '.join(broken)}: no drive enabled")
         for node in self.nodes:
             self._enable(node)
         return theta0
@@ -517,6 +569,13 @@ class Cia402Master:
             self._notifier = None
         self._send(frame(COB_NMT, bytes([0x80, 0x00])), None)  # enter pre-operational
         self._cyclic = False
+
+
+# socketcan's error frame classes (linux/can/error.h) and controller states (data[1])
+_CAN_ERR_CRTL = 0x00000004
+_CAN_ERR_BUSOFF = 0x00000040
+_CAN_ERR_RESTARTED = 0x00000100
+_CTRL_RX_WARNING, _CTRL_TX_WARNING, _CTRL_RX_PASSIVE, _CTRL_TX_PASSIVE, _CTRL_ACTIVE = 0x04, 0x08, 0x10, 0x20, 0x40
 
 
 def _queue_full(err: can.CanError) -> bool:

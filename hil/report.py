@@ -37,7 +37,7 @@ from hexapod.models.exceptions import InputError
 from hexapod.models.fileio import ResultSet, plain
 
 from .faults import Fault
-from .runner import HilResult, run_hil
+from .runner import HilResult, run_hil, start_pose_check
 from .settings import HilSettings
 
 if TYPE_CHECKING:
@@ -126,6 +126,7 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
         if rs is not None:
             run_kwargs["can_writer"] = can.Logger(str(rs.path(can_log)))
         try:
+            run_kwargs.setdefault("check_start", start_pose_check(model))
             result = run_hil(machine, make, settings, duration=duration, plant=plant, faults=faults, realtime=realtime, **run_kwargs)
         finally:
             if rs is not None:

@@ -42,7 +42,7 @@ from .schedule import check_schedule
 from .settings import HilSettings
 from .supervisor import Event, Events, HilSupervisor
 
-__all__ = ["Event", "HilResult", "LoopLike", "run_hil"]
+__all__ = ["Event", "HilResult", "LoopLike", "run_hil", "start_pose_check"]
 
 
 @dataclass
@@ -78,7 +78,8 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
             duration: float, plant: Plant | None = None, faults: Sequence[Fault] = (), realtime: bool = False,
             can_writer: can.Listener | None = None, log_channel: str = "can0",
             on_cycle: Callable[[int, int, CommandLike], None] | None = None, cpu: int | None = None,
-            rt_priority: int | None = None, switch_interval: float = 1e-4) -> HilResult:
+            rt_priority: int | None = None, switch_interval: float = 1e-4,
+            check_start: Callable[[np.ndarray], list[str]] | None = None) -> HilResult:
     """Run the HIL loop for ``duration`` s of HIL time (plus the controlled stop at the end).
 
     ``make_loop(theta0)`` builds the controller from the drives' positions read at set-up.
@@ -88,7 +89,9 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     Real time (``realtime=True``): ``cpu`` pins the cyclic phase (the master's thread and the
     drives' thread, started in it) to that core; ``rt_priority`` (1..99) runs them SCHED_FIFO at
     that priority (root, Linux); ``switch_interval`` is the interpreter's thread switch interval
-    during the run (s). All three are restored afterwards.
+    during the run (s). All three are restored afterwards. ``check_start(theta0)``: the limits the
+    start pose breaks, in words (:func:`start_pose_check`); any, and set-up ends before a drive is
+    enabled.
     Raises InputError for bad arguments, BusError / ConfigurationError when set-up fails.
     """
     faults = _checked(machine, settings, duration, plant, faults, realtime, cpu, rt_priority, switch_interval)
@@ -97,7 +100,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     frame_log = FrameLog(can_writer, log_channel)
     clock = RealtimeClock(cycle, idle=frame_log.flush) if realtime else Clock(cycle)
     events = Events()
-    with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log) as link:
+    with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log, check_start) as link:
         loop = make_loop(link.theta0)
         if abs(loop.cycle - cycle) > 1e-12:
             raise InputError(f"loop cycle = {loop.cycle!r} s: expected the machine's drive cycle {cycle!r} s")
@@ -130,6 +133,24 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         result.frames["injected"] = injector.summary()
     result.events = sorted(events.items, key=lambda e: (e.time, e.source != "injector"))
     return result
+
+
+def start_pose_check(model: Any) -> Callable[[np.ndarray], list[str]]:
+    """The check of a start pose against every limit of the machine (reach, stroke,
+    sigma*det(E), pressure angles, e_z: :data:`hexapod.models.limits.POSE_CHECKS`), the pose from
+    the actuator positions by forward kinematics; returns the broken limits in words (a pose FK
+    cannot find: that, in words)."""
+    from hexapod.models.exceptions import HexapodError
+    from hexapod.models.limits import describe, pose_violations
+
+    def check(theta0: np.ndarray) -> list[str]:
+        try:
+            q = model.forward_kinematics(theta0).q
+        except HexapodError as err:
+            return [f"no pose found ({err})"]
+        res = model.num.analysis(q[None])
+        return [describe(v, model.machine.limits) for v in pose_violations(res, model.machine.limits, model.sigma)[0]]
+    return check
 
 
 def _checked(machine: Machine, settings: HilSettings, duration: float, plant: Plant | None, faults: Sequence[Fault],
@@ -206,9 +227,11 @@ def _frames(master: Cia402Master, s: HilSettings) -> dict[str, Any]:
             "lost": sum(master.lost.values()), "late": sum(master.late_frames.values()),
             "broadcast_sent": master.sent["broadcast"], "per_node": per,
             "tx_queue_full": master.tx_queue_full, "tx_lost": master.tx_lost,
+            "error_frames": master.error_frames, "bus_state": master.bus_state,
             "note": "master's view: sent and received by its bus handle; lost = TPDOs expected in their cycle and not "
                     "received fresh in it (late and repeated ones included); tx_queue_full: sends refused by a full transmit "
-                    "queue (each retried once), tx_lost: frames still refused on the retry (lost, not bus-off)"}
+                    "queue (each retried once), tx_lost: frames still refused on the retry (lost, not bus-off); error_frames: "
+                    "received from the interface, bus_state: the controller state they last reported"}
 
 
 def _bus_load(frame_log: FrameLog, cycles: int, dt: float, settings: HilSettings) -> dict[str, Any]:

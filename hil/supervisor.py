@@ -102,7 +102,7 @@ class HilSupervisor(Supervisor):
         self.phase, self.normal_end = Phase.RUN, False
         self.stop_reason: str | None = None
         self.stop_time = self.rest_time = self.end_time = None
-        self.bridged = self.clipped = self._emcy_seen = self._gated = 0
+        self.bridged = self.clipped = self._emcy_seen = self._gated = self._bus_errors_seen = 0
         self._bus_off, self._last_sws = False, None
         self._gap, self._gap_start, self._last_pos = [0] * 6, [0.0] * 6, [None] * 6
         self._late, self._stale, self._hb_lost, self._fe = ([False] * 6 for _ in range(4))
@@ -143,6 +143,11 @@ class HilSupervisor(Supervisor):
             self._heartbeats(t)
         if self._emcy_seen < len(m.emcys):
             self._emcys(t)
+        if self._bus_errors_seen < len(m.bus_errors):
+            for _, state, detail in m.bus_errors[self._bus_errors_seen:]:
+                self.events.add(t, "bus_state", None, "bus-off: the master stops transmitting" if state == "bus-off"
+                                else "noted", f"{state}: {detail}")
+            self._bus_errors_seen = len(m.bus_errors)
         if reading.theta is None:
             self.bridged += 1
         else:

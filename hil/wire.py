@@ -10,6 +10,9 @@ bus does with the frames:
   five equal bits), then the CRC delimiter, ACK slot and delimiter, seven EOF bits and the 3-bit
   intermission (:func:`frame_bit_time`); it reaches the other handles at the end of its EOF;
 - when the bus goes idle, the pending frame with the lowest identifier wins the arbitration;
+- an error frame sent on a handle is what the interface reports of its controller (socketcan's
+  error frames: error passive, bus-off, ...): it reaches the other handles at once, taking no bus
+  time; a test or a fault injector uses it to put the controller in a state;
 - each transmitter (the master's handle, and each node id on the drives' shared handle) has a
   FIFO transmit queue of ``tx_queue`` frames: a full queue refuses the frame with
   :class:`can.CanOperationError` and ``errno.ENOBUFS``, as socketcan does; a frame waits behind
@@ -221,6 +224,14 @@ class Wire:
             now = self.now()
             if self.time is None:
                 self._advance(now)
+            if msg.is_error_frame:  # a controller's notification (error state), not a frame on the wire
+                for h in self.handles:
+                    if h is not handle and h.open:
+                        note = frame(msg.arbitration_id, msg.data)
+                        note.is_error_frame, note.timestamp = True, now
+                        h.rx.append((now, note))
+                self.lock.notify_all()
+                return
             source = handle.sources(msg) if handle.sources is not None else 0
             queue = handle.queues.setdefault(source, collections.deque())
             if len(queue) >= handle.limit:

@@ -61,9 +61,10 @@ def _moves(machine):
     return [(0.0, h), (0.05, q1), (0.25, q2), (0.45, h)]
 
 
-VENDOR = HilSettings(pdo_mapping="vendor", max_bus_load=1.5)
-"""The vendor mapping (SYNC counter echo 0x2001 in two TPDOs), forced past the bus load limit:
-the virtual bus carries it, a real one would not (102 % at 2 ms)."""
+VENDOR = HilSettings(pdo_mapping="vendor", max_bus_load=1.5, wire=False)
+"""The vendor mapping (SYNC counter echo 0x2001 in two TPDOs), forced past the bus load limit
+on python-can's virtual bus without the wire model, which carries it: a real bus would not
+(102 % at 2 ms; on the wire model it stops within a few cycles, tests/test_hil_wire.py)."""
 
 
 def _run(machine, model, tmp_path, faults=(), duration=0.7, settings=None):
@@ -259,9 +260,12 @@ def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec, settings):
 
 def test_heartbeat_loss_stops_all_drives(machine, model, tmp_path):
     result, dec = _run(machine, model, tmp_path, ["heartbeat:node=3,at=0.2"])
-    # node 3's last heartbeat is at 0.190; not heard for more than 50 ms first in the cycle after 0.240
-    assert max(t for t, _ in dec["hb"][3]) == pytest.approx(0.190, abs=1e-4)  # + 1 us per frame of the cycle
-    t_lost = round((round(0.240 / DT) + 1) * DT, 6)
+    # node 3's last heartbeat is sent at 0.190; the master reads it in that cycle or, the lowest
+    # priority on the wire, after the TPDOs, in the next; not heard for more than 50 ms from then
+    # first in the cycle after
+    last = max(t for t, _ in dec["hb"][3])  # + 1 us per frame of the cycle
+    assert 0.190 - 1e-9 <= last < 0.190 + DT + 1e-4
+    t_lost = round((round((round(last / DT) * DT + 0.050) / DT) + 1) * DT, 6)
     ev = _events(result, "heartbeat_timeout")
     assert [(e.node, round(e.time, 6)) for e in ev] == [(3, t_lost)]
     _stopped(result, "heartbeat of node 3", t_lost)
@@ -303,9 +307,12 @@ def test_bus_off_master_silent_drives_stop_themselves(machine, model, tmp_path):
     assert not [1 for t, cob, data, rx in dec["all"] if t >= 0.2 - 1e-9 and not rx]  # nothing sent after bus-off
     assert [e.time for e in _events(result, "bus_off")] == [pytest.approx(0.2)]
     # the drives fault on the missing setpoints (0x2103 = 10 cycles: in the 11th cycle without one)
-    # and on the master's heartbeat (last at 0.190, not heard for more than 50 ms in the cycle after
-    # 0.240), and stop on their own jerk-limited ramp
-    t_setpoint, t_heartbeat = 0.2 + 11 * DT, (round(0.240 / DT) + 1) * DT
+    # and on the master's heartbeat, and stop on their own jerk-limited ramp. The master's last
+    # heartbeat goes out at 0.190 behind the SYNC; on the wire it loses the arbitration to the
+    # drives' TPDOs of that SYNC, so the drives take it in at their next SYNC, 0.190 + DT, and find
+    # it older than 50 ms first in the cycle after 0.240 + DT
+    heard = 0.190 + DT
+    t_setpoint, t_heartbeat = 0.2 + 11 * DT, (round((heard + 0.050) / DT) + 1) * DT
     faults = _events(result, "drive_fault", source="drive")
     assert {e.node for e in faults if "0x8250" in e.detail and e.time == pytest.approx(t_setpoint)} == set(NODES)
     assert {e.node for e in faults if "0x8130" in e.detail and e.time == pytest.approx(t_heartbeat)} == set(NODES)

@@ -142,3 +142,31 @@ def test_old_1ms_schedule_forced_shows_lost_frames_and_stops(tmp_path, capsys):
     assert f["lost"] > 0 and f["late"] > 0 and f["tx_queue_full"] > 0 and f["received"] < f["sent"] * 2
     assert not s["stop"]["normal_end"] and s["stop"]["time"] < 0.05 and s["stop"]["at_rest"] is not None
     assert (out / "can.log").stat().st_size > 0
+
+
+def test_error_frames_give_the_bus_state_and_bus_off_fails_the_bus():
+    from hexapod.hil import HilSettings
+    from hexapod.hil.master import Cia402Master
+    from hexapod.models import load_machine
+
+    machine = load_machine()
+    a, b, c = _wire("test-wire-error-frames")
+    try:
+        master = Cia402Master(HilSettings(), machine.limits, machine.drive_cycle, a)
+
+        def error(cls: int, ctrl: int) -> None:
+            b.send(can.Message(arbitration_id=cls, is_error_frame=True, data=bytes([0, ctrl, 0, 0, 0, 0, 0, 0]),
+                               is_extended_id=False))
+            a.wire.run(a.wire.time + 1e-3)
+            master.collect()
+
+        error(0x004, 0x20)  # controller problem: TX passive (linux/can/error.h)
+        assert master.bus_state == "error passive" and master.bus_failure is None
+        error(0x004, 0x40)  # back to error active
+        assert master.bus_state == "error active" and master.error_frames == 2
+        error(0x040, 0x00)  # bus-off
+        assert master.bus_state == "bus-off" and master.bus_failure is not None
+        assert [state for _, state, _ in master.bus_errors] == ["error passive", "error active", "bus-off"]
+    finally:
+        for bus in (a, b, c):
+            bus.shutdown()

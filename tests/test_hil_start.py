@@ -1,0 +1,60 @@
+"""Set-up: a start pose that breaks a limit enables no drive, and the CAN log holds what the
+master sent in set-up (NMT reset, SDO requests), decoded here with struct per CiA 301."""
+
+from __future__ import annotations
+
+import struct
+
+import can
+import numpy as np
+import pytest
+
+from hexapod.controller.sim import Plant
+from hexapod.hil import HilSettings, run_hil
+from hexapod.hil.baseline import PoseLoop
+from hexapod.hil.exceptions import ConfigurationError
+from hexapod.hil.runner import start_pose_check
+from hexapod.models import Model, load_machine
+
+
+def _sdo_writes(path) -> list[tuple[int, int]]:
+    """(node, index) of every SDO download request (client -> server, 0x600 + node) in the log."""
+    out = []
+    for msg in can.LogReader(str(path)):
+        cob, data = msg.arbitration_id, bytes(msg.data)
+        if 0x601 <= cob <= 0x67F and not msg.is_rx and data and data[0] >> 5 == 1:  # ccs 1: initiate download
+            out.append((cob - 0x600, struct.unpack_from("<H", data, 1)[0]))
+    return out
+
+
+def _run(machine, model, q0, path):
+    writer = can.Logger(str(path))
+    try:
+        return run_hil(machine, lambda th: PoseLoop(model, th, [(0.0, machine.home)]), HilSettings(), duration=0.02,
+                       plant=Plant(machine, q0=q0), check_start=start_pose_check(model), can_writer=writer)
+    finally:
+        writer.stop()
+
+
+def test_start_pose_past_the_pressure_angle_limit_enables_no_drive(tmp_path):
+    machine = load_machine()
+    model = Model(machine)
+    bad = machine.home + np.array([0, 0, 0, 0, np.radians(30), 0])  # pitch 30 deg: alpha 45.7 deg > 45 deg
+    res = model.num.analysis(bad[None])
+    assert np.max(np.degrees(res["alpha"])) > 45.0  # the premise, from the model's own analysis
+    with pytest.raises(ConfigurationError, match="pressure angle.*no drive enabled"):
+        _run(machine, model, bad, tmp_path / "bad.log")
+    writes = _sdo_writes(tmp_path / "bad.log")
+    assert writes and not [w for w in writes if w[1] == 0x6040]  # configured, never a controlword
+    frames = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(tmp_path / "bad.log"))]
+    assert (0x000, b"\x82\x00") in frames  # the master's NMT reset communication is in the log
+
+
+def test_a_good_start_pose_enables_every_drive_by_controlword(tmp_path):
+    machine = load_machine()
+    model = Model(machine)
+    result = _run(machine, model, machine.home, tmp_path / "good.log")
+    assert result.stop["normal_end"]
+    writes = _sdo_writes(tmp_path / "good.log")
+    for node in range(1, 7):
+        assert [i for n, i in writes if n == node].count(0x6040) == 3  # shutdown, switch on, enable operation
