@@ -100,6 +100,16 @@ class HilSettings(Settings):
     this long, so the drives' own reactions are in the log, then ends, s."""
     seed: int = 0
     """Seed of the fault injector's random numbers (frame loss)."""
+    loss_window: float = 0.050
+    """Frame-loss watchdog: the window over which each drive's missing feedback is counted, s."""
+    max_loss: float = 0.2
+    """Frame-loss watchdog: the largest fraction of a drive's cycles in ``loss_window`` without
+    fresh feedback; more causes a controlled stop (gaps too short for ``max_gap`` included)."""
+    rest_velocity: float = 1e-3
+    """Normal end: the drives are disabled once every actuator's measured speed stayed below this
+    for ``rest_cycles`` cycles (m/s)."""
+    rest_timeout: float = 1.0
+    """Normal end: the longest wait for rest before the drives are disabled anyway (an event), s."""
     pdo_mapping: str = "csp-ff"
     """The cyclic PDOs the master maps (:data:`~.protocol.MAPPINGS`): ``csp-ff`` (CiA 402
     objects, force feed-forward and torque actual), ``csp`` (the smallest), ``vendor`` (with
@@ -127,6 +137,9 @@ class HilSettings(Settings):
         "receive_window": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
         "stop_tail": Key("time", "s", lo=0.0, hi=3600.0), "seed": Key("int", lo=0, hi=2**63 - 1),
         "pdo_mapping": Key("choice", choices=MAPPING_NAMES),
+        "loss_window": Key("time", "s", lo=0.0, lo_open=True, hi=60.0), "max_loss": Key("ratio", lo=0.0, hi=1.0),
+        "rest_velocity": Key("velocity", "m/s", lo=0.0, lo_open=True, hi=10.0),
+        "rest_timeout": Key("time", "s", lo=0.0, hi=600.0),
         "max_bus_load": Key("ratio", lo=0.0, lo_open=True, hi=10.0),
         "wire": Key("bool"), "tx_queue": Key("int", "frames", lo=1, hi=100_000),
     }

@@ -18,6 +18,7 @@ disable operation after a normal end, else quick stop) -> the end; ``off`` when 
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 from enum import StrEnum
@@ -34,7 +35,10 @@ from .master import Cia402Master
 from .protocol import SW_FOLLOWING_ERROR, Controlword, DriveState, state_from_statusword
 from .settings import HilSettings
 
-__all__ = ["Event", "Events", "HilSupervisor", "Order", "Phase"]
+__all__ = ["Event", "Events", "HilSupervisor", "Order", "Phase", "REST_CYCLES"]
+
+REST_CYCLES = 5
+"""Normal end: readings in a row below ``rest_velocity`` that make the platform at rest."""
 
 
 class Phase(StrEnum):
@@ -107,6 +111,15 @@ class HilSupervisor(Supervisor):
         self._gap, self._gap_start, self._last_pos = [0] * 6, [0.0] * 6, [None] * 6
         self._late, self._stale, self._hb_lost, self._fe = ([False] * 6 for _ in range(4))
         self._states: list[DriveState | None] = [DriveState.OPERATION_ENABLED] * 6
+        self._loss_cycles = max(1, int(round(settings.loss_window / self.dt)))
+        self._misses: list[collections.deque[int]] = [collections.deque() for _ in range(6)]
+        """Per leg: the cycles without fresh feedback within the loss window."""
+        self._loss_hit = [False] * 6
+        self._prev_theta: tuple[float, list[float]] | None = None
+        self.speed = math.inf
+        """The largest actuator speed between the last two readings, m/s."""
+        self._settled = 0
+        self.disable_time: float | None = None
         self.sent: list[np.ndarray] = []  # the targets and controlwords sent, per cycle
         self.controlwords: list[int] = []
 
@@ -151,7 +164,13 @@ class HilSupervisor(Supervisor):
         if reading.theta is None:
             self.bridged += 1
         else:
-            self._plausible(t, reading.theta.tolist())
+            pos = reading.theta.tolist()
+            self._plausible(t, pos)
+            prev = self._prev_theta
+            if prev is not None and t > prev[0]:
+                self.speed = max(abs(a - b) for a, b in zip(pos, prev[1])) / (t - prev[0])
+                self._settled = self._settled + 1 if self.speed < self.s.rest_velocity else 0
+            self._prev_theta = (t, pos)
         return reading
 
     def _bus_failed(self, t: float, why: str) -> None:
@@ -187,6 +206,7 @@ class HilSupervisor(Supervisor):
                 ev.add(t, "following_error", nid, "noted (the drive faults after 0x6066)", f"statusword 0x{sw:04X}")
             self._fe[leg] = fe
         else:
+            self._missed(t, leg, nid)
             if gap == 0:
                 self._gap_start[leg] = t
             gap = self._gap[leg] = gap + 1
@@ -200,6 +220,21 @@ class HilSupervisor(Supervisor):
         if rep and not self._stale[leg]:
             ev.add(t, "stale_feedback", nid, "not used (repeated frame); bridged as a gap")
         self._stale[leg] = rep
+
+    def _missed(self, t: float, leg: int, nid: int) -> None:
+        """The frame-loss watchdog: too many cycles without fresh feedback in the loss window,
+        even in gaps each short enough to bridge, stop the machine."""
+        k = int(round(t / self.dt))
+        misses = self._misses[leg]
+        misses.append(k)
+        while misses[0] <= k - self._loss_cycles:
+            misses.popleft()
+        n, limit = len(misses), self.s.max_loss * self._loss_cycles
+        if n > limit and not self._loss_hit[leg] and self.phase != Phase.OFF:
+            self._loss_hit[leg] = True
+            reaction = self.request_stop(t, f"frame loss from node {nid}: {n} of {self._loss_cycles} cycles without fresh feedback")
+            self.events.add(t, "frame_loss", nid, reaction,
+                            f"{n} of the last {self._loss_cycles} cycles ({self.s.loss_window * 1e3:g} ms) > max_loss = {self.s.max_loss:g}")
 
     def _heartbeats(self, t: float) -> None:
         timeout, ids = self.s.heartbeat_timeout, self.s.node_ids
@@ -245,10 +280,20 @@ class HilSupervisor(Supervisor):
         if self.phase == Phase.STOPPING and cmd.stopping and float(np.max(np.abs(cmd.dtheta))) <= 1e-9:
             self.phase = Phase.HALTED
             self.rest_time = t
-            self.end_time = t + (3 * self.dt if self.normal_end else self.s.stop_tail)
-            self.events.add(t, "at_rest", None, "disable operation" if self.normal_end else "quick stop command to all drives",
-                            f"setpoints at rest {t - self.stop_time:.3f} s after the stop request")
-        if self.phase in (Phase.RUN, Phase.STOPPING):
+            if not self.normal_end:
+                self.end_time = t + self.s.stop_tail
+            self.events.add(t, "at_rest", None, "hold until the platform is at rest, then disable operation" if self.normal_end
+                            else "quick stop command to all drives", f"setpoints at rest {t - self.stop_time:.3f} s after the stop request")
+        if self.phase == Phase.HALTED and self.normal_end and self.disable_time is None:
+            # the platform at rest (measured) before the power stages go off, or the wait's end
+            rested = self._settled >= REST_CYCLES
+            if rested or t - self.rest_time >= self.s.rest_timeout - 1e-12:
+                self.disable_time = t
+                self.end_time = t + 3 * self.dt
+                self.events.add(t, "disable_operation", None, "disable operation" if rested else
+                                "disable operation although still moving (rest_timeout)",
+                                f"largest actuator speed {self.speed * 1e3:.3f} mm/s, {t - self.rest_time:.3f} s after the setpoints came to rest")
+        if self.phase in (Phase.RUN, Phase.STOPPING) or (self.phase == Phase.HALTED and self.normal_end and self.disable_time is None):
             cw = Controlword.ENABLE_OPERATION
         else:
             cw = Controlword.DISABLE_OPERATION if self.normal_end else Controlword.QUICK_STOP
@@ -284,5 +329,6 @@ class HilSupervisor(Supervisor):
         self.phase = Phase.OFF
 
     def stop_record(self) -> dict[str, Any]:
-        return {"reason": self.stop_reason, "time": self.stop_time, "at_rest": self.rest_time, "normal_end": self.normal_end,
+        return {"reason": self.stop_reason, "time": self.stop_time, "at_rest": self.rest_time, "disabled": self.disable_time,
+                "normal_end": self.normal_end,
                 "bridged_cycles": self.bridged, "setpoints_clipped": self.clipped}

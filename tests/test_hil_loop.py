@@ -395,3 +395,35 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, argv, messag
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_frame_loss_on_one_drive_stops_within_50_ms_inside_the_limits(machine, model, tmp_path):
+    # 40 % of node 3's frames lost from 0.2 s: gaps of a cycle or two, each short enough to bridge
+    result, dec = _run(machine, model, tmp_path, ["loss:node=3,rate=0.4,at=0.2,duration=0.5"])
+    loss = _events(result, "frame_loss")
+    assert [e.node for e in loss] == [3] and not result.stop["normal_end"] and "frame loss from node 3" in result.stop["reason"]
+    assert 0.2 <= result.stop["time"] <= 0.2 + 0.050 + 1e-9
+    assert not _events(result, "feedback_gap_limit")  # no single gap was long enough
+    _check_limits(result, machine, dec)
+    # the platform inside every limit of a pose throughout (the model's own analysis of each pose)
+    from hexapod.models.limits import pose_violations
+
+    assert not any(pose_violations(model.num.analysis(result.plant["q"]), machine.limits, model.sigma))
+    # after the stop request, every actuator within its speed and acceleration limits
+    th, t = result.plant["theta"], result.plant["t"]
+    after = t >= result.stop["time"] - 1e-9
+    assert np.abs(np.diff(th[after], axis=0)).max() / DT <= machine.limits.velocity
+    assert np.abs(np.diff(th[after], n=2, axis=0)).max() / DT**2 <= machine.limits.acceleration
+
+
+def test_normal_end_disables_only_once_the_platform_is_at_rest(machine, model, tmp_path):
+    # the run ends at 0.3 s in the middle of a move: the setpoints stop jerk-limited, the plant lags
+    result, dec = _run(machine, model, tmp_path, duration=0.3)
+    assert result.stop["normal_end"]
+    # the first disable operation (controlword 0x0007) in the log, and the plant just before it
+    t_disable = min(t for node in NODES for t, cw, _, _ in dec["rpdo"][node] if cw == 0x0007)
+    assert t_disable >= result.stop["at_rest"] - 1e-9
+    th, t = result.plant["theta"], result.plant["t"]
+    k = int(np.searchsorted(t, t_disable - 1e-9))
+    speeds = np.abs(np.diff(th[k - 6:k], axis=0)) / DT  # the five cycles before
+    assert speeds.max() < 1e-3 + SCALE / DT  # rest_velocity, plus one count per cycle of quantisation
