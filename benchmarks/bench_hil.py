@@ -1,5 +1,7 @@
 """HIL benchmark (not a test): every figure is measured in this run, on this machine.
 
+0. The bus load of each PDO mapping at 1 and 2 ms (computed).
+
     .venv/bin/python -m benchmarks.bench_hil [--lockstep-seconds 10] [--realtime-seconds 60]
                                              [--rt-priority 50] [--no-pin] [--no-spread] [--skip-pdo]
                                              [--skip-lockstep] [--skip-realtime] [--skip-transports]
@@ -118,6 +120,20 @@ def _scenario(machine: str | None, drive_cycle: float | None):
     return sc
 
 
+def bench_schedules() -> None:
+    """The bus load of each PDO mapping at 1 and 2 ms on one 1 Mbit/s bus (computed, as ``hexapod
+    hil`` does before opening a bus)."""
+    from hexapod.hil import HilSettings
+    from hexapod.hil.protocol import MAPPINGS
+    from hexapod.hil.schedule import schedule_load
+
+    print("0. Schedules: six drives on one 1 Mbit/s bus, 10 ms heartbeats (nominal ... worst-case stuffing)")
+    for name in MAPPINGS:
+        loads = [schedule_load(HilSettings(pdo_mapping=name), c) for c in (0.001, 0.002)]
+        print(f"   {name:7s} " + "   ".join(f"{c * 1e3:g} ms: {l.frames:.1f} frames, {l.nominal * 100:.0f} % ... "
+                                            f"{l.worst_case * 100:.0f} %" for c, l in zip((0.001, 0.002), loads)))
+
+
 def bench_lockstep(seconds: float, pin: bool, machine: str | None = None, drive_cycle: float | None = None) -> None:
     from hexapod.controller.simulate import simulate
     from hexapod.hil.baseline import PoseLoop
@@ -144,7 +160,13 @@ def bench_lockstep(seconds: float, pin: bool, machine: str | None = None, drive_
               f"rms position error {run.summary['rms_position_error'] * 1e3:.4f} mm")
         return run
 
+    from hexapod.hil import HilSettings
+
     sync = hil("HIL lockstep, NMPC in process:   ")
+    plain = hil("  the same, without the wire model:", settings=HilSettings(wire=False))
+    print(f"      the wire model (bit times, arbitration, queues) costs {sync.result.wall_time / plain.result.wall_time:.2f}x "
+          f"the cyclic phase on python-can's virtual bus ({(sync.result.wall_time - plain.result.wall_time) / sync.result.cycles * 1e6:.0f} "
+          f"us per cycle)")
     worker = hil("HIL lockstep, NMPC in a worker:  ", nmpc_worker=True, worker_cpu=1 if pin else None)
     print(f"      (the wall time includes starting the worker; NMPC failures {worker.summary['failures']}, "
           f"fallbacks {worker.summary['fallbacks']})")
@@ -315,9 +337,10 @@ def main() -> None:
     ap.add_argument("--machine", default=None,
                     help="machine file for the lockstep and real-time runs; default the reference")
     ap.add_argument("--drive-cycle", type=float, default=None,
-                    help="drive cycle of the lockstep and real-time runs, s (default the machine's, 0.001)")
+                    help="drive cycle of the lockstep and real-time runs, s (default the machine's, 0.002)")
     args = ap.parse_args()
     pin = not args.no_pin and hasattr(os, "sched_setaffinity") and {0, 1} <= os.sched_getaffinity(0)
+    bench_schedules()
     if not args.skip_pdo:
         bench_pdo_path()
     if not args.skip_lockstep:

@@ -39,6 +39,10 @@ from .supervisor import Order
 __all__ = ["CanLink"]
 
 
+def _is_sync(msg: can.Message) -> bool:
+    return msg.arbitration_id == COB_SYNC
+
+
 class CanLink:
     """Master, bus and drives over CAN (module docstring)."""
 
@@ -47,6 +51,7 @@ class CanLink:
         self.master, self.sim, self.clock, self.frame_log = master, sim, clock, frame_log
         self.wire = wire
         """The master's and the drives' handles on the wire model (None: another bus)."""
+        self._tpdo_cobs = frozenset(master.tpdo_cobs)
         self.theta0 = theta0
         """The drives' positions read at set-up, m."""
         self.realtime, self.scaling = clock.realtime, master.scaling
@@ -63,7 +68,9 @@ class CanLink:
         everything on exit."""
         cycle = float(machine.drive_cycle)
         kwargs = settings.bus_kwargs()
-        wired = settings.interface == "virtual" and settings.wire
+        # the wire model runs on HIL time (lockstep); in real time its Python event loop would be
+        # the bottleneck of the cycle, and python-can's virtual bus is used
+        wired = settings.interface == "virtual" and settings.wire and not clock.realtime
         handles: list[WireBus] = []
 
         def opened(per_node: bool) -> can.BusABC:
@@ -142,10 +149,18 @@ class CanLink:
         (mine, drives), master, sim = self.wire, self.master, self.sim
         wire = mine.wire
         if sim is not None and drives is not None:
-            wire.run(t + self.clock.cycle, until=lambda: drives.delivered(COB_SYNC))
+            wire.run(t + self.clock.cycle, until=_is_sync)
             sim.pump()
             sim.tick()
-        wire.run(t + self.window, until=lambda: (master.collect(), master.complete())[1])
+        expected, seen = self._tpdo_cobs, set()
+
+        def all_in(msg: can.Message) -> bool:
+            cob = msg.arbitration_id
+            if cob in expected:
+                seen.add(cob)
+            return len(seen) == len(expected)
+
+        wire.run(t + self.window, until=all_in)
         master.collect()
 
     def write(self, order: Order) -> np.ndarray:

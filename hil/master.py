@@ -197,6 +197,8 @@ class Cia402Master:
             for leg, nid in enumerate(self._ids):
                 self._tpdos[layout.cob_base + nid] = (leg, layout.struct.size, layout.struct.unpack, fields,
                                                       self.counters[i], prev, i == 0)
+        self.tpdo_cobs = tuple(self._tpdos)
+        """The COB-IDs of every TPDO the master expects in a cycle."""
         self._sync_stamp = 0.0
         """Receive-clock time (``msg.timestamp``) just before this cycle's SYNC was sent."""
         self.stamp: Callable[[], float] = time.time

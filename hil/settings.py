@@ -115,7 +115,7 @@ class HilSettings(Settings):
     objects, force feed-forward and torque actual), ``csp`` (the smallest), ``vendor`` (with
     the SYNC counter echo 0x2001 of the project's own drive)."""
     wire: bool = True
-    """``virtual`` interface only: model the wire (:mod:`~.wire`: each frame takes its bit time at
+    """``virtual`` interface in lockstep only: model the wire (:mod:`~.wire`: each frame takes its bit time at
     ``bitrate``, arbitration by identifier, transmit queues of ``tx_queue`` frames); False:
     python-can's ``virtual`` bus, which delivers every frame at once."""
     tx_queue: int = 10

@@ -160,51 +160,44 @@ class Wire:
         return time.time() if self.time is None else self.time
 
     # -- the bus ---------------------------------------------------------------------------------
-    def _heads(self) -> list[tuple[float, int, can.Message, collections.deque, _Handle]]:
-        return [(q[0][0], q[0][1], q[0][2], q, h) for h in self.handles for q in h.queues.values() if q]
-
-    def _advance(self, to: float, until: Callable[[float], bool] | None = None) -> bool:
-        """Carry every frame that starts by ``to``; with ``until``, stop after the first delivery
-        at which it returns True (returns whether it did)."""
+    def _advance(self, to: float, until: Callable[[can.Message], bool] | None = None) -> bool:
+        """Carry every frame that starts by ``to``; with ``until``, stop after the first delivered
+        frame for which it returns True (returns whether it did; the time is then its delivery)."""
+        handles, rate, lockstep = self.handles, float(self.bitrate), self.time is not None
         while True:
-            heads = self._heads()
+            heads = [q for h in handles for q in h.queues.values() if q]
             if not heads:
                 return False
-            start = max(self.free, min(h[0] for h in heads))
+            start = max(self.free, min(q[0][0] for q in heads))
             if start > to:
                 return False
-            ready = [h for h in heads if h[0] <= start]
-            _, _, msg, queue, sender = min(ready, key=lambda h: (h[2].arbitration_id, h[1]))
-            queue.popleft()
+            queue = min((q for q in heads if q[0][0] <= start), key=lambda q: (q[0][2].arbitration_id, q[0][1]))
+            _, _, msg, sender = queue.popleft()
             bits = frame_bit_time(msg)
-            end = start + bits / self.bitrate
-            delivered = end - 3 / self.bitrate  # at the end of EOF; the intermission keeps the bus
+            end = start + bits / rate
+            delivered = end - 3 / rate  # at the end of EOF; the intermission keeps the bus
             self.free = end
             self.frames += 1
-            self.busy += bits / self.bitrate
-            for h in self.handles:
+            self.busy += bits / rate
+            for h in handles:
                 if h is not sender and h.open:
                     copy = frame(msg.arbitration_id, msg.data)
                     copy.timestamp = delivered
                     copy.is_remote_frame = msg.is_remote_frame
                     h.rx.append((delivered, copy))
-            self.lock.notify_all()
-            if until is not None and until(delivered):
+            if not lockstep:
+                self.lock.notify_all()
+            if until is not None and until(msg):
+                self.time = delivered
                 return True
 
-    def run(self, to: float, until: Callable[[], bool] | None = None) -> float:
+    def run(self, to: float, until: Callable[[can.Message], bool] | None = None) -> float:
         """Lockstep: carry the frames up to time ``to`` (the caller's clock from now on), or until
-        ``until()`` is true after a delivery; returns the time reached."""
+        ``until(frame)`` is true for a frame delivered; returns the time reached."""
         with self.lock:
             if self.time is None:
                 self.time = to
-            stop: Callable[[float], bool] | None = None
-            if until is not None:
-                def stop(t: float) -> bool:
-                    self.time = t
-                    return until()
-            reached = self._advance(to, stop)
-            if not reached:
+            if not self._advance(to, until):
                 self.time = to
             return self.time
 
@@ -238,7 +231,7 @@ class Wire:
                 raise can.CanOperationError("Failed to transmit: No buffer space available (transmit queue full)",
                                             errno.ENOBUFS)
             self._order += 1
-            queue.append((now, self._order, msg))
+            queue.append((now, self._order, msg, handle))
             if self.time is None:
                 self._advance(now)
 
@@ -260,11 +253,6 @@ class Wire:
                 if deadline is not None:
                     wait = min(wait, max(0.0, deadline - time.monotonic()))
                 self.lock.wait(wait)
-
-    def delivered(self, handle: _Handle, cob: int) -> bool:
-        """A frame with this COB-ID waits in the handle's receive queue, delivered by now."""
-        now = self.now()
-        return any(m.arbitration_id == cob and d <= now + 1e-12 for d, m in handle.rx)
 
     def pending(self) -> int:
         with self.lock:
@@ -297,10 +285,6 @@ class WireBus(can.BusABC):
     def now(self) -> float:
         """The wire's time (the clock of the frames' time stamps)."""
         return self.wire.now()
-
-    def delivered(self, cob: int) -> bool:
-        """A frame with this COB-ID has reached this handle and waits to be read."""
-        return self.wire.delivered(self._handle, cob)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.wire.send(self._handle, msg)
