@@ -4,13 +4,15 @@
                      heartbeat and supervision limits (frozen, from TOML, checked)
 - :mod:`.protocol`   the wire layer of master and drives: COB-IDs, OD indices, PDO layouts,
                      scaling, NMT states, CiA 402 words, EMCY codes, the EDS
-- :mod:`.master`     the CANopen master: canopen for NMT/SDO/heartbeat/EMCY, struct PDOs at 1 kHz
+- :mod:`.master`     the CANopen master: canopen for NMT/SDO/heartbeat/EMCY, struct PDOs each cycle
 - :mod:`.drive`      six simulated drives on one bus handle moving the simulated plant: routing,
                      heartbeats, threads, history; each drive a :mod:`.node` (canopen LocalNode,
                      watchdogs, TPDOs, EMCY) with a :mod:`.cia402` state machine and a
                      :mod:`.servo` axis (target, encoder, servo, brake)
 - :mod:`.faults`     fault specs (``loss:rate=0.05`` ...); :mod:`.faultbus` the injector and the
                      bus wrappers that apply them
+- :mod:`.schedule`   the bus load of the configured schedule, checked before any bus is opened
+- :mod:`.wire`       :class:`WireBus`: the in-process bus with bit times, arbitration, queues
 - :mod:`.link`       :class:`CanLink`: one drive cycle over CAN (SYNC, TPDOs in, RPDOs out)
 - :mod:`.supervisor` freshness, gaps, heartbeats, EMCYs, state changes: events and the controlled stop
 - :mod:`.runner`     :func:`run_hil`: the one loop over the CAN link, lockstep or real time
@@ -27,10 +29,12 @@ from .faults import FAULT_KINDS, Fault, parse_fault
 from .master import Cia402Master, FrameLog
 from .drive import DriveSimulator
 from .protocol import eds_path
-from .runner import HilResult, run_hil
+from .runner import HilResult, run_hil, start_pose_check
+from .schedule import BusLoad, check_schedule, schedule_load
+from .wire import WireBus
 from .supervisor import Event
 from .settings import HilSettings
 
 __all__ = ["BusError", "ConfigurationError", "HilError", "FAULT_KINDS", "Fault", "FaultInjector",
            "parse_fault", "Cia402Master", "FrameLog", "DriveSimulator", "eds_path", "Event", "HilResult", "run_hil",
-           "HilSettings"]
+           "HilSettings", "start_pose_check", "BusLoad", "check_schedule", "schedule_load", "WireBus"]

@@ -102,9 +102,10 @@ class HilSettings(Settings):
     """Seed of the fault injector's random numbers (frame loss)."""
     loss_window: float = 0.050
     """Frame-loss watchdog: the window over which each drive's missing feedback is counted, s."""
-    max_loss: float = 0.2
+    max_loss: float = 0.3
     """Frame-loss watchdog: the largest fraction of a drive's cycles in ``loss_window`` without
-    fresh feedback; more causes a controlled stop (gaps too short for ``max_gap`` included)."""
+    fresh feedback, in more than one gap; more causes a controlled stop (one long gap is
+    ``max_gap``'s)."""
     rest_velocity: float = 1e-3
     """Normal end: the drives are disabled once every actuator's measured speed stayed below this
     for ``rest_cycles`` cycles (m/s)."""

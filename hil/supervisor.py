@@ -222,15 +222,16 @@ class HilSupervisor(Supervisor):
         self._stale[leg] = rep
 
     def _missed(self, t: float, leg: int, nid: int) -> None:
-        """The frame-loss watchdog: too many cycles without fresh feedback in the loss window,
-        even in gaps each short enough to bridge, stop the machine."""
+        """The frame-loss watchdog: too many cycles without fresh feedback in the loss window, in
+        gaps each short enough to bridge, stop the machine."""
         k = int(round(t / self.dt))
         misses = self._misses[leg]
         misses.append(k)
         while misses[0] <= k - self._loss_cycles:
             misses.popleft()
+        # one gap alone is max_gap's business: the watchdog judges misses with fresh feedback between
         n, limit = len(misses), self.s.max_loss * self._loss_cycles
-        if n > limit and not self._loss_hit[leg] and self.phase != Phase.OFF:
+        if n > limit and n > self._gap[leg] + 1 and not self._loss_hit[leg] and self.phase != Phase.OFF:
             self._loss_hit[leg] = True
             reaction = self.request_stop(t, f"frame loss from node {nid}: {n} of {self._loss_cycles} cycles without fresh feedback")
             self.events.add(t, "frame_loss", nid, reaction,

@@ -337,7 +337,9 @@ def test_simulate_cli_writes_the_log(tmp_path, capsys):
     assert main(["simulate", "disturbance", "--duration", "0.3", "--out", str(out)]) == 0
     header = (out / "log.csv").read_text().splitlines()
     assert header[0].split(",") == LOG_COLUMNS
-    assert len(header) == 301
+    from hexapod.models import load_machine
+
+    assert len(header) == 1 + round(0.3 / load_machine().drive_cycle)  # the header, one row per drive cycle
     summary = json.loads((out / "summary.json").read_text())
     for key in ("rms_position_error", "max_position_error", "rms_orientation_error", "max_orientation_error",
                 "max_violation", "solve_time", "mpc_steps", "failures", "fallbacks", "estimator_rejections"):

@@ -59,7 +59,7 @@ def _generalized_wrench_np(q, com, F, M, h=1e-6):
 def test_gravity_compensation_holds_home(machine, model_vm):
     plant = Plant(machine)
     Q = model_vm.num.gravity_compensation(machine.home)["Q"]
-    for _ in range(500):
+    for _ in range(round(0.5 / machine.drive_cycle)):
         status = plant.step(Q)
     assert status.t == pytest.approx(0.5, abs=1e-12)
     assert np.max(np.abs(plant.q - machine.home)) < 1e-10
@@ -87,7 +87,7 @@ def test_rk4_matches_solve_ivp(machine, model_vm, q_tilted):
     dq0 = np.r_[0.03, -0.02, 0.04, 0.2, -0.1, 0.15]
     Q = model_vm.num.gravity_compensation(q_tilted)["Q"] + np.r_[10.0, -5.0, 3.0, 0.0, 8.0, -2.0]
     plant = Plant(machine, q0=q_tilted, dq0=dq0)
-    for _ in range(50):
+    for _ in range(round(0.05 / machine.drive_cycle)):
         plant.step(Q)
 
     def rhs(_t, x):
@@ -98,14 +98,16 @@ def test_rk4_matches_solve_ivp(machine, model_vm, q_tilted):
     assert sol.success
     moved = np.max(np.abs(x_ref[:6] - q_tilted))
     assert moved > 1e-3
-    np.testing.assert_allclose(plant.x[:6], x_ref[:6], rtol=0, atol=2e-11)  # RK4 error: 3e-12
-    np.testing.assert_allclose(plant.x[6:], x_ref[6:], rtol=0, atol=5e-10)  # 9e-11
+    # RK4's global error goes with h^4: 3e-12 and 9e-11 at a 1 ms step
+    scale = (machine.drive_cycle / 1e-3) ** 4
+    np.testing.assert_allclose(plant.x[:6], x_ref[:6], rtol=0, atol=2e-11 * scale)
+    np.testing.assert_allclose(plant.x[6:], x_ref[6:], rtol=0, atol=5e-10 * scale)
 
 
 def test_long_step_is_split_into_drive_cycles(machine, model_vm, q_tilted):
     Q = model_vm.num.gravity_compensation(q_tilted)["Q"] + 5.0
     a, b = Plant(machine, q0=q_tilted), Plant(machine, q0=q_tilted)
-    a.step(Q, 0.004)
+    a.step(Q, 4 * machine.drive_cycle)
     for _ in range(4):
         b.step(Q)
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-14)
@@ -167,16 +169,18 @@ def test_step_disturbance_starts_on_time(machine, model_vm):
     s = PlantSettings(disturbance_start=0.010, disturbance_duration=0.020, disturbance_force=(0.0, 0.0, F_up))
     plant = Plant(machine, s)
     Q = model_vm.num.gravity_compensation(machine.home)["Q"]
+    dt = machine.drive_cycle
+    i0, i1 = round(0.010 / dt), round(0.030 / dt)  # the steps that end at 10 ms and at 30 ms
     vz = []
-    for _ in range(40):
+    for _ in range(round(0.040 / dt)):
         plant.step(Q)
         vz.append(plant.dq[2])
     vz = np.array(vz)
-    assert np.max(np.abs(vz[:10])) < 1e-12  # before t0 = 10 ms: at rest
-    a_z = (vz[29] - vz[9]) / 0.020  # while it acts: about F / (m + effective slider mass)
+    assert np.max(np.abs(vz[:i0])) < 1e-12  # before t0 = 10 ms: at rest
+    a_z = (vz[i1 - 1] - vz[i0 - 1]) / 0.020  # while it acts: about F / (m + effective slider mass)
     M = model_vm.num.mass_matrix_pose(machine.home)["M_q"]
     assert a_z == pytest.approx(np.linalg.solve(M, np.r_[0, 0, F_up, 0, 0, 0])[2], rel=0.02)
-    assert np.ptp(vz[30:]) < 1e-3 * abs(vz[30])  # after it stops: coasting (nearly constant speed)
+    assert np.ptp(vz[i1:]) < 1e-3 * abs(vz[i1])  # after it stops: coasting (nearly constant speed)
 
 
 # -- model mismatch ----------------------------------------------------------------------------

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from hexapod.models import load_machine
+
 ROOT = Path(__file__).resolve().parents[1]
 IGNORE = shutil.ignore_patterns(".git", ".venv", "out", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis")
 
@@ -81,8 +83,10 @@ def test_simulate_and_hil_from_outside_the_tree(installed, tmp_path):
         with open(out / log) as f:
             rows = list(csv.reader(f))
         summary = json.loads((out / "summary.json").read_text())
-        assert rows[0][0] == "t" and float(rows[500][0]) == pytest.approx(0.499), folder  # 0.5 s of 1 kHz cycles
-        assert len(rows) == 501 if folder == "sim" else len(rows) >= 501, folder  # the HIL adds its controlled stop
+        dt = load_machine().drive_cycle
+        n = round(0.5 / dt)  # 0.5 s of drive cycles
+        assert rows[0][0] == "t" and float(rows[n][0]) == pytest.approx(0.5 - dt), folder
+        assert len(rows) == n + 1 if folder == "sim" else len(rows) >= n + 1, folder  # the HIL adds its controlled stop
         assert summary["rms_position_error"] < 1e-3, folder
         for png in out.glob("*.png"):
             assert png.read_bytes()[:4] == b"\x89PNG"
