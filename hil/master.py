@@ -215,6 +215,8 @@ class Cia402Master:
         self.late_frames = {nid: 0 for nid in settings.node_ids}
         self.bus_failure: str | None = None
         """Why the bus failed (bus-off, send error), None while it works."""
+        self.identity: dict[int, tuple[int, int]] = {}
+        """Per node id: (vendor id, product code) read from 0x1018 at set-up."""
         self.tx_queue_full = 0
         """Sends refused because the transmit queue was full (each retried once)."""
         self.tx_lost = 0
@@ -340,14 +342,17 @@ class Cia402Master:
             raise ConfigurationError(f"node {missing[0]}: no boot-up message after NMT reset communication "
                                      f"(missing: {', '.join(map(str, missing))})")
         theta0 = np.empty(6)
+        actual = []
         for leg, node in enumerate(self.nodes):
             self._configure(node)
-            theta0[leg] = self.scaling.position(self._sdo_read(node, OD.POSITION_ACTUAL))
+            actual.append(self._sdo_read(node, OD.POSITION_ACTUAL))
+            theta0[leg] = self.scaling.position(actual[-1])
         broken = check_start(theta0) if check_start is not None else []
         if broken:
             raise ConfigurationError(f"start pose from the drives' positions {np.round(theta0, 6).tolist()} m breaks "
                                      f"{'; '.join(broken)}: no drive enabled")
-        for node in self.nodes:
+        for node, counts in zip(self.nodes, actual):
+            self._sdo_write(node, OD.TARGET_POSITION, None, counts)  # 0x607A = 0x6064: no step on enabling
             self._enable(node)
         return theta0
 
@@ -372,12 +377,16 @@ class Cia402Master:
         device = self._sdo_read(node, OD.DEVICE_TYPE)
         if device & 0xFFFF != DEVICE_TYPE & 0xFFFF:
             raise ConfigurationError(f"node {node.id}: device type 0x1000 = 0x{device:08X}, not a CiA 402 drive (expected 0x{DEVICE_TYPE:08X})")
+        self.identity[node.id] = tuple(int(self._sdo_read(node, OD.IDENTITY, sub)) for sub in (1, 2))
+        value, index = interpolation_period(self.cycle)
         writes = [
             (OD.POSITION_SCALE, None, s.scale_pm),
             (OD.RATED_FORCE, None, int(round(s.rated_force * 1000))),
             (OD.MODES_OF_OPERATION, None, MODE_CSP),
+            (OD.SYNC_OVERFLOW, None, s.sync_overflow),  # before 0x1006: a conformant stack refuses it after
             (OD.CYCLE_PERIOD, None, int(round(self.cycle * 1e6))),
-            (OD.SYNC_OVERFLOW, None, s.sync_overflow),
+            (OD.INTERPOLATION_PERIOD, 1, value),  # the CSP interpolation period: the drive cycle
+            (OD.INTERPOLATION_PERIOD, 2, index),
             (OD.FOLLOWING_ERROR_WINDOW, None, int(round(s.following_error_window / s.count_scale))),
             (OD.FOLLOWING_ERROR_TIMEOUT, None, int(round(s.following_error_timeout * 1000))),
             (OD.SOFTWARE_LIMIT, 1, sc.counts(lim.stroke_min)),
@@ -426,20 +435,33 @@ class Cia402Master:
     def state_of(self, node: canopen.RemoteNode) -> DriveState | None:
         return state_from_statusword(self._sdo_read(node, OD.STATUSWORD))
 
+    def _wait_state(self, node: canopen.RemoteNode, cw: int, expected: DriveState) -> None:
+        """Poll the statusword until the drive reports ``expected``, for up to ENABLE_TIMEOUT."""
+        deadline = time.monotonic() + ENABLE_TIMEOUT
+        while True:
+            state = self.state_of(node)
+            if state == expected:
+                return
+            if time.monotonic() >= deadline:
+                raise ConfigurationError(
+                    f"node {node.id}: controlword 0x{int(cw):04X} left the drive in {getattr(state, 'name', state)} for "
+                    f"{ENABLE_TIMEOUT:g} s, expected {expected.name}")
+            time.sleep(ENABLE_POLL)
+
     def _enable(self, node: canopen.RemoteNode) -> None:
-        """CiA 402 state machine to OPERATION ENABLED by SDO (fault reset first if in FAULT)."""
+        """CiA 402 state machine to OPERATION ENABLED by SDO, each step polled with a time-out
+        (as canopen's BaseNode402); a drive in FAULT first gets a fault reset on a 0 -> 0x80
+        edge of the controlword and must leave FAULT."""
         state = self.state_of(node)
-        if state == DriveState.FAULT:
-            self._sdo_write(node, OD.CONTROLWORD, None, Controlword.FAULT_RESET)
+        if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
             self._sdo_write(node, OD.CONTROLWORD, None, Controlword.DISABLE_VOLTAGE)
+            self._sdo_write(node, OD.CONTROLWORD, None, Controlword.FAULT_RESET)
+            self._wait_state(node, Controlword.FAULT_RESET, DriveState.SWITCH_ON_DISABLED)
         for cw, expected in ((Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON),
                              (Controlword.SWITCH_ON, DriveState.SWITCHED_ON),
                              (Controlword.ENABLE_OPERATION, DriveState.OPERATION_ENABLED)):
             self._sdo_write(node, OD.CONTROLWORD, None, int(cw))
-            state = self.state_of(node)
-            if state != expected:
-                raise ConfigurationError(
-                    f"node {node.id}: controlword 0x{int(cw):04X} left the drive in {getattr(state, 'name', state)}, expected {expected.name}")
+            self._wait_state(node, cw, expected)
 
     # -- cyclic ------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -571,6 +593,21 @@ class Cia402Master:
             self._notifier = None
         self._send(frame(COB_NMT, bytes([0x80, 0x00])), None)  # enter pre-operational
         self._cyclic = False
+
+
+ENABLE_TIMEOUT = 1.0
+"""Longest wait for a drive to reach the state a controlword asks for, s."""
+ENABLE_POLL = 0.005
+
+
+def interpolation_period(cycle: float) -> tuple[int, int]:
+    """0x60C2 for a cycle (s): (value, index) with value * 10^index = cycle, value 1..255, the
+    largest index that represents it exactly (2 ms: (2, -3))."""
+    for index in (-3, -4, -5, -6):
+        value = cycle / 10.0 ** index
+        if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
+            return int(round(value)), index
+    raise ConfigurationError(f"drive cycle {cycle!r} s: not representable in 0x60C2 (value 1..255 times 10^-3..10^-6 s)")
 
 
 # socketcan's error frame classes (linux/can/error.h) and controller states (data[1])

@@ -74,6 +74,8 @@ class OD(IntEnum):
     SOFTWARE_LIMIT = 0x607D  # sub 1 minimum, sub 2 maximum
     QUICK_STOP_DECELERATION = 0x6085
     TORQUE_OFFSET = 0x60B2
+    INTERPOLATION_PERIOD = 0x60C2  # sub 1 value, sub 2 index: value * 10^index s
+    IDENTITY = 0x1018  # sub 1 vendor id, sub 2 product code, sub 3 revision, sub 4 serial
 
 COB_NMT = 0x000
 COB_SYNC = 0x080

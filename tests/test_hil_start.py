@@ -58,3 +58,41 @@ def test_a_good_start_pose_enables_every_drive_by_controlword(tmp_path):
     writes = _sdo_writes(tmp_path / "good.log")
     for node in range(1, 7):
         assert [i for n, i in writes if n == node].count(0x6040) == 3  # shutdown, switch on, enable operation
+
+
+def _sdo_requests(path) -> dict[int, list[tuple[str, int, int, bytes]]]:
+    """Per node: the SDO requests the master sent, in order: (upload/download, index, sub, data)."""
+    out: dict[int, list] = {}
+    for msg in can.LogReader(str(path)):
+        cob, data = msg.arbitration_id, bytes(msg.data)
+        if 0x601 <= cob <= 0x67F and not msg.is_rx and data:
+            ccs = data[0] >> 5
+            if ccs in (1, 2):  # initiate download, initiate upload
+                out.setdefault(cob - 0x600, []).append(("down" if ccs == 1 else "up", struct.unpack_from("<H", data, 1)[0],
+                                                        data[3], data[4:]))
+    return out
+
+
+def test_set_up_order_of_a_standard_start_up(tmp_path):
+    machine = load_machine()
+    model = Model(machine)
+    _run(machine, model, machine.home, tmp_path / "good.log")
+    uploads = {}  # (node, index) -> the value the drive answered (expedited upload response)
+    pending: dict[int, tuple[int, int]] = {}
+    for msg in can.LogReader(str(tmp_path / "good.log")):
+        cob, data = msg.arbitration_id, bytes(msg.data)
+        if 0x601 <= cob <= 0x67F and not msg.is_rx and data and data[0] >> 5 == 2:
+            pending[cob - 0x600] = struct.unpack_from("<H", data, 1)[0], data[3]
+        elif 0x581 <= cob <= 0x5FF and msg.is_rx and data and data[0] >> 5 == 2 and cob - 0x580 in pending:
+            uploads[(cob - 0x580, pending.pop(cob - 0x580))] = struct.unpack_from("<i", data, 4)[0]
+    for node, reqs in _sdo_requests(tmp_path / "good.log").items():
+        order = [(kind, index, sub) for kind, index, sub, _ in reqs]
+        assert ("up", 0x1018, 1) in order and ("up", 0x1018, 2) in order  # identity read
+        assert order.index(("down", 0x1019, 0)) < order.index(("down", 0x1006, 0))  # 0x1019 before 0x1006
+        ip = {sub: data[0] for kind, index, sub, data in reqs if kind == "down" and index == 0x60C2}
+        assert ip[1] * 10.0 ** struct.unpack("<b", bytes([ip[2]]))[0] == pytest.approx(machine.drive_cycle)
+        # 0x607A = the 0x6064 the drive reported, written before the first controlword
+        first_cw = order.index(("down", 0x6040, 0))
+        target = [(i, data) for i, (kind, index, sub, data) in enumerate(reqs) if kind == "down" and index == 0x607A]
+        assert target and target[0][0] < first_cw
+        assert struct.unpack_from("<i", target[0][1])[0] == uploads[(node, (0x6064, 0))]
