@@ -144,6 +144,9 @@ class DriveSimulator:
             target = data[1] if len(data) > 1 else 0
             for d in self.drives:
                 if target in (0, d.node_id) and d.node_id not in lost:
+                    if d.ignore_resets and data and data[0] in (0x81, 0x82):  # still powering up: deaf to it
+                        d.ignore_resets -= 1
+                        continue
                     before = d.node.nmt.state
                     d.node.nmt.on_command(cob, data, msg.timestamp)
                     if d.node.nmt.state == "OPERATIONAL" and before != "OPERATIONAL":

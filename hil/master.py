@@ -215,6 +215,8 @@ class Cia402Master:
         self.late_frames = {nid: 0 for nid in settings.node_ids}
         self.bus_failure: str | None = None
         """Why the bus failed (bus-off, send error), None while it works."""
+        self.boot_retries: dict[int, int] = {}
+        """Per node id: the NMT resets sent to it alone because its boot-up did not come."""
         self.identity: dict[int, tuple[int, int]] = {}
         """Per node id: (vendor id, product code) read from 0x1018 at set-up."""
         self.tx_queue_full = 0
@@ -337,10 +339,22 @@ class Cia402Master:
             self.network.nmt.send_command(0x82)  # reset communication, all nodes
         except can.CanError as err:
             raise BusError(f"cannot send on {self.bus.channel_info}: {err}") from err
-        if not booted.wait(timeout=max(1.0, 4 * s.sdo_timeout)):
-            missing = [node.id for node in self.nodes if node.id not in seen]
-            raise ConfigurationError(f"node {missing[0]}: no boot-up message after NMT reset communication "
-                                     f"(missing: {', '.join(map(str, missing))})")
+        wait = max(1.0, 4 * s.sdo_timeout)
+        for attempt in range(1, BOOT_ATTEMPTS + 1):
+            if booted.wait(timeout=wait):
+                break
+            missing = [node for node in self.nodes if node.id not in seen]
+            if attempt == BOOT_ATTEMPTS:
+                raise ConfigurationError(
+                    f"node {missing[0].id}: no boot-up message after NMT reset communication, {BOOT_ATTEMPTS} attempts "
+                    f"(missing: {', '.join(str(node.id) for node in missing)})")
+            for node in missing:  # a drive still powering up: reset it alone and wait again
+                self.boot_retries[node.id] = self.boot_retries.get(node.id, 0) + 1
+                try:
+                    node.nmt.send_command(0x82)
+                except can.CanError as err:
+                    raise BusError(f"cannot send on {self.bus.channel_info}: {err}") from err
+            wait = max(0.5, 2 * s.sdo_timeout)
         theta0 = np.empty(6)
         actual = []
         for leg, node in enumerate(self.nodes):
@@ -595,6 +609,8 @@ class Cia402Master:
         self._cyclic = False
 
 
+BOOT_ATTEMPTS = 3
+"""NMT reset communication, to all and then to each drive that did not boot, at most this often."""
 ENABLE_TIMEOUT = 1.0
 """Longest wait for a drive to reach the state a controlword asks for, s."""
 ENABLE_POLL = 0.005

@@ -146,6 +146,8 @@ class SimulatedDrive:
         self._rpdo_pos = (-1, -1, -1)
         self.heartbeat_every = 0
         """Drive cycles between heartbeats (0: none)."""
+        self.ignore_resets = 0
+        """NMT resets this drive does not hear yet (a drive that boots late)."""
 
     # -- dictionary hooks ----------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:

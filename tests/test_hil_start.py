@@ -96,3 +96,30 @@ def test_set_up_order_of_a_standard_start_up(tmp_path):
         target = [(i, data) for i, (kind, index, sub, data) in enumerate(reqs) if kind == "down" and index == 0x607A]
         assert target and target[0][0] < first_cw
         assert struct.unpack_from("<i", target[0][1])[0] == uploads[(node, (0x6064, 0))]
+
+
+@pytest.mark.parametrize("deaf, booted", [(1, True), (5, False)])
+def test_a_drive_that_boots_late_is_reset_again_alone(deaf, booted):
+    from hexapod.hil import Cia402Master, DriveSimulator
+
+    machine = load_machine()
+    settings = HilSettings(sdo_timeout=0.1)
+    kwargs = settings.bus_kwargs()
+    master_bus, drive_bus = can.Bus(**kwargs), can.Bus(**kwargs)
+    sim = DriveSimulator(machine, settings, drive_bus, plant=Plant(machine))
+    sim.drives[2].ignore_resets = deaf  # node 3 misses the first resets, as a drive still powering up
+    sim.start_thread()
+    try:
+        master = Cia402Master(settings, machine.limits, machine.drive_cycle, master_bus)
+        with master.receiving():
+            if booted:
+                theta0 = master.setup()
+                assert master.boot_retries == {3: 1} and np.all(np.isfinite(theta0))
+            else:
+                with pytest.raises(ConfigurationError, match=r"node 3: no boot-up message .* 3 attempts"):
+                    master.setup()
+                assert master.boot_retries == {3: 2}
+    finally:
+        sim.stop_thread()
+        master_bus.shutdown()
+        drive_bus.shutdown()
