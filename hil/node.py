@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import operator
 import struct
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -148,6 +149,9 @@ class SimulatedDrive:
         """Drive cycles between heartbeats (0: none)."""
         self.ignore_resets = 0
         """NMT resets this drive does not hear yet (a drive that boots late)."""
+        self.enable_time = 0.0
+        """Time from the enable operation command to OPERATION ENABLED, s (wall clock: set-up)."""
+        self._enabling_at: float | None = None
 
     # -- dictionary hooks ----------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
@@ -193,6 +197,12 @@ class SimulatedDrive:
 
     # -- state machine -------------------------------------------------------------------------
     def statusword(self) -> int:
+        if self._enabling_at is not None and time.monotonic() >= self._enabling_at:
+            self._enabling_at = None
+            self.sm.state = DriveState.OPERATION_ENABLED
+            self.axis.start_at_rest()
+            self.sim.record(self.sim.t, "drive_state", self.node_id,
+                            f"SWITCHED_ON -> OPERATION_ENABLED ({self.enable_time * 1e3:g} ms after controlword 0x000F)")
         extra = (SW_FOLLOWING_ERROR if self.following_error else 0) | (SW_INTERNAL_LIMIT if self.internal_limit else 0)
         return self.sm.statusword(extra)
 
@@ -205,6 +215,10 @@ class SimulatedDrive:
         if after == DriveState.OPERATION_ENABLED and before != DriveState.QUICK_STOP_ACTIVE:
             if self.live[OD.MODES_DISPLAY] != MODE_CSP:  # only CSP is implemented: refuse to enable
                 self.sm.state = before
+                return
+            if self.enable_time > 0 and self._enabling_at is None:  # the power stage takes its time
+                self.sm.state = before
+                self._enabling_at = time.monotonic() + self.enable_time
                 return
             self.axis.start_at_rest()
         # the same controlword again in the state it led to changes nothing (every command's

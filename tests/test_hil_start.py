@@ -123,3 +123,36 @@ def test_a_drive_that_boots_late_is_reset_again_alone(deaf, booted):
         sim.stop_thread()
         master_bus.shutdown()
         drive_bus.shutdown()
+
+
+@pytest.mark.parametrize("enable_time, enabled", [(0.030, True), (2.0, False)])
+def test_a_drive_that_takes_its_time_to_enable(enable_time, enabled):
+    import time
+
+    from hexapod.hil import Cia402Master, DriveSimulator
+    from hexapod.hil.master import ENABLE_TIMEOUT
+    from hexapod.hil.protocol import DriveState
+
+    machine = load_machine()
+    settings = HilSettings()
+    kwargs = settings.bus_kwargs()
+    master_bus, drive_bus = can.Bus(**kwargs), can.Bus(**kwargs)
+    sim = DriveSimulator(machine, settings, drive_bus, plant=Plant(machine))
+    sim.drives[1].enable_time = enable_time  # node 2's power stage
+    sim.start_thread()
+    try:
+        master = Cia402Master(settings, machine.limits, machine.drive_cycle, master_bus)
+        with master.receiving():
+            start = time.monotonic()
+            if enabled:
+                master.setup()
+                assert time.monotonic() - start >= enable_time  # it waited for node 2
+                assert all(d.sm.state == DriveState.OPERATION_ENABLED for d in sim.drives)
+            else:
+                assert enable_time > ENABLE_TIMEOUT
+                with pytest.raises(ConfigurationError, match=r"node 2: controlword 0x000F left the drive in SWITCHED_ON"):
+                    master.setup()
+    finally:
+        sim.stop_thread()
+        master_bus.shutdown()
+        drive_bus.shutdown()
