@@ -52,6 +52,7 @@ class CanLink:
         self.wire = wire
         """The master's and the drives' handles on the wire model (None: another bus)."""
         self._tpdo_cobs = frozenset(master.tpdo_cobs)
+        self._t = 0.0
         self.theta0 = theta0
         """The drives' positions read at set-up, m."""
         self.realtime, self.scaling = clock.realtime, master.scaling
@@ -118,6 +119,7 @@ class CanLink:
     def read(self, k: int, t: float) -> Reading:
         master, sim, clock = self.master, self.sim, self.clock
         self.frame_log.set_time(clock.stamp)
+        self._t = t
         if self.wire is not None and not self.realtime:
             self.wire[0].wire.run(t)  # what the last cycle queued, carried up to this SYNC
         master.begin_cycle(k, k % self.overflow + 1)
@@ -168,6 +170,8 @@ class CanLink:
             self.master.send_setpoints(order.controlword, order.theta, order.Q_ff)
             if not self.master.has_torque:  # no torque actual mapped: the estimator's force is the command's
                 self.Q_applied[:] = order.Q_ff
+        if self.wire is not None and not self.realtime:
+            self.wire[0].wire.run(self._t + self.clock.cycle)  # the RPDOs on the wire until the next SYNC
         return self.Q_applied.copy()
 
     def pose(self) -> np.ndarray | None:
@@ -179,4 +183,6 @@ class CanLink:
 
     def finish(self) -> None:
         self.master.shutdown()
+        if self.wire is not None and not self.realtime:
+            self.wire[0].wire.run(self._t + 2 * self.clock.cycle)  # the last frames (quick stop, NMT) carried
         self.frame_log.flush()
