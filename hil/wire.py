@@ -15,8 +15,9 @@ bus does with the frames:
   time; a test or a fault injector uses it to put the controller in a state;
 - each transmitter (the master's handle, and each node id on the drives' shared handle) has a
   FIFO transmit queue of ``tx_queue`` frames: a full queue refuses the frame with
-  :class:`can.CanOperationError` and ``errno.ENOBUFS``, as socketcan does; a frame waits behind
-  the ones queued before it on the same transmitter.
+  :class:`can.CanOperationError` and ``errno.ENOBUFS``, as socketcan does (``send`` with a
+  timeout first waits that long for room); a frame waits behind the ones queued before it on the
+  same transmitter.
 
 Time. A wire runs on a clock (s): the wall clock (``time.time``, the time stamps python-can's
 interfaces give) by default, or a time set by the caller (:meth:`Wire.run`, lockstep: the HIL's
@@ -212,7 +213,10 @@ class Wire:
             self.time = t
 
     # -- the handles -----------------------------------------------------------------------------
-    def send(self, handle: _Handle, msg: can.Message) -> None:
+    def send(self, handle: _Handle, msg: can.Message, timeout: float | None = None) -> None:
+        """Queue a frame; a full queue refuses it (ENOBUFS), or, with ``timeout`` (s), first waits
+        that long for room: on the caller's clock the bus carries frames meanwhile, as a sender
+        blocked on its queue sees it drain."""
         with self.lock:
             now = self.now()
             if self.time is None:
@@ -227,6 +231,16 @@ class Wire:
                 return
             source = handle.sources(msg) if handle.sources is not None else 0
             queue = handle.queues.setdefault(source, collections.deque())
+            if len(queue) >= handle.limit and timeout and self.time is not None:
+                if not self._advance(self.time + timeout, until=lambda _: len(queue) < handle.limit):
+                    self.time += timeout
+                now = self.time
+            elif len(queue) >= handle.limit and timeout:
+                deadline = time.monotonic() + timeout
+                while len(queue) >= handle.limit and time.monotonic() < deadline:
+                    self.lock.wait(min(1e-4, max(0.0, deadline - time.monotonic())))
+                    self._advance(self.now())
+                now = self.now()
             if len(queue) >= handle.limit:
                 raise can.CanOperationError("Failed to transmit: No buffer space available (transmit queue full)",
                                             errno.ENOBUFS)
@@ -287,7 +301,7 @@ class WireBus(can.BusABC):
         return self.wire.now()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.wire.send(self._handle, msg)
+        self.wire.send(self._handle, msg, timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return self.wire.receive(self._handle, timeout), False

@@ -170,3 +170,19 @@ def test_error_frames_give_the_bus_state_and_bus_off_fails_the_bus():
     finally:
         for bus in (a, b, c):
             bus.shutdown()
+
+
+def test_send_with_a_timeout_waits_for_room_on_the_wire():
+    a, b, c = _wire("test-wire-wait", tx_queue=1)
+    try:
+        a.send(frame(0x201, bytes(8)))
+        with pytest.raises(can.CanOperationError):
+            a.send(frame(0x202, bytes(8)))  # no wait: refused at once
+        bits = _reference_bits(0x201, bytes(8))
+        a.send(frame(0x202, bytes(8)), timeout=1e-3)  # waits until 0x201 has left the queue (it starts at once)
+        assert a.wire.time == pytest.approx((bits - 3) * 1e-6, abs=1e-12)
+        a.wire.run(1e-3)
+        assert [cob for cob, _ in _drain(c)] == [0x201, 0x202]
+    finally:
+        for bus in (a, b, c):
+            bus.shutdown()
