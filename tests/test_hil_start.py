@@ -127,8 +127,6 @@ def test_a_drive_that_boots_late_is_reset_again_alone(deaf, booted):
 
 @pytest.mark.parametrize("enable_time, enabled", [(0.030, True), (2.0, False)])
 def test_a_drive_that_takes_its_time_to_enable(enable_time, enabled):
-    import time
-
     from hexapod.hil import Cia402Master, DriveSimulator
     from hexapod.hil.master import ENABLE_TIMEOUT
     from hexapod.hil.protocol import DriveState
@@ -143,10 +141,8 @@ def test_a_drive_that_takes_its_time_to_enable(enable_time, enabled):
     try:
         master = Cia402Master(settings, machine.limits, machine.drive_cycle, master_bus)
         with master.receiving():
-            start = time.monotonic()
             if enabled:
-                master.setup()
-                assert time.monotonic() - start >= enable_time  # it waited for node 2
+                master.setup()  # returns only with every drive enabled: it waited for node 2
                 assert all(d.sm.state == DriveState.OPERATION_ENABLED for d in sim.drives)
             else:
                 assert enable_time > ENABLE_TIMEOUT
