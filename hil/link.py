@@ -10,12 +10,13 @@ since the last SYNC, sample, send TPDO1/TPDO2 and drive the plant through the cy
 called here; real time: their own thread, on SYNC); the master reads the TPDOs (lockstep: all
 waiting; real time: until all twelve are in or the receive window closes), heartbeats and EMCYs.
 The reading has the six positions when all six TPDO1s are fresh (else None) and the forces of
-the fresh TPDO2s. ``write`` sends each drive's RPDO (controlword, target, feed-forward).
+the fresh TPDOs with the torque actual (without one mapped: the feed-forward last commanded).
+``write`` sends each drive's RPDO (controlword, target, and the feed-forward if mapped).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 import can
@@ -26,6 +27,8 @@ from hexapod.controller.sim import Plant
 from hexapod.models import Machine
 
 from .bus import open_bus
+from .protocol import COB_SYNC
+from .wire import WireBus
 from .drive import DriveSimulator
 from .faultbus import BusOffBus, FaultInjector
 from .faults import Fault
@@ -36,12 +39,20 @@ from .supervisor import Order
 __all__ = ["CanLink"]
 
 
+def _is_sync(msg: can.Message) -> bool:
+    return msg.arbitration_id == COB_SYNC
+
+
 class CanLink:
     """Master, bus and drives over CAN (module docstring)."""
 
     def __init__(self, master: Cia402Master, sim: DriveSimulator | None, settings: HilSettings, clock: Clock,
-                 frame_log: FrameLog, theta0: np.ndarray):
+                 frame_log: FrameLog, theta0: np.ndarray, wire: tuple[WireBus, WireBus | None] | None = None):
         self.master, self.sim, self.clock, self.frame_log = master, sim, clock, frame_log
+        self.wire = wire
+        """The master's and the drives' handles on the wire model (None: another bus)."""
+        self._tpdo_cobs = frozenset(master.tpdo_cobs)
+        self._t = 0.0
         self.theta0 = theta0
         """The drives' positions read at set-up, m."""
         self.realtime, self.scaling = clock.realtime, master.scaling
@@ -51,47 +62,71 @@ class CanLink:
     @classmethod
     @contextmanager
     def open(cls, machine: Machine, settings: HilSettings, plant: Plant | None, faults: Sequence[Fault],
-             injector: FaultInjector | None, clock: Clock, frame_log: FrameLog) -> Iterator[CanLink]:
+             injector: FaultInjector | None, clock: Clock, frame_log: FrameLog,
+             check_start: Callable[[np.ndarray], list[str]] | None = None) -> Iterator[CanLink]:
         """Open the buses, start the simulated drives (``settings.drives == "simulated"``), set the
-        drives up through the master; closes everything on exit."""
+        drives up through the master (``check_start``: :meth:`Cia402Master.setup`); closes
+        everything on exit."""
         cycle = float(machine.drive_cycle)
         kwargs = settings.bus_kwargs()
-        bus: can.BusABC = open_bus(kwargs)
+        # the wire model runs on HIL time (lockstep); in real time its Python event loop would be
+        # the bottleneck of the cycle, and python-can's virtual bus is used
+        wired = settings.interface == "virtual" and settings.wire and not clock.realtime
+        handles: list[WireBus] = []
+
+        def opened(per_node: bool) -> can.BusABC:
+            if not wired:
+                return open_bus(kwargs)
+            handles.append(WireBus(kwargs["channel"], settings.bitrate, settings.tx_queue, per_node=per_node))
+            return handles[-1]
+
+        bus: can.BusABC = opened(False)
         off = [f.at for f in faults if f.kind == "bus-off"]
         if off:
             bus = BusOffBus(bus, min(off) - 0.5 * cycle, clock.now)
         drive_bus = sim = None
         try:
             if settings.drives == "simulated":
-                drive_bus = open_bus(kwargs)
+                drive_bus = opened(True)
                 sim = DriveSimulator(machine, settings, drive_bus, plant=plant, injector=injector)
                 sim.start_thread()
             master = Cia402Master(settings, machine.limits, cycle, bus, frame_log=frame_log, clock=clock.now)
+            if handles:
+                master.stamp = handles[0].now  # the wire's clock stamps the frames
             with master.receiving():
-                theta0 = master.setup()
+                theta0 = master.setup(check_start)
             if sim is not None:
                 sim.stop_thread()
-            yield cls(master, sim, settings, clock, frame_log, theta0)
+            yield cls(master, sim, settings, clock, frame_log, theta0,
+                      (handles[0], handles[1] if len(handles) > 1 else None) if handles else None)
         finally:
+            frame_log.start_cyclic()  # a set-up that failed leaves its frames in the log too
             try:
                 if sim is not None:
                     sim.stop_thread()
             finally:
-                for b in (bus, drive_bus):
+                for b in (bus, drive_bus, *handles):
                     if b is not None:
                         b.shutdown()
 
     def start(self) -> None:
         if self.realtime:
             self.frame_log.defer()  # the CAN log is written in each cycle's idle time
+        elif self.wire is not None:
+            self.wire[0].wire.rebase(0.0)  # lockstep: the wire runs on HIL time from the first SYNC
         self.master.start()
 
     def read(self, k: int, t: float) -> Reading:
         master, sim, clock = self.master, self.sim, self.clock
         self.frame_log.set_time(clock.stamp)
+        self._t = t
+        if self.wire is not None and not self.realtime:
+            self.wire[0].wire.run(t)  # what the last cycle queued, carried up to this SYNC
         master.begin_cycle(k, k % self.overflow + 1)
         if self.realtime:
             master.collect(deadline=clock.started + self.window)
+        elif self.wire is not None:
+            self._wired_cycle(t)
         else:
             if sim is not None:
                 sim.pump()
@@ -100,17 +135,43 @@ class CanLink:
         f1, f2 = master.fresh()
         master.account((f1, f2))
         Q, force, torque = self.Q_applied, self.scaling.force, master.torque
-        for leg in range(6):
-            if f2[leg]:
-                Q[leg] = force(torque[leg])
+        if master.has_torque:
+            for leg in range(6):
+                if f2[leg]:
+                    Q[leg] = force(torque[leg])
         theta = None
         if all(f1):
             theta = self.last_theta = np.array([self.scaling.position(p) for p in master.position])
         return Reading(theta, Q.copy(), self.last_theta, (f1, f2))
 
+    def _wired_cycle(self, t: float) -> None:
+        """Lockstep on the wire model: the SYNC reaches the drives when the bus carries it (after
+        what was queued before it), the drives answer then, the master reads what has arrived
+        when every TPDO is in or the receive window closes."""
+        (mine, drives), master, sim = self.wire, self.master, self.sim
+        wire = mine.wire
+        if sim is not None and drives is not None:
+            wire.run(t + self.clock.cycle, until=_is_sync)
+            sim.pump()
+            sim.tick()
+        expected, seen = self._tpdo_cobs, set()
+
+        def all_in(msg: can.Message) -> bool:
+            cob = msg.arbitration_id
+            if cob in expected:
+                seen.add(cob)
+            return len(seen) == len(expected)
+
+        wire.run(t + self.window, until=all_in)
+        master.collect()
+
     def write(self, order: Order) -> np.ndarray:
         if order.send:
             self.master.send_setpoints(order.controlword, order.theta, order.Q_ff)
+            if not self.master.has_torque:  # no torque actual mapped: the estimator's force is the command's
+                self.Q_applied[:] = order.Q_ff
+        if self.wire is not None and not self.realtime:
+            self.wire[0].wire.run(self._t + self.clock.cycle)  # the RPDOs on the wire until the next SYNC
         return self.Q_applied.copy()
 
     def pose(self) -> np.ndarray | None:
@@ -122,4 +183,6 @@ class CanLink:
 
     def finish(self) -> None:
         self.master.shutdown()
+        if self.wire is not None and not self.realtime:
+            self.wire[0].wire.run(self._t + 2 * self.clock.cycle)  # the last frames (quick stop, NMT) carried
         self.frame_log.flush()

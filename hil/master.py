@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import errno
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -37,9 +38,8 @@ from hexapod.models import Limits
 
 from .bus import frame
 from .exceptions import BusError, ConfigurationError
-from .protocol import (COB_NMT, COB_SYNC, DEVICE_TYPE, HEARTBEAT_BASE, MODE_CSP, OD, PDO_LAYOUTS, RPDO1, RPDO1_BASE,
-                       TPDO1_LAYOUT, TPDO2_LAYOUT, Controlword, DriveState, NmtState, Scaling, eds_path, frame_bits,
-                       state_from_statusword)
+from .protocol import (COB_NMT, COB_SYNC, DEVICE_TYPE, HEARTBEAT_BASE, MAPPINGS, MODE_CSP, OD, RPDO1_BASE, Controlword,
+                       DriveState, NmtState, Scaling, eds_path, frame_bits, state_from_statusword)
 from .settings import HilSettings
 
 __all__ = ["Cia402Master", "FrameLog"]
@@ -125,7 +125,21 @@ class FrameLog:
 
 
 _BITS = [frame_bits(n) for n in range(9)]
-_pack_rpdo = RPDO1.pack
+
+
+class _LoggedNetwork(canopen.Network):
+    """canopen's network whose own transmissions (SDO requests, NMT commands) go to the CAN log
+    too (canopen sends them past the master's cyclic path)."""
+
+    def __init__(self, bus: can.BusABC, log: FrameLog):
+        super().__init__(bus)
+        self.frame_log = log
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        super().send_message(can_id, data, remote)
+        msg = frame(can_id, bytes(data))
+        msg.is_remote_frame = remote
+        self.frame_log.log(msg, rx=False)
 
 
 class Cia402Master:
@@ -141,7 +155,7 @@ class Cia402Master:
         self.clock = clock if clock is not None else (lambda: self.log.time)
         """HIL time now, s (stamps heartbeats and EMCYs handed to canopen)."""
         self.scaling = Scaling(settings.count_scale, settings.rated_force)
-        self.network = canopen.Network(bus)  # fed by _dispatch (Notifier in set-up, polled when cyclic)
+        self.network = _LoggedNetwork(bus, self.log)  # fed by _dispatch (Notifier in set-up, polled when cyclic)
         path = str(eds_path() if eds is None else eds)
         self.nodes: list[canopen.RemoteNode] = []
         self.emcys: list[tuple[float, int, int, int]] = []
@@ -154,21 +168,42 @@ class Cia402Master:
         self._leg_of = {nid: leg for leg, nid in enumerate(settings.node_ids)}
         self._ids = tuple(settings.node_ids)
         n = 6
-        # last TPDO1 / TPDO2 of each drive and the SYNC counter it carried (lists: cheaper than
-        # numpy for single-element updates at 12 frames per cycle)
+        self.mapping = MAPPINGS[settings.pdo_mapping]
+        rpdo = next(layout for layout in self.mapping if layout.receive)
+        self._rpdo_cob, self._pack_rpdo = rpdo.cob_base, rpdo.struct.pack
+        self._rpdo_ff = OD.TORQUE_OFFSET in rpdo.objects
+        tpdos = [layout for layout in self.mapping if not layout.receive]
+        self.counted = any(OD.SAMPLE_SYNC in layout.objects for layout in tpdos)
+        """The TPDOs carry the SYNC counter echo 0x2001 (freshness by counter, else by receive time)."""
+        self.has_torque = any(OD.TORQUE_ACTUAL in layout.objects for layout in tpdos)
+        # last value of each mapped object of each drive (lists: cheaper than numpy for
+        # single-element updates at a dozen frames per cycle)
         self.statusword = [0] * n
         self.position = [0] * n
-        self.counter1 = [-1] * n
         self.velocity = [0] * n
         self.torque = [0] * n
-        self.counter2 = [-1] * n
-        # TPDO COB-ID -> (leg, size, unpack, the three lists its fields go to, the last frames, judged late)
-        self._tpdos: dict[int, tuple[int, int, Any, tuple[list[int], ...], list[bytes | None], bool]] = {}
-        for layout, fields, late in ((TPDO1_LAYOUT, (self.statusword, self.position, self.counter1), True),
-                                     (TPDO2_LAYOUT, (self.velocity, self.torque, self.counter2), False)):
+        self.counters = [[-1] * n for _ in tpdos]
+        """Per TPDO: the SYNC counter of the last one received from each drive (the echoed one, or
+        this cycle's when received after its SYNC)."""
+        self._torque_tpdo = next((i for i, layout in enumerate(tpdos) if OD.TORQUE_ACTUAL in layout.objects), 0)
+        values = {OD.STATUSWORD: self.statusword, OD.POSITION_ACTUAL: self.position, OD.VELOCITY_ACTUAL: self.velocity,
+                  OD.TORQUE_ACTUAL: self.torque}
+        # TPDO COB-ID -> (leg, size, unpack, the lists its fields go to (None: the counter), its
+        # counters, the last frames, judged late)
+        self._tpdos: dict[int, tuple[int, int, Any, tuple[list[int] | None, ...], list[int], list[bytes | None], bool]] = {}
+        for i, layout in enumerate(tpdos):
+            fields = tuple(None if index == OD.SAMPLE_SYNC else values.get(index, [0] * n) for index in layout.objects)
             prev: list[bytes | None] = [None] * n
             for leg, nid in enumerate(self._ids):
-                self._tpdos[layout.cob_base + nid] = (leg, layout.struct.size, layout.struct.unpack, fields, prev, late)
+                self._tpdos[layout.cob_base + nid] = (leg, layout.struct.size, layout.struct.unpack, fields,
+                                                      self.counters[i], prev, i == 0)
+        self.tpdo_cobs = tuple(self._tpdos)
+        """The COB-IDs of every TPDO the master expects in a cycle."""
+        self._sync_stamp = 0.0
+        """Receive-clock time (``msg.timestamp``) just before this cycle's SYNC was sent."""
+        self.stamp: Callable[[], float] = time.time
+        """The clock of the received frames' time stamps (python-can's virtual and socketcan
+        interfaces: the wall clock; the wire model: its own)."""
         self.repeated = [False] * n
         """In the last collect, drive i sent a TPDO identical to its previous one (stale)."""
         self.late = [False] * n
@@ -180,6 +215,20 @@ class Cia402Master:
         self.late_frames = {nid: 0 for nid in settings.node_ids}
         self.bus_failure: str | None = None
         """Why the bus failed (bus-off, send error), None while it works."""
+        self.boot_retries: dict[int, int] = {}
+        """Per node id: the NMT resets sent to it alone because its boot-up did not come."""
+        self.identity: dict[int, tuple[int, int]] = {}
+        """Per node id: (vendor id, product code) read from 0x1018 at set-up."""
+        self.tx_queue_full = 0
+        """Sends refused because the transmit queue was full (each retried once)."""
+        self.tx_lost = 0
+        """Frames not sent: the queue was still full on the retry."""
+        self.error_frames = 0
+        self.bus_state = "error active"
+        """The controller's state as the interface's error frames report it: error active, error
+        warning, error passive, bus-off."""
+        self.bus_errors: list[tuple[float, str, str]] = []
+        """(HIL time, bus state, detail) of every error frame received."""
         self._notifier: can.Notifier | None = None
         self._heartbeat_every = max(1, int(round(settings.heartbeat_period / self.cycle)))
         self._cyclic = False
@@ -193,19 +242,28 @@ class Cia402Master:
         return on_emcy
 
     def _dispatch(self, msg: can.Message) -> None:
+        stamp = msg.timestamp  # the receive time (the log stamps the frame with HIL time)
         self.log.log(msg, rx=True)
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        if msg.is_remote_frame:
             return
         cob, data = msg.arbitration_id, msg.data
         tpdo = self._tpdos.get(cob)
         if tpdo is not None:
-            leg, size, unpack, (a, b, counter), prev, judged_late = tpdo
+            leg, size, unpack, fields, counter, prev, judged_late = tpdo
             self.received[self._ids[leg]] += 1
             if len(data) >= size:
                 raw = bytes(data) if len(data) == size else bytes(data[:size])
-                a[leg], b[leg], ctr = unpack(raw)
+                ctr = self._expected if stamp >= self._sync_stamp else -2  # received before this SYNC: older
+                for field, value in zip(fields, unpack(raw)):
+                    if field is None:
+                        ctr = value
+                    else:
+                        field[leg] = value
                 counter[leg] = ctr
-                if raw == prev[leg]:
+                if self.counted and raw == prev[leg]:  # with a counter, the same bytes again are stale
                     self.repeated[leg] = True
                 prev[leg] = raw
                 if judged_late and self._cyclic and ctr != self._expected:
@@ -217,6 +275,29 @@ class Cia402Master:
         else:
             self.received_other += 1
         self.network.notify(cob, data, self.clock())
+
+    def _error_frame(self, msg: can.Message) -> None:
+        """An error frame of the interface (socketcan's CAN_ERR_*: the class in the identifier,
+        the controller's state in data[1]): the bus state it reports goes to :attr:`bus_errors`;
+        bus-off is the bus failing."""
+        err, data = msg.arbitration_id, bytes(msg.data)
+        ctrl = data[1] if len(data) > 1 else 0
+        state = None
+        if err & _CAN_ERR_BUSOFF:
+            state = "bus-off"
+        elif err & _CAN_ERR_CRTL and ctrl & (_CTRL_RX_PASSIVE | _CTRL_TX_PASSIVE):
+            state = "error passive"
+        elif err & _CAN_ERR_CRTL and ctrl & (_CTRL_RX_WARNING | _CTRL_TX_WARNING):
+            state = "error warning"
+        elif err & _CAN_ERR_CRTL and ctrl & _CTRL_ACTIVE or err & _CAN_ERR_RESTARTED:
+            state = "error active"
+        self.error_frames += 1
+        detail = f"error frame class 0x{err:08X}, data {data.hex(' ')}"
+        if state is not None and state != self.bus_state:
+            self.bus_state = state
+        self.bus_errors.append((self.clock(), state or self.bus_state, detail))
+        if state == "bus-off" and self.bus_failure is None:
+            self.bus_failure = "bus-off (error frame from the interface)"
 
     @contextlib.contextmanager
     def receiving(self) -> Iterator[None]:
@@ -230,12 +311,13 @@ class Cia402Master:
             self._notifier = None
 
     # -- set-up ------------------------------------------------------------------------------------
-    def setup(self) -> np.ndarray:
+    def setup(self, check_start: Callable[[np.ndarray], list[str]] | None = None) -> np.ndarray:
         """Reset, configure and enable every drive; returns their positions (m) read by SDO.
 
-        Raises :class:`ConfigurationError` naming the node, the object and the value when a drive
-        does not boot, refuses a value, is not a CiA 402 drive, does not accept CSP, or does not
-        reach OPERATION ENABLED.
+        ``check_start(theta0)``: what the start pose breaks (each limit in words); any, and no
+        drive is enabled. Raises :class:`ConfigurationError` naming the node, the object and the
+        value when a drive does not boot, refuses a value, is not a CiA 402 drive, does not accept
+        CSP, or does not reach OPERATION ENABLED, or naming the limits the start pose breaks.
         """
         s = self.settings
         booted = threading.Event()
@@ -257,15 +339,34 @@ class Cia402Master:
             self.network.nmt.send_command(0x82)  # reset communication, all nodes
         except can.CanError as err:
             raise BusError(f"cannot send on {self.bus.channel_info}: {err}") from err
-        if not booted.wait(timeout=max(1.0, 4 * s.sdo_timeout)):
-            missing = [node.id for node in self.nodes if node.id not in seen]
-            raise ConfigurationError(f"node {missing[0]}: no boot-up message after NMT reset communication "
-                                     f"(missing: {', '.join(map(str, missing))})")
+        wait = max(1.0, 4 * s.sdo_timeout)
+        for attempt in range(1, BOOT_ATTEMPTS + 1):
+            if booted.wait(timeout=wait):
+                break
+            missing = [node for node in self.nodes if node.id not in seen]
+            if attempt == BOOT_ATTEMPTS:
+                raise ConfigurationError(
+                    f"node {missing[0].id}: no boot-up message after NMT reset communication, {BOOT_ATTEMPTS} attempts "
+                    f"(missing: {', '.join(str(node.id) for node in missing)})")
+            for node in missing:  # a drive still powering up: reset it alone and wait again
+                self.boot_retries[node.id] = self.boot_retries.get(node.id, 0) + 1
+                try:
+                    node.nmt.send_command(0x82)
+                except can.CanError as err:
+                    raise BusError(f"cannot send on {self.bus.channel_info}: {err}") from err
+            wait = max(0.5, 2 * s.sdo_timeout)
         theta0 = np.empty(6)
+        actual = []
         for leg, node in enumerate(self.nodes):
             self._configure(node)
-            theta0[leg] = self.scaling.position(self._sdo_read(node, OD.POSITION_ACTUAL))
-        for node in self.nodes:
+            actual.append(self._sdo_read(node, OD.POSITION_ACTUAL))
+            theta0[leg] = self.scaling.position(actual[-1])
+        broken = check_start(theta0) if check_start is not None else []
+        if broken:
+            raise ConfigurationError(f"start pose from the drives' positions {np.round(theta0, 6).tolist()} m breaks "
+                                     f"{'; '.join(broken)}: no drive enabled")
+        for node, counts in zip(self.nodes, actual):
+            self._sdo_write(node, OD.TARGET_POSITION, None, counts)  # 0x607A = 0x6064: no step on enabling
             self._enable(node)
         return theta0
 
@@ -290,12 +391,16 @@ class Cia402Master:
         device = self._sdo_read(node, OD.DEVICE_TYPE)
         if device & 0xFFFF != DEVICE_TYPE & 0xFFFF:
             raise ConfigurationError(f"node {node.id}: device type 0x1000 = 0x{device:08X}, not a CiA 402 drive (expected 0x{DEVICE_TYPE:08X})")
+        self.identity[node.id] = tuple(int(self._sdo_read(node, OD.IDENTITY, sub)) for sub in (1, 2))
+        value, index = interpolation_period(self.cycle)
         writes = [
             (OD.POSITION_SCALE, None, s.scale_pm),
             (OD.RATED_FORCE, None, int(round(s.rated_force * 1000))),
             (OD.MODES_OF_OPERATION, None, MODE_CSP),
+            (OD.SYNC_OVERFLOW, None, s.sync_overflow),  # before 0x1006: a conformant stack refuses it after
             (OD.CYCLE_PERIOD, None, int(round(self.cycle * 1e6))),
-            (OD.SYNC_OVERFLOW, None, s.sync_overflow),
+            (OD.INTERPOLATION_PERIOD, 1, value),  # the CSP interpolation period: the drive cycle
+            (OD.INTERPOLATION_PERIOD, 2, index),
             (OD.FOLLOWING_ERROR_WINDOW, None, int(round(s.following_error_window / s.count_scale))),
             (OD.FOLLOWING_ERROR_TIMEOUT, None, int(round(s.following_error_timeout * 1000))),
             (OD.SOFTWARE_LIMIT, 1, sc.counts(lim.stroke_min)),
@@ -317,12 +422,15 @@ class Cia402Master:
         self._map(node)
 
     def _map(self, node: canopen.RemoteNode) -> None:
-        """Write the PDO layouts of :mod:`.protocol` with canopen (disable, map, enable)."""
+        """Write the PDO mapping of the settings (:data:`.protocol.MAPPINGS`) with canopen (disable, map,
+        enable); every other PDO the drive has is disabled."""
         try:
             node.rpdo.read(from_od=True)
             node.tpdo.read(from_od=True)
-            for layout in PDO_LAYOUTS:
+            used = set()
+            for layout in self.mapping:
                 m = (node.rpdo if layout.receive else node.tpdo)[layout.number]
+                used.add((layout.receive, layout.number))
                 m.clear()
                 for index in layout.objects:
                     m.add_variable(index, 0)
@@ -330,26 +438,44 @@ class Cia402Master:
                 m.trans_type = 1  # synchronous, every SYNC
                 m.enabled = True
                 m.save()
+            for receive, maps in ((True, node.rpdo), (False, node.tpdo)):
+                for number, m in maps.map.items():
+                    if (receive, number) not in used and m.enabled:  # an unused PDO stays off the bus
+                        m.enabled = False
+                        m.save()
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
             raise ConfigurationError(f"node {node.id}: PDO mapping refused ({err})") from err
 
     def state_of(self, node: canopen.RemoteNode) -> DriveState | None:
         return state_from_statusword(self._sdo_read(node, OD.STATUSWORD))
 
+    def _wait_state(self, node: canopen.RemoteNode, cw: int, expected: DriveState) -> None:
+        """Poll the statusword until the drive reports ``expected``, for up to ENABLE_TIMEOUT."""
+        deadline = time.monotonic() + ENABLE_TIMEOUT
+        while True:
+            state = self.state_of(node)
+            if state == expected:
+                return
+            if time.monotonic() >= deadline:
+                raise ConfigurationError(
+                    f"node {node.id}: controlword 0x{int(cw):04X} left the drive in {getattr(state, 'name', state)} for "
+                    f"{ENABLE_TIMEOUT:g} s, expected {expected.name}")
+            time.sleep(ENABLE_POLL)
+
     def _enable(self, node: canopen.RemoteNode) -> None:
-        """CiA 402 state machine to OPERATION ENABLED by SDO (fault reset first if in FAULT)."""
+        """CiA 402 state machine to OPERATION ENABLED by SDO, each step polled with a time-out
+        (as canopen's BaseNode402); a drive in FAULT first gets a fault reset on a 0 -> 0x80
+        edge of the controlword and must leave FAULT."""
         state = self.state_of(node)
-        if state == DriveState.FAULT:
-            self._sdo_write(node, OD.CONTROLWORD, None, Controlword.FAULT_RESET)
+        if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
             self._sdo_write(node, OD.CONTROLWORD, None, Controlword.DISABLE_VOLTAGE)
+            self._sdo_write(node, OD.CONTROLWORD, None, Controlword.FAULT_RESET)
+            self._wait_state(node, Controlword.FAULT_RESET, DriveState.SWITCH_ON_DISABLED)
         for cw, expected in ((Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON),
                              (Controlword.SWITCH_ON, DriveState.SWITCHED_ON),
                              (Controlword.ENABLE_OPERATION, DriveState.OPERATION_ENABLED)):
             self._sdo_write(node, OD.CONTROLWORD, None, int(cw))
-            state = self.state_of(node)
-            if state != expected:
-                raise ConfigurationError(
-                    f"node {node.id}: controlword 0x{int(cw):04X} left the drive in {getattr(state, 'name', state)}, expected {expected.name}")
+            self._wait_state(node, cw, expected)
 
     # -- cyclic ------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -360,13 +486,33 @@ class Cia402Master:
             node.nmt.timestamp = 0.0  # supervised from the first SYNC on
         self._cyclic = True
 
-    def _send(self, msg: can.Message, node_id: int | None) -> bool:
-        if self.bus_failure is not None:
+    def _transmit(self, msg: can.Message, refused: can.CanError | None = None) -> bool:
+        """Send one frame (``refused``: the error its first send raised); a full transmit queue
+        (ENOBUFS, "Transmit buffer full") is retried once, waiting up to a tenth of the cycle for
+        room, and then counted as a lost frame: it is not bus-off. Any other send error is the bus
+        failing (:attr:`bus_failure`)."""
+        if refused is None:
+            try:
+                self.bus.send(msg)
+                return True
+            except can.CanError as err:
+                refused = err
+        if not _queue_full(refused):
+            self.bus_failure = str(refused) or type(refused).__name__
             return False
+        self.tx_queue_full += 1
         try:
-            self.bus.send(msg)
+            self.bus.send(msg, timeout=0.1 * self.cycle)
+            return True
         except can.CanError as err:
-            self.bus_failure = str(err) or type(err).__name__
+            if not _queue_full(err):
+                self.bus_failure = str(err) or type(err).__name__
+                return False
+        self.tx_lost += 1
+        return False
+
+    def _send(self, msg: can.Message, node_id: int | None) -> bool:
+        if self.bus_failure is not None or not self._transmit(msg):
             return False
         self.log.log(msg, rx=False)
         self.sent["broadcast" if node_id is None else node_id] += 1
@@ -377,6 +523,7 @@ class Cia402Master:
         self._expected = counter
         self.late = [False] * 6
         self.repeated = [False] * 6
+        self._sync_stamp = self.stamp()
         self._send(frame(COB_SYNC, bytes((counter,))), None)
         if k % self._heartbeat_every == 0:
             self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes((NmtState.OPERATIONAL,))), None)
@@ -409,40 +556,46 @@ class Cia402Master:
     def complete(self) -> bool:
         """Both TPDOs of every drive carry this cycle's SYNC counter."""
         e = self._expected
-        return self.counter1.count(e) == 6 and self.counter2.count(e) == 6
+        return all(c.count(e) == 6 for c in self.counters)
 
     def fresh(self) -> tuple[list[bool], list[bool]]:
-        """(TPDO1 fresh, TPDO2 fresh) per leg: received with this cycle's counter and not a repeat."""
+        """(positions fresh, forces fresh) per leg: the TPDO with the position (TPDO1), and the one
+        with the torque actual (TPDO2 of the vendor mapping, else TPDO1; TPDO1's freshness when no
+        TPDO carries it), received with this cycle's counter and not a repeat."""
         e, rep = self._expected, self.repeated
-        f1 = [c == e and not r for c, r in zip(self.counter1, rep)]
-        f2 = [c == e and not r for c, r in zip(self.counter2, rep)]
-        return f1, f2
+        f = [[c == e and not r for c, r in zip(counter, rep)] for counter in self.counters]
+        return f[0], f[self._torque_tpdo]
 
     def account(self, fresh: tuple[list[bool], list[bool]]) -> None:
         """Count this cycle's lost feedback: each TPDO not received fresh (``fresh``: :meth:`fresh`)."""
         f1, f2 = fresh
+        two = len(self.counters) > 1
         ids, lost, late_frames, late = self._ids, self.lost, self.late_frames, self.late
         for leg in range(6):
             if f1[leg] and f2[leg] and not late[leg]:
                 continue
             nid = ids[leg]
-            lost[nid] += (not f1[leg]) + (not f2[leg])
+            lost[nid] += (not f1[leg]) + (two and not f2[leg])
             late_frames[nid] += late[leg]
 
     def send_setpoints(self, controlword: int, theta: list[float], force: list[float]) -> None:
-        """RPDO1 of every drive: controlword, target position (m -> counts), torque offset (N)."""
+        """RPDO1 of every drive: controlword, target position (m -> counts), torque offset (N, when
+        the mapping has it)."""
         cw = int(controlword)
         if self.bus_failure is not None:
             return
         send, log, sent = self.bus.send, self.log.log, self.sent
-        counts, units = self.scaling.counts, self.scaling.force_units
+        counts, units, pack, cob, ff = self.scaling.counts, self.scaling.force_units, self._pack_rpdo, self._rpdo_cob, self._rpdo_ff
         for leg, nid in enumerate(self._ids):
-            msg = frame(RPDO1_BASE + nid, _pack_rpdo(cw, counts(theta[leg]), units(force[leg])))
+            data = pack(cw, counts(theta[leg]), units(force[leg])) if ff else pack(cw, counts(theta[leg]))
+            msg = frame(cob + nid, data)
             try:
                 send(msg)
             except can.CanError as err:
-                self.bus_failure = str(err) or type(err).__name__
-                return
+                if not self._transmit(msg, err):  # retried once if the queue was full, else the bus failed
+                    if self.bus_failure is not None:
+                        return
+                    continue
             log(msg, rx=False)
             sent[nid] += 1
 
@@ -454,6 +607,36 @@ class Cia402Master:
             self._notifier = None
         self._send(frame(COB_NMT, bytes([0x80, 0x00])), None)  # enter pre-operational
         self._cyclic = False
+
+
+BOOT_ATTEMPTS = 3
+"""NMT reset communication, to all and then to each drive that did not boot, at most this often."""
+ENABLE_TIMEOUT = 1.0
+"""Longest wait for a drive to reach the state a controlword asks for, s."""
+ENABLE_POLL = 0.005
+
+
+def interpolation_period(cycle: float) -> tuple[int, int]:
+    """0x60C2 for a cycle (s): (value, index) with value * 10^index = cycle, value 1..255, the
+    largest index that represents it exactly (2 ms: (2, -3))."""
+    for index in (-3, -4, -5, -6):
+        value = cycle / 10.0 ** index
+        if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
+            return int(round(value)), index
+    raise ConfigurationError(f"drive cycle {cycle!r} s: not representable in 0x60C2 (value 1..255 times 10^-3..10^-6 s)")
+
+
+# socketcan's error frame classes (linux/can/error.h) and controller states (data[1])
+_CAN_ERR_CRTL = 0x00000004
+_CAN_ERR_BUSOFF = 0x00000040
+_CAN_ERR_RESTARTED = 0x00000100
+_CTRL_RX_WARNING, _CTRL_TX_WARNING, _CTRL_RX_PASSIVE, _CTRL_TX_PASSIVE, _CTRL_ACTIVE = 0x04, 0x08, 0x10, 0x20, 0x40
+
+
+def _queue_full(err: can.CanError) -> bool:
+    """The error is a full transmit queue (socketcan's ENOBUFS, python-can's "Transmit buffer
+    full"), a transient condition, not the controller leaving the bus."""
+    return getattr(err, "error_code", None) == errno.ENOBUFS or "buffer" in str(err).lower()
 
 
 def _name(index: int, sub: int | None) -> str:

@@ -38,10 +38,11 @@ from .faultbus import FaultInjector
 from .faults import Fault
 from .link import CanLink
 from .master import Cia402Master, FrameLog
+from .schedule import check_schedule
 from .settings import HilSettings
 from .supervisor import Event, Events, HilSupervisor
 
-__all__ = ["Event", "HilResult", "LoopLike", "run_hil"]
+__all__ = ["Event", "HilResult", "LoopLike", "run_hil", "start_pose_check"]
 
 
 @dataclass
@@ -77,7 +78,8 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
             duration: float, plant: Plant | None = None, faults: Sequence[Fault] = (), realtime: bool = False,
             can_writer: can.Listener | None = None, log_channel: str = "can0",
             on_cycle: Callable[[int, int, CommandLike], None] | None = None, cpu: int | None = None,
-            rt_priority: int | None = None, switch_interval: float = 1e-4) -> HilResult:
+            rt_priority: int | None = None, switch_interval: float = 1e-4,
+            check_start: Callable[[np.ndarray], list[str]] | None = None) -> HilResult:
     """Run the HIL loop for ``duration`` s of HIL time (plus the controlled stop at the end).
 
     ``make_loop(theta0)`` builds the controller from the drives' positions read at set-up.
@@ -87,7 +89,9 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     Real time (``realtime=True``): ``cpu`` pins the cyclic phase (the master's thread and the
     drives' thread, started in it) to that core; ``rt_priority`` (1..99) runs them SCHED_FIFO at
     that priority (root, Linux); ``switch_interval`` is the interpreter's thread switch interval
-    during the run (s). All three are restored afterwards.
+    during the run (s). All three are restored afterwards. ``check_start(theta0)``: the limits the
+    start pose breaks, in words (:func:`start_pose_check`); any, and set-up ends before a drive is
+    enabled.
     Raises InputError for bad arguments, BusError / ConfigurationError when set-up fails.
     """
     faults = _checked(machine, settings, duration, plant, faults, realtime, cpu, rt_priority, switch_interval)
@@ -96,7 +100,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     frame_log = FrameLog(can_writer, log_channel)
     clock = RealtimeClock(cycle, idle=frame_log.flush) if realtime else Clock(cycle)
     events = Events()
-    with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log) as link:
+    with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log, check_start) as link:
         loop = make_loop(link.theta0)
         if abs(loop.cycle - cycle) > 1e-12:
             raise InputError(f"loop cycle = {loop.cycle!r} s: expected the machine's drive cycle {cycle!r} s")
@@ -107,7 +111,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         recorder = Recorder(loop, setpoints=True)
         with _cyclic_phase(realtime, cpu, rt_priority, switch_interval, link.sim):
             cycles = run_cycles(loop, link, clock, supervisor, recorder, on_cycle)
-        frames, bus_load = _frames(link.master, settings), _bus_load(frame_log, cycles, cycle, settings.bitrate)
+        frames, bus_load = _frames(link.master, settings), _bus_load(frame_log, cycles, cycle, settings)
     sp = recorder.setpoints()
     n = len(sp["t"])  # an aborted cycle sent its order but logged no row
     sp.update(sent=np.array(supervisor.sent[:n]), controlword=np.array(supervisor.controlwords[:n]))
@@ -123,11 +127,30 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         for e in sim.events:
             events.add(e["time"], e["kind"], e["node"], _drive_reaction(e["kind"]), e["detail"], source="drive")
         result.plant = sim.history_arrays()
-        result.frames["drives"] = {nid: {"sent": sim.frames_sent[nid], "received": sim.frames_received[nid]} for nid in settings.node_ids}
+        result.frames["drives"] = {nid: {"sent": sim.frames_sent[nid], "received": sim.frames_received[nid],
+                                         "tx_lost": sim.tx_lost[nid]} for nid in settings.node_ids}
     if injector is not None:
         result.frames["injected"] = injector.summary()
     result.events = sorted(events.items, key=lambda e: (e.time, e.source != "injector"))
     return result
+
+
+def start_pose_check(model: Any) -> Callable[[np.ndarray], list[str]]:
+    """The check of a start pose against every limit of the machine (reach, stroke,
+    sigma*det(E), pressure angles, e_z: :data:`hexapod.models.limits.POSE_CHECKS`), the pose from
+    the actuator positions by forward kinematics; returns the broken limits in words (a pose FK
+    cannot find: that, in words)."""
+    from hexapod.models.exceptions import HexapodError
+    from hexapod.models.limits import describe, pose_violations
+
+    def check(theta0: np.ndarray) -> list[str]:
+        try:
+            q = model.forward_kinematics(theta0).q
+        except HexapodError as err:
+            return [f"no pose found ({err})"]
+        res = model.num.analysis(q[None])
+        return [describe(v, model.machine.limits) for v in pose_violations(res, model.machine.limits, model.sigma)[0]]
+    return check
 
 
 def _checked(machine: Machine, settings: HilSettings, duration: float, plant: Plant | None, faults: Sequence[Fault],
@@ -136,9 +159,13 @@ def _checked(machine: Machine, settings: HilSettings, duration: float, plant: Pl
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise InputError(f"duration = {duration!r} s: expected > 0 s")
     settings.check_machine(machine.limits, float(machine.drive_cycle))
+    check_schedule(settings, float(machine.drive_cycle))  # the bus can carry it (before any bus is opened)
     simulated = settings.drives == "simulated"
     if simulated and plant is None:
         raise InputError("drives = 'simulated' needs the plant to simulate (plant=Plant(...))")
+    if not simulated and not realtime:
+        raise InputError("drives = 'external' needs real time (--realtime): real drives run on their own clock, "
+                         "a lockstep master would run against them unpaced")
     faults = list(faults)
     if faults and not simulated:
         raise InputError(f"--fault {faults[0].describe()!r}: faults are injected into simulated drives only (drives = 'external')")
@@ -199,14 +226,22 @@ def _frames(master: Cia402Master, s: HilSettings) -> dict[str, Any]:
     return {"sent": sum(v for v in master.sent.values()), "received": sum(master.received.values()) + master.received_other,
             "lost": sum(master.lost.values()), "late": sum(master.late_frames.values()),
             "broadcast_sent": master.sent["broadcast"], "per_node": per,
+            "tx_queue_full": master.tx_queue_full, "tx_lost": master.tx_lost,
+            "error_frames": master.error_frames, "bus_state": master.bus_state,
             "note": "master's view: sent and received by its bus handle; lost = TPDOs expected in their cycle and not "
-                    "received fresh in it (late and repeated ones included)"}
+                    "received fresh in it (late and repeated ones included); tx_queue_full: sends refused by a full transmit "
+                    "queue (each retried once), tx_lost: frames still refused on the retry (lost, not bus-off); error_frames: "
+                    "received from the interface, bus_state: the controller state they last reported"}
 
 
-def _bus_load(frame_log: FrameLog, cycles: int, dt: float, bitrate: int) -> dict[str, Any]:
+def _bus_load(frame_log: FrameLog, cycles: int, dt: float, settings: HilSettings) -> dict[str, Any]:
     nominal, worst = frame_log.bits
     T = max(cycles, 1) * dt
+    bitrate = settings.bitrate
+    load, warning = check_schedule(settings, dt)
     return {"bitrate": bitrate, "nominal": nominal / T / bitrate, "worst_case": worst / T / bitrate,
-            "note": "bits of every logged frame (11-bit id, classical CAN, 3-bit intermission; worst case with "
-                    "maximal bit stuffing) per second of HIL time over the bit rate"}
+            "schedule": {**load.as_dict(), "max_bus_load": settings.max_bus_load, "warning": warning},
+            "note": "nominal / worst_case: bits of every logged frame (11-bit id, classical CAN, 3-bit intermission; "
+                    "worst case with maximal bit stuffing) per second of HIL time over the bit rate; schedule: the "
+                    "load of the configured schedule, computed before the bus was opened"}
 

@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 
 __all__ = ["DRIVES", "HIL_CONFIG_KEYS", "HilSettings", "known_interfaces", "read_hil_config"]
 
+MAPPING_NAMES = ("csp-ff", "csp", "vendor")
+"""The names of :data:`hexapod.hil.protocol.MAPPINGS`."""
 DRIVES = ("simulated", "external")
 """``simulated``: this process runs six simulated CiA 402 drives and the plant on the same bus;
 ``external``: the drives are real (or another program's) and only the master runs here."""
@@ -98,6 +100,31 @@ class HilSettings(Settings):
     this long, so the drives' own reactions are in the log, then ends, s."""
     seed: int = 0
     """Seed of the fault injector's random numbers (frame loss)."""
+    loss_window: float = 0.050
+    """Frame-loss watchdog: the window over which each drive's missing feedback is counted, s."""
+    max_loss: float = 0.3
+    """Frame-loss watchdog: the largest fraction of a drive's cycles in ``loss_window`` without
+    fresh feedback, in more than one gap; more causes a controlled stop (one long gap is
+    ``max_gap``'s)."""
+    rest_velocity: float = 1e-3
+    """Normal end: the drives are disabled once every actuator's measured speed stayed below this
+    for ``rest_cycles`` cycles (m/s)."""
+    rest_timeout: float = 1.0
+    """Normal end: the longest wait for rest before the drives are disabled anyway (an event), s."""
+    pdo_mapping: str = "csp-ff"
+    """The cyclic PDOs the master maps (:data:`~.protocol.MAPPINGS`): ``csp-ff`` (CiA 402
+    objects, force feed-forward and torque actual), ``csp`` (the smallest), ``vendor`` (with
+    the SYNC counter echo 0x2001 of the project's own drive)."""
+    wire: bool = True
+    """``virtual`` interface in lockstep only: model the wire (:mod:`~.wire`: each frame takes its bit time at
+    ``bitrate``, arbitration by identifier, transmit queues of ``tx_queue`` frames); False:
+    python-can's ``virtual`` bus, which delivers every frame at once."""
+    tx_queue: int = 10
+    """Wire model: frames each transmitter queues (socketcan's default txqueuelen)."""
+    max_bus_load: float = 0.80
+    """Highest nominal bus load of the schedule a run accepts (a fraction of the bit rate); a run
+    above it is refused before any bus is opened. Raising it past 1 forces a schedule that the
+    bus cannot carry (to rehearse what an overloaded bus does)."""
 
     _WHERE: ClassVar[str] = "hil"
     KEYS: ClassVar[dict[str, Key]] = {
@@ -110,6 +137,12 @@ class HilSettings(Settings):
         "sync_overflow": Key("int", lo=2, hi=240), "sdo_timeout": Key("time", "s", lo=0.0, lo_open=True, hi=60.0),
         "receive_window": Key("ratio", lo=0.0, lo_open=True, hi=1.0, hi_open=True),
         "stop_tail": Key("time", "s", lo=0.0, hi=3600.0), "seed": Key("int", lo=0, hi=2**63 - 1),
+        "pdo_mapping": Key("choice", choices=MAPPING_NAMES),
+        "loss_window": Key("time", "s", lo=0.0, lo_open=True, hi=60.0), "max_loss": Key("ratio", lo=0.0, hi=1.0),
+        "rest_velocity": Key("velocity", "m/s", lo=0.0, lo_open=True, hi=10.0),
+        "rest_timeout": Key("time", "s", lo=0.0, hi=600.0),
+        "max_bus_load": Key("ratio", lo=0.0, lo_open=True, hi=10.0),
+        "wire": Key("bool"), "tx_queue": Key("int", "frames", lo=1, hi=100_000),
     }
 
     @classmethod

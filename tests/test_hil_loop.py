@@ -8,6 +8,7 @@ Every run is lockstep (deterministic); the frames' timestamps are HIL time.
 from __future__ import annotations
 
 import json
+import math
 import struct
 import threading
 from collections import defaultdict
@@ -23,7 +24,7 @@ from hexapod.hil import HilSettings, parse_fault, run_hil
 from hexapod.hil.baseline import PoseLoop
 from hexapod.models import Model, load_machine
 
-DT = 1e-3
+DT = load_machine().drive_cycle  # s: every time below is derived from it
 SCALE = 1e-7       # m per count (documented default)
 RATED = 100.0      # N (0x6076 default): force unit = 0.1 N
 NODES = (1, 2, 3, 4, 5, 6)
@@ -60,6 +61,12 @@ def _moves(machine):
     return [(0.0, h), (0.05, q1), (0.25, q2), (0.45, h)]
 
 
+VENDOR = HilSettings(pdo_mapping="vendor", max_bus_load=1.5, wire=False)
+"""The vendor mapping (SYNC counter echo 0x2001 in two TPDOs), forced past the bus load limit
+on python-can's virtual bus without the wire model, which carries it: a real bus would not
+(102 % at 2 ms; on the wire model it stops within a few cycles, tests/test_hil_wire.py)."""
+
+
 def _run(machine, model, tmp_path, faults=(), duration=0.7, settings=None):
     log_path = tmp_path / "can.log"
     writer = can.Logger(str(log_path))
@@ -69,13 +76,16 @@ def _run(machine, model, tmp_path, faults=(), duration=0.7, settings=None):
                          duration=duration, plant=plant, faults=[parse_fault(f) for f in faults], can_writer=writer)
     finally:
         writer.stop()
-    return result, _decode(log_path)
+    return result, _decode(log_path, (settings or HilSettings()).pdo_mapping)
 
 
-def _decode(path: Path) -> dict:
-    """The cyclic frames of a candump log by COB-ID, decoded with struct as documented."""
+def _decode(path: Path, mapping: str = "csp-ff") -> dict:
+    """The cyclic frames of a candump log by COB-ID, decoded with struct as documented. TPDO1:
+    (t, statusword, position, counter, bytes) with counter the echoed one (vendor) or None;
+    ``torque``: (t, torque units) from TPDO2 (vendor) or TPDO1 (csp-ff)."""
     out = {"sync": [], "rpdo": defaultdict(list), "tpdo1": defaultdict(list), "tpdo2": defaultdict(list),
-           "emcy": defaultdict(list), "hb": defaultdict(list), "sent_after": [], "all": []}
+           "torque": defaultdict(list), "emcy": defaultdict(list), "hb": defaultdict(list), "sent_after": [], "all": []}
+    rpdo = "<Hi" if mapping == "csp" else "<Hih"
     for msg in can.LogReader(str(path)):
         cob, data, t = msg.arbitration_id, bytes(msg.data), msg.timestamp
         out["all"].append((t, cob, data, msg.is_rx))
@@ -84,14 +94,21 @@ def _decode(path: Path) -> dict:
         if cob == 0x080:
             out["sync"].append((t, data[0]))
         elif 0x201 <= cob <= 0x27F:
-            cw, target, ff = struct.unpack("<Hih", data)
-            out["rpdo"][cob - 0x200].append((t, cw, target, ff))
+            cw, target, *ff = struct.unpack(rpdo, data)
+            out["rpdo"][cob - 0x200].append((t, cw, target, ff[0] if ff else 0))
         elif 0x181 <= cob <= 0x1FF:
-            sw, pos, ctr = struct.unpack("<HiB", data)
+            if mapping == "vendor":
+                sw, pos, ctr = struct.unpack("<HiB", data)
+            else:
+                sw, pos, *tq = struct.unpack("<Hih" if mapping == "csp-ff" else "<Hi", data)
+                ctr = None
+                if tq:
+                    out["torque"][cob - 0x180].append((t, tq[0]))
             out["tpdo1"][cob - 0x180].append((t, sw, pos, ctr, data))
         elif 0x281 <= cob <= 0x2FF:
             vel, tq, ctr = struct.unpack("<ihB", data)
             out["tpdo2"][cob - 0x280].append((t, vel, tq, ctr))
+            out["torque"][cob - 0x280].append((t, tq))
         elif 0x081 <= cob <= 0x0FF:
             code, reg, ms, _ = struct.unpack("<HBIB", data)
             out["emcy"][cob - 0x80].append((t, code, reg, ms))
@@ -101,7 +118,8 @@ def _decode(path: Path) -> dict:
 
 
 def _per_cycle_feedback(dec) -> list[dict]:
-    """For each SYNC: the TPDOs (node -> counter) received before the next SYNC."""
+    """For each SYNC: the TPDOs (node -> counter) received before the next SYNC (without an echoed
+    counter: the SYNC's)."""
     syncs = dec["sync"]
     cycles = []
     for i, (t, ctr) in enumerate(syncs):
@@ -111,7 +129,8 @@ def _per_cycle_feedback(dec) -> list[dict]:
             for node, frames in dec[kind].items():
                 for f in frames:
                     if t <= f[0] < t_next:
-                        got[(kind, node)].append(f[-2] if kind == "tpdo1" else f[-1])
+                        echo = f[-2] if kind == "tpdo1" else f[-1]
+                        got[(kind, node)].append(ctr if echo is None else echo)
         cycles.append({"t": t, "counter": ctr, "got": got})
     return cycles
 
@@ -141,8 +160,11 @@ def _events(result, kind, source="master"):
 
 
 # ---------------------------------------------------------------------------------------------------
-def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path):
-    result, dec = _run(machine, model, tmp_path)
+@pytest.mark.parametrize("settings", [HilSettings(), VENDOR], ids=["csp-ff", "vendor"])
+def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path, settings):
+    result, dec = _run(machine, model, tmp_path, settings=settings)
+    kinds = ("tpdo1", "tpdo2") if settings.pdo_mapping == "vendor" else ("tpdo1",)
+    assert not dec["tpdo2"] or settings.pdo_mapping == "vendor"  # the unused TPDO2 was disabled
     assert result.stop["normal_end"] and result.stop["bridged_cycles"] == 0
     assert result.frames["lost"] == 0 and result.frames["late"] == 0
     # every SYNC answered by both TPDOs of all six drives, with the SYNC's counter, before the next SYNC
@@ -151,7 +173,7 @@ def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path)
     for i, c in enumerate(cycles):
         assert c["counter"] == i % 240 + 1
         for node in NODES:
-            assert c["got"][("tpdo1", node)] == [c["counter"]] and c["got"][("tpdo2", node)] == [c["counter"]]
+            assert all(c["got"][(kind, node)] == [c["counter"]] for kind in kinds)
     # drives in OPERATION ENABLED (statusword & 0x6F == 0x27) until the end of run, then SWITCHED ON
     stop_t = result.stop["at_rest"]
     for node in NODES:
@@ -164,20 +186,24 @@ def test_clean_run_every_sync_answered_and_log_decodes(machine, model, tmp_path)
     for leg, node in enumerate(NODES):
         pos = np.array([p for _, _, p, _, _ in dec["tpdo1"][node]], dtype=float) * SCALE
         np.testing.assert_allclose(pos, theta[: len(pos), leg], atol=SCALE / 2 + 1e-12)
-        tq = np.array([q for _, _, q, _ in dec["tpdo2"][node]], dtype=float) * RATED / 1000
+        tq = np.array([q for _, q in dec["torque"][node]], dtype=float) * RATED / 1000
         np.testing.assert_allclose(tq[1:], force[: len(tq) - 1, leg], atol=0.05 + 1e-9)
     # NMT start, heartbeats every 10 ms from every node and from the master (127)
     assert any(cob == 0x000 and data == b"\x01\x00" for _, cob, data, _ in dec["all"])
     for node in (*NODES, 127):
         ts = np.array([t for t, state in dec["hb"][node] if state == 0x05])
-        assert len(ts) >= result.cycles // 10 - 1 and np.allclose(np.diff(ts), 0.010, atol=2e-5)
+        assert len(ts) >= round(result.cycles * DT / 0.010) - 1 and np.allclose(np.diff(ts), 0.010, atol=2e-5)
     _check_limits(result, machine, dec)
     # tracking: the platform ends where the last move went, and never far from the reference
     np.testing.assert_allclose(result.plant["q"][-1], machine.home, atol=5e-5)
     assert not _events(result, "feedback_gap") and not _events(result, "emcy")
 
 
-@pytest.mark.parametrize("spec", ["loss:rate=0.05", "burst:at=0.2,cycles=5"])
+BURST = math.ceil(0.005 / DT - 1e-9)
+"""A 5 ms burst, in cycles (5 at 1 ms, 3 at 2 ms)."""
+
+
+@pytest.mark.parametrize("spec", ["loss:rate=0.05", f"burst:at=0.2,cycles={BURST}"])
 def test_short_gaps_are_bridged(machine, model, tmp_path, spec):
     result, dec = _run(machine, model, tmp_path, [spec])
     assert result.stop["normal_end"], result.stop
@@ -186,14 +212,15 @@ def test_short_gaps_are_bridged(machine, model, tmp_path, spec):
     assert result.stop["bridged_cycles"] > 0
     # the master's lost count is what the log shows: TPDOs missing from their cycle
     missing = 0
+    kinds = [kind for kind in ("tpdo1", "tpdo2") if dec[kind]]
     for c in _per_cycle_feedback(dec):
         for node in NODES:
-            for kind in ("tpdo1", "tpdo2"):
+            for kind in kinds:
                 missing += c["counter"] not in c["got"][(kind, node)]
     assert result.frames["lost"] == missing > 0
     if spec.startswith("burst"):
         assert {e.node for e in gaps} == set(NODES) and all(e.time == pytest.approx(0.2) for e in gaps)
-        assert all("bridged 5 cycle" in e.reaction for e in gaps)
+        assert all(f"bridged {BURST} cycle" in e.reaction for e in gaps)
     _check_limits(result, machine, dec)
     np.testing.assert_allclose(result.plant["q"][-1], machine.home, atol=1e-4)
 
@@ -206,21 +233,24 @@ def _stopped(result, reason_part, t_stop):
     assert np.max(np.abs(result.setpoints["dtheta"][-1])) <= 1e-9
 
 
-@pytest.mark.parametrize("spec, t_stop", [("burst:at=0.2,cycles=20", 0.210), ("delay:cycles=2,at=0.2", 0.210),
-                                          ("stale:node=4,at=0.2", 0.210)])
-def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec, t_stop):
-    result, dec = _run(machine, model, tmp_path, [spec])
-    # no fresh feedback from cycle 200 on: the gap counter passes max_gap = 10 in cycle 210
+# late and stale feedback are told from fresh by the echoed SYNC counter (vendor mapping); with
+# the CiA 402 mappings a frame received after the SYNC is this cycle's, as on a real bus
+@pytest.mark.parametrize("spec, settings", [("burst:at=0.2,cycles=20", HilSettings()), ("delay:cycles=2,at=0.2", VENDOR),
+                                            ("stale:node=4,at=0.2", VENDOR)], ids=["burst", "delay", "stale"])
+def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec, settings):
+    result, dec = _run(machine, model, tmp_path, [spec], settings=settings)
+    # no fresh feedback from the cycle at 0.2 s on: the gap counter passes max_gap = 10 ten cycles later
+    t_stop = 0.2 + 10 * DT
     _stopped(result, "no fresh feedback", t_stop)
     assert _events(result, "feedback_gap_limit")
     if spec.startswith("delay"):
         late = _events(result, "late_feedback")
-        assert {e.node for e in late} == set(NODES) and all(e.time == pytest.approx(0.202) for e in late)
-        # in the log: from 0.202 on each TPDO carries the counter of two SYNCs before
+        assert {e.node for e in late} == set(NODES) and all(e.time == pytest.approx(0.2 + 2 * DT) for e in late)
+        # in the log: from two cycles after 0.2 s on each TPDO carries the counter of two SYNCs before
         by_t = {round(t, 6): ctr for t, ctr in dec["sync"]}
         for t, _, _, ctr, _ in dec["tpdo1"][3]:
-            if 0.202 <= t < t_stop:
-                assert ctr == by_t[round(np.floor(t * 1000 + 1e-6) / 1000 - 0.002, 6)]
+            if 0.2 + 2 * DT - 1e-9 <= t < t_stop:
+                assert ctr == by_t[round((np.floor(t / DT + 1e-6) - 2) * DT, 6)]
     if spec.startswith("stale"):
         assert [e.time for e in _events(result, "stale_feedback") if e.node == 4][0] == pytest.approx(0.2)
         frames = [d for t, *_, d in dec["tpdo1"][4] if t >= 0.2]
@@ -230,11 +260,15 @@ def test_long_gaps_stop_all_drives(machine, model, tmp_path, spec, t_stop):
 
 def test_heartbeat_loss_stops_all_drives(machine, model, tmp_path):
     result, dec = _run(machine, model, tmp_path, ["heartbeat:node=3,at=0.2"])
-    # node 3's last heartbeat is at 0.190; not heard for more than 50 ms first at 0.241
-    assert max(t for t, _ in dec["hb"][3]) == pytest.approx(0.190, abs=1e-4)  # + 1 us per frame of the cycle
+    # node 3's last heartbeat is sent at 0.190; the master reads it in that cycle or, the lowest
+    # priority on the wire, after the TPDOs, in the next; not heard for more than 50 ms from then
+    # first in the cycle after
+    last = max(t for t, _ in dec["hb"][3])  # + 1 us per frame of the cycle
+    assert 0.190 - 1e-9 <= last < 0.190 + DT + 1e-4
+    t_lost = round((round((round(last / DT) * DT + 0.050) / DT) + 1) * DT, 6)
     ev = _events(result, "heartbeat_timeout")
-    assert [(e.node, round(e.time, 6)) for e in ev] == [(3, 0.241)]
-    _stopped(result, "heartbeat of node 3", 0.241)
+    assert [(e.node, round(e.time, 6)) for e in ev] == [(3, t_lost)]
+    _stopped(result, "heartbeat of node 3", t_lost)
     # after rest the master commands quick stop (controlword 0x0002) to every drive; they report QUICK STOP ACTIVE
     rest = result.stop["at_rest"]
     for node in NODES:
@@ -258,7 +292,7 @@ def test_drive_fault_emcy_and_controlled_stop(machine, model, tmp_path):
 
 def test_spike_is_rejected_by_the_estimator(machine, model, tmp_path):
     result, dec = _run(machine, model, tmp_path, ["spike:node=2,at=0.2,counts=50000"])
-    k = 200
+    k = round(0.2 / DT)
     t, sw, pos, ctr, _ = dec["tpdo1"][2][k]
     assert t == pytest.approx(0.2, abs=1e-4) and pos * SCALE - result.plant["theta"][k, 1] == pytest.approx(50000 * SCALE, abs=SCALE)
     rejected = _events(result, "measurement_rejected")
@@ -272,15 +306,20 @@ def test_bus_off_master_silent_drives_stop_themselves(machine, model, tmp_path):
     result, dec = _run(machine, model, tmp_path, ["bus-off:at=0.2"])
     assert not [1 for t, cob, data, rx in dec["all"] if t >= 0.2 - 1e-9 and not rx]  # nothing sent after bus-off
     assert [e.time for e in _events(result, "bus_off")] == [pytest.approx(0.2)]
-    # the drives fault on the missing setpoints (0x2103 = 10 cycles) and on the master's heartbeat
-    # (last at 0.190, not heard for more than 50 ms at 0.241), and stop on their own jerk-limited ramp
+    # the drives fault on the missing setpoints (0x2103 = 10 cycles: in the 11th cycle without one)
+    # and on the master's heartbeat, and stop on their own jerk-limited ramp. The master's last
+    # heartbeat goes out at 0.190 behind the SYNC; on the wire it loses the arbitration to the
+    # drives' TPDOs of that SYNC, so the drives take it in at their next SYNC, 0.190 + DT, and find
+    # it older than 50 ms first in the cycle after 0.240 + DT
+    heard = 0.190 + DT
+    t_setpoint, t_heartbeat = 0.2 + 11 * DT, (round((heard + 0.050) / DT) + 1) * DT
     faults = _events(result, "drive_fault", source="drive")
-    assert {e.node for e in faults if "0x8250" in e.detail and e.time == pytest.approx(0.211)} == set(NODES)
-    assert {e.node for e in faults if "0x8130" in e.detail and e.time == pytest.approx(0.241)} == set(NODES)
+    assert {e.node for e in faults if "0x8250" in e.detail and e.time == pytest.approx(t_setpoint)} == set(NODES)
+    assert {e.node for e in faults if "0x8130" in e.detail and e.time == pytest.approx(t_heartbeat)} == set(NODES)
     assert np.all(result.plant["state"][-1] == 7)  # FAULT
     target = result.plant["target"]
     t = result.plant["t"]
-    ramp = target[(t >= 0.211)]
+    ramp = target[(t >= t_setpoint - 1e-9)]
     assert np.abs(np.diff(ramp, n=3, axis=0)).max() / DT**3 <= machine.limits.jerk * (1 + 1e-6)
     assert np.abs(np.diff(target[-20:], axis=0)).max() == 0.0  # at rest, braked
     _check_limits(result, machine, dec)
@@ -356,3 +395,35 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, argv, messag
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_frame_loss_on_one_drive_stops_within_50_ms_inside_the_limits(machine, model, tmp_path):
+    # 40 % of node 3's frames lost from 0.2 s: gaps of a cycle or two, each short enough to bridge
+    result, dec = _run(machine, model, tmp_path, ["loss:node=3,rate=0.4,at=0.2,duration=0.5"])
+    loss = _events(result, "frame_loss")
+    assert [e.node for e in loss] == [3] and not result.stop["normal_end"] and "frame loss from node 3" in result.stop["reason"]
+    assert 0.2 <= result.stop["time"] <= 0.2 + 0.050 + 1e-9
+    assert not _events(result, "feedback_gap_limit")  # no single gap was long enough
+    _check_limits(result, machine, dec)
+    # the platform inside every limit of a pose throughout (the model's own analysis of each pose)
+    from hexapod.models.limits import pose_violations
+
+    assert not any(pose_violations(model.num.analysis(result.plant["q"]), machine.limits, model.sigma))
+    # after the stop request, every actuator within its speed and acceleration limits
+    th, t = result.plant["theta"], result.plant["t"]
+    after = t >= result.stop["time"] - 1e-9
+    assert np.abs(np.diff(th[after], axis=0)).max() / DT <= machine.limits.velocity
+    assert np.abs(np.diff(th[after], n=2, axis=0)).max() / DT**2 <= machine.limits.acceleration
+
+
+def test_normal_end_disables_only_once_the_platform_is_at_rest(machine, model, tmp_path):
+    # the run ends at 0.3 s in the middle of a move: the setpoints stop jerk-limited, the plant lags
+    result, dec = _run(machine, model, tmp_path, duration=0.3)
+    assert result.stop["normal_end"]
+    # the first disable operation (controlword 0x0007) in the log, and the plant just before it
+    t_disable = min(t for node in NODES for t, cw, _, _ in dec["rpdo"][node] if cw == 0x0007)
+    assert t_disable >= result.stop["at_rest"] - 1e-9
+    th, t = result.plant["theta"], result.plant["t"]
+    k = int(np.searchsorted(t, t_disable - 1e-9))
+    speeds = np.abs(np.diff(th[k - 6:k], axis=0)) / DT  # the five cycles before
+    assert speeds.max() < 1e-3 + SCALE / DT  # rest_velocity, plus one count per cycle of quantisation
