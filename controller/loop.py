@@ -73,6 +73,14 @@ bend the profile through zero acceleration at every target: at speed that depart
 the next plan corrects harder, and the loop diverges."""
 
 
+LOOKAHEAD_WORKER = 2
+"""The same for an NMPC in a worker (:class:`~hexapod.controller.async_nmpc.AsyncNMPC`), whose
+plan is solved during the previous interval from a predicted state: over CAN (one more cycle
+before the setpoints act) a target one interval ahead left it an oscillation growing to 4 mm in
+0.6 s of ``hexapod hil figure8 --nmpc-worker``; two intervals ahead it tracks at 0.03 mm
+(in process, one interval tracks 7x better than two: 0.08 against 0.59 mm on ``figure8_fast``)."""
+
+
 ESTIMATOR_RESET_AFTER = 20
 """Consecutive rejected readings (drive cycles) after which the estimator restarts from the reading."""
 
@@ -162,12 +170,14 @@ class ControlLoop:
 
     ``spread=True``: an NMPC step's work is spread over the drive cycles around it (two before
     to two after, module docstring); False (default): all of it in the NMPC cycle.
+    ``force_delay``: cycles by which the applied forces given to :meth:`step` lag the
+    feed-forward sent (the disturbance observer pairs them).
     """
 
     columns = LOG_COLUMNS
 
     def __init__(self, model: Model, scenario: Scenario, solver: str = "rti", *, theta0: np.ndarray,
-                 nmpc: NMPCLike | None = None, backend: str = "auto", spread: bool = False):
+                 nmpc: NMPCLike | None = None, backend: str = "auto", spread: bool = False, force_delay: int = 0):
         if spread is not True and spread is not False:
             raise InputError(f"spread = {spread!r}: expected True or False")
         self.spread = spread
@@ -194,7 +204,7 @@ class ControlLoop:
             ref = TabulatedReference(ref, self.cycle, pad=self.nmpc.N * self.ratio + 1, keep=3)
         self.reference = ref
         self._stages = np.arange(self.nmpc.N + 1)
-        self.lookahead = min(LOOKAHEAD, self.nmpc.N)
+        self.lookahead = min(LOOKAHEAD_WORKER if self.nmpc.splits else LOOKAHEAD, self.nmpc.N)
         """NMPC stage whose state (and the acceleration before it) becomes ruckig's target
         (re-targeted every NMPC step)."""
         tau = scenario.estimator.disturbance_time_constant
@@ -202,6 +212,13 @@ class ControlLoop:
         """Fraction of an NMPC interval's mean servo effort taken into the disturbance estimate."""
         self.disturbance = np.zeros(6)
         """Estimated actuator forces the model does not know, N (the observer: :meth:`_observe`)."""
+        if not (isinstance(force_delay, int) and 0 <= force_delay <= 8):
+            raise InputError(f"force_delay = {force_delay!r}: expected a whole number of cycles 0..8")
+        self._sent_ff = [np.zeros(6)] * (force_delay + 1)
+        """The feed-forwards of the last cycles, newest last: the applied forces read in a cycle are
+        those of the feed-forward ``force_delay`` cycles before the last one sent (0: the direct
+        link; 1: the CAN link, whose drives report in a TPDO the force of the cycle that applied
+        the setpoints of the cycle before)."""
         self._effort = np.zeros(6)
         self._effort_cycles = 0
         """Sum and count of the servo's effort (applied force less feed-forward) since the last NMPC step."""
@@ -265,7 +282,9 @@ class ControlLoop:
         if estimate(self.estimator, theta_measured, Q_applied):
             self.bridged += 1
         if self._observer_gain:
-            self._effort += Q_applied - self._Q_ff
+            self._sent_ff.append(self._Q_ff)
+            del self._sent_ff[0]
+            self._effort += Q_applied - self._sent_ff[0]
             self._effort_cycles += 1
         if (self.estimator.consecutive_rejections >= ESTIMATOR_RESET_AFTER and theta_measured is not None
                 and np.all(np.isfinite(theta_measured))):
