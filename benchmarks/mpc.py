@@ -143,7 +143,10 @@ def main() -> None:
     est = Estimator(model, EstimatorSettings(), theta0=plant.measure())
     Q = model.num.gravity_compensation(machine.home)["Q"]
     ts = []
-    for _ in range(3000):
+    for k in range(3000):
+        if k % 500 == 0:   # gravity compensation alone lets the machine drift: restart it at home
+            plant.reset(machine.home)
+            est.reset(q0=machine.home)
         plant.step(Q)
         th = plant.measure()
         t = time.perf_counter()
