@@ -103,6 +103,10 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
     machine = scenario.machine
     model = Model(machine) if model is None else model
     duration = scenario.duration if duration is None else duration
+    for f in faults:
+        if f.at >= duration:
+            raise InputError(f"--fault {f.describe()}: at = {f.at:g} s is not before the end of the run "
+                             f"({duration:g} s): the fault would never act")
     use_worker = make_loop is None and (realtime if nmpc_worker is None else nmpc_worker)
     plant = None
     if settings.drives == "simulated":

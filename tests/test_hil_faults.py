@@ -99,3 +99,14 @@ def test_delay_holds_tpdos_until_the_end_of_their_cycle_and_heartbeat_silence(li
     assert [(m.arbitration_id, m.data[0]) for m in _all(master)] == [(0x183, 1), (0x283, 2)]
     assert bus.sent == {1: 0, 2: 1, 3: 3, 4: 1, 5: 0, 6: 0}
     assert inj.summary()["delayed"] == {3: 2}
+
+
+def test_a_fault_after_the_end_of_the_run_is_refused(tmp_path, capsys):
+    """exit 2, one line naming the fault, its time and the run's end; nothing written."""
+    from hexapod.cli.main import main
+
+    out = tmp_path / "hil"
+    assert main(["hil", "figure8", "--duration", "0.2", "--fault", "drive-fault:node=2,at=0.2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "drive-fault:node=2,at=0.2" in err and "at = 0.2 s" in err and "(0.2 s)" in err
+    assert not out.exists()
