@@ -102,3 +102,26 @@ def test_bad_input(machine):
         gen.set_target(np.array([0.1, 0.1, np.nan, 0.1, 0.1, 0.1]))
     with pytest.raises(InputError, match="expected 6 values"):
         gen.set_target(np.zeros(5))
+
+
+def test_direct_link_counts_the_cycles_a_servo_force_was_clipped(machine):
+    """A feed-forward past the force bound is clipped by the servo: each such drive cycle counts
+    once, whatever the servo periods per cycle; a feed-forward inside the bound counts none."""
+    from hexapod.controller.sim.link import DirectLink
+    from hexapod.controller.sim.servo import ServoGains
+
+    plant = Plant(machine)
+    servo = DriveServo(machine.limits, machine.drive_cycle, ServoGains(period=machine.drive_cycle / 2))
+    link = DirectLink(plant, servo, np.zeros(6))
+    theta = plant.measure()
+    F = machine.limits.force
+
+    def cycle(ff):
+        link.read(0, 0.0)
+        cmd = type("Cmd", (), {"theta": theta, "dtheta": np.zeros(6), "Q_ff": ff})()
+        return link.write(cmd)
+
+    assert np.all(np.abs(cycle(np.full(6, 16.0))) <= F) and link.saturations == 0
+    for _ in range(3):
+        assert np.max(np.abs(cycle(np.full(6, 2.5 * F)))) <= F
+    assert link.saturations == 3

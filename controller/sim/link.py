@@ -46,6 +46,7 @@ class DirectLink:
         """The forces the plant applied over the last cycle (before the first: ``Q_applied``)."""
         self._theta = np.zeros(6)
         self._q: np.ndarray | None = None
+        self._saturated = 0
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         """The last cycle's setpoint (theta, dtheta): where this cycle's interpolation starts."""
 
@@ -63,9 +64,11 @@ class DirectLink:
         end = (np.asarray(cmd.theta, dtype=float), np.asarray(cmd.dtheta, dtype=float))
         start = end if self._previous is None else self._previous
         self._previous = end
+        before = servo.saturations
         if n == 1:
             Q = servo.step(cmd, self._theta, cmd.Q_ff)
             self.Q_applied = self.plant.step(Q).Q_applied
+            self._saturated += servo.saturations > before
             return Q
         Q_sum, applied, theta = np.zeros(6), np.zeros(6), self._theta
         for j in range(1, n + 1):
@@ -77,6 +80,7 @@ class DirectLink:
             if j < n:
                 theta = self.plant.measure()
         self.Q_applied = applied / n
+        self._saturated += servo.saturations > before
         return Q_sum / n
 
     def pose(self) -> np.ndarray | None:
@@ -87,5 +91,6 @@ class DirectLink:
 
     @property
     def saturations(self) -> int:
-        """Plant steps in which a drive force saturated."""
-        return int(self.plant.saturation_steps)
+        """Drive cycles in which a drive's servo force was clipped at the force limit (the servo
+        clips before the plant sees the force, so the plant's own count stays 0)."""
+        return int(self._saturated)
