@@ -90,6 +90,12 @@ class Supervisor:
     def abort(self, t: float, reason: str) -> None:
         """The cycles end at t before their end (:class:`Ending`); the HIL's quick-stops the drives."""
 
+    def interrupt(self, t: float) -> bool:
+        """Ctrl-C at t: True to go on cycling through a controlled stop (the HIL's: the machine
+        brought to rest, then a quick stop), False to end the cycles now (the simulated machine
+        in process, with nothing to protect)."""
+        return False
+
 
 SLEEP_MARGIN, SLEEP_MARGIN_FIFO = 200e-6, 60e-6
 """Real time: the pacing sleeps until this long before the due time (more than the sleep's
@@ -274,9 +280,11 @@ def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor,
                on_cycle: Callable[[int, int, CommandLike], None] | None = None) -> int:
     """The closed loop (module docstring) until the supervisor ends it; returns the cycles run.
 
-    A KeyboardInterrupt or a :class:`~hexapod.models.exceptions.HexapodError` in a cycle ends the
-    cycles there (``recorder.ending``; the loop stops with that reason, the supervisor aborts);
-    the rows before that cycle stay in the recorder."""
+    A KeyboardInterrupt first asks the supervisor for a controlled stop (:meth:`Supervisor.interrupt`;
+    the HIL's goes on cycling until the machine is at rest, then quick-stops); otherwise, or at a
+    second one, or at a :class:`~hexapod.models.exceptions.HexapodError`, the cycles end there
+    (``recorder.ending``; the loop stops with that reason, the supervisor aborts); the rows before
+    that cycle stay in the recorder."""
     from hexapod.models.exceptions import HexapodError
 
     link.start()
@@ -284,24 +292,36 @@ def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor,
     tick, begin, inspect, read, step, order, write = (clock.tick, supervisor.begin, supervisor.inspect, link.read, loop.step,
                                                      supervisor.order, link.write)
     k, t = 0, 0.0
+    interrupted_at: float | None = None
     try:
         while True:
-            t = tick(k)
-            begin(k, t)
-            reading = inspect(t, read(k, t))
-            cmd = step(t, reading.theta, reading.Q_applied)
-            Q = write(order(t, cmd))
-            clock.worked()
-            recorder.record(t, link.pose(), reading.theta_log, Q, cmd)
-            clock.done()
-            if on_cycle is not None:
-                on_cycle(k, supervisor.cycles, cmd)
-            k += 1
-            if supervisor.finished(k, t):
-                break
+            try:
+                t = tick(k)
+                begin(k, t)
+                reading = inspect(t, read(k, t))
+                cmd = step(t, reading.theta, reading.Q_applied)
+                Q = write(order(t, cmd))
+                clock.worked()
+                recorder.record(t, link.pose(), reading.theta_log, Q, cmd)
+                clock.done()
+                if on_cycle is not None:
+                    on_cycle(k, supervisor.cycles, cmd)
+                k += 1
+                if supervisor.finished(k, t):
+                    break
+            except KeyboardInterrupt:
+                # the first Ctrl-C: a controlled stop where the supervisor has one (the cycles go
+                # on from the next whole one); a second, or none to make: the cycles end now
+                if interrupted_at is not None or not supervisor.interrupt(t):
+                    raise
+                interrupted_at = float(t)
+                k = len(recorder.rows)
+        if interrupted_at is not None:
+            recorder.ending = Ending(EndKind.INTERRUPTED, interrupted_at, "interrupted")
     except (KeyboardInterrupt, HexapodError) as err:
         interrupted = isinstance(err, KeyboardInterrupt)
-        recorder.ending = Ending(EndKind.INTERRUPTED if interrupted else EndKind.FAILED, float(t),
+        when = float(t) if interrupted_at is None else interrupted_at
+        recorder.ending = Ending(EndKind.INTERRUPTED if interrupted else EndKind.FAILED, when,
                                  "interrupted" if interrupted else str(err))
         k = len(recorder.rows)
         loop.stop(t, recorder.ending.reason)

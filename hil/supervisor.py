@@ -132,6 +132,14 @@ class HilSupervisor(Supervisor):
             return "controlled stop of all drives (jerk-limited to rest, then quick stop)"
         return f"already stopping ({self.stop_reason})"
 
+    def interrupt(self, t: float) -> bool:
+        """Ctrl-C: the controlled stop (jerk-limited to rest, then the quick stop), the cycles going
+        on through it; while already stopping, the cycles go on as they were."""
+        if self.phase == Phase.OFF:
+            return False
+        self.events.add(t, "interrupted", None, self.request_stop(t, "interrupted"), "Ctrl-C")
+        return True
+
     def begin(self, k: int, t: float) -> None:
         if self.phase == Phase.RUN and k >= self.cycles:
             self.normal_end = True

@@ -220,8 +220,17 @@ def test_sigint_mid_run_exits_130_with_the_log_up_to_then(tmp_path, command, log
     _, log = read_csv(out_dir / log_name)
     dt = load_machine().drive_cycle
     assert len(log) > 0 and np.allclose(log[:, 0], np.arange(len(log)) * dt)
-    assert abs(log[-1, 0] + dt - t_int) < 1.5 * dt  # the rows end at the interruption
     summary = json.loads((out_dir / "summary.json").read_text())
+    if command == "simulate":
+        assert abs(log[-1, 0] + dt - t_int) < 1.5 * dt  # the rows end at the interruption
+    else:
+        # the HIL goes on through a controlled stop: the setpoints come to rest (within what the
+        # jerk-limited stop from full speed takes), then the quick stop's tail
+        events = [e for e in summary["events"] if e["kind"] in ("interrupted", "at_rest")]
+        assert [e["kind"] for e in events] == ["interrupted", "at_rest"], events
+        assert abs(events[0]["time"] - t_int) < 1.5 * dt and 0 <= events[1]["time"] - t_int < 0.5
+        assert t_int < log[-1, 0] < events[1]["time"] + 0.5
+        assert summary["stop"]["reason"] == "interrupted" and not summary["stop"]["normal_end"]
     assert summary["ending"] == "interrupted" and summary["cycles"] == len(log)
     assert (out_dir / "tracking.png").exists()
     if command == "hil":
