@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -187,8 +188,6 @@ class ControlLoop:
         self.machine = model.machine
         self.cycle = float(self.machine.drive_cycle)
         self.nmpc: NMPCLike = NMPC(model, scenario.mpc, solver, backend) if nmpc is None else nmpc
-        self.nmpc_settings = scenario.mpc
-        """The scenario's NMPC settings (the watchdogs' limits: :meth:`_watch`)."""
         self.ratio = int(round(self.nmpc.dt / self.cycle))
         """Drive cycles per NMPC step."""
         self.estimator = Estimator(model, scenario.estimator, theta0=theta0, backend=backend)
@@ -214,7 +213,7 @@ class ControlLoop:
         """Estimated actuator forces the model does not know, N (the observer: :meth:`_observe`)."""
         if not (isinstance(force_delay, int) and 0 <= force_delay <= 8):
             raise InputError(f"force_delay = {force_delay!r}: expected a whole number of cycles 0..8")
-        self._sent_ff = [np.zeros(6)] * (force_delay + 1)
+        self._sent_ff = deque([np.zeros(6)] * (force_delay + 1), maxlen=force_delay + 1)
         """The feed-forwards of the last cycles, newest last: the applied forces read in a cycle are
         those of the feed-forward ``force_delay`` cycles before the last one sent (0: the direct
         link; 1: the CAN link, whose drives report in a TPDO the force of the cycle that applied
@@ -283,7 +282,6 @@ class ControlLoop:
             self.bridged += 1
         if self._observer_gain:
             self._sent_ff.append(self._Q_ff)
-            del self._sent_ff[0]
             self._effort += Q_applied - self._sent_ff[0]
             self._effort_cycles += 1
         if (self.estimator.consecutive_rejections >= ESTIMATOR_RESET_AFTER and theta_measured is not None
@@ -317,7 +315,7 @@ class ControlLoop:
     def _watch(self, t: float) -> None:
         """The loop's watchdogs (``mpc.tracking_limit``, ``tracking_angle_limit``,
         ``estimator_reset_limit``): a controlled stop, named, when one trips."""
-        s = self.nmpc_settings
+        s = self.scenario.mpc
         if s.estimator_reset_limit and self.estimator_resets >= s.estimator_reset_limit:
             self.stop(t, f"estimator: restarted {self.estimator_resets} times from a reading (limit {s.estimator_reset_limit})")
             return
@@ -328,7 +326,10 @@ class ControlLoop:
         if s.tracking_limit and e > s.tracking_limit:
             self.stop(t, f"tracking error {e * 1e3:.2f} mm > {s.tracking_limit * 1e3:g} mm")
             return
-        if s.tracking_angle_limit:
+        # the rotation angle between two orientations is at most the sum of their roll, pitch and
+        # yaw differences (one factor changed at a time, the metric bi-invariant): only above
+        # that bound is the exact angle needed
+        if s.tracking_angle_limit and float(np.abs(q[3:] - ref[3:]).sum()) > s.tracking_angle_limit:
             a = float(angle_between(q[None, 3:], ref[None, 3:])[0])
             if a > s.tracking_angle_limit:
                 self.stop(t, f"tracking error {math.degrees(a):.3f} deg > {math.degrees(s.tracking_angle_limit):.3g} deg")

@@ -108,9 +108,9 @@ class ProfileReference:
     the samples, its rate the samples' finite-difference rate (``np.gradient``) interpolated the
     same way; after the last sample the last pose is held at rest."""
 
-    kind = "profile"
-
-    def __init__(self, t: np.ndarray, q: np.ndarray, path: str = "", dq: np.ndarray | None = None):
+    def __init__(self, t: np.ndarray, q: np.ndarray, path: str = "", dq: np.ndarray | None = None, kind: str = "profile"):
+        self.kind = kind
+        """"profile" (read from a CSV) or "plan" (planned from a waypoint file)."""
         self.t, self.q, self.path = np.asarray(t, dtype=float), np.asarray(q, dtype=float), str(path)
         self.dq = np.gradient(self.q, self.t, axis=0) if dq is None else np.asarray(dq, dtype=float)
         self.centre = self.q[0]
@@ -132,9 +132,7 @@ class ProfileReference:
             raise InputError(f"reference.path = {str(path)!r}: the planner rejects it: {v['quantity']}{leg} "
                              f"{v['value']:.6g} against the limit {v['limit']:.6g} at t = {v['time']:.3f} s")
         p = plan.profile
-        ref = cls(p.t, p.q, str(path), dq=p.dq)
-        ref.kind = "plan"
-        return ref
+        return cls(p.t, p.q, str(path), dq=p.dq, kind="plan")
 
     @classmethod
     def read(cls, path: str | Path) -> ProfileReference:

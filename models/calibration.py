@@ -97,6 +97,16 @@ class Identification:
         return float(np.sqrt(np.mean(self.residual_after**2)))
 
 
+
+def _leg_svd(R, poses, a, b, u, l, theta):
+    """(residual, column scales, U, s, Vt, kept) of one leg's Jacobian at its parameters: the SVD
+    of the column-scaled Jacobian and the singular values above RANK_RTOL of the largest."""
+    r, J = _leg_jacobian(R, poses[:, 0:3] + R @ a, b, u, l, theta)
+    scale = np.linalg.norm(J, axis=0)
+    scale[scale == 0] = 1.0
+    U, s, Vt = np.linalg.svd(J / scale, full_matrices=False)
+    return r, scale, U, s, Vt, s > RANK_RTOL * s[0]
+
 def identify(geometry: Geometry, theta: np.ndarray, poses: np.ndarray, max_iter: int = 30, tol: float = 1e-13) -> Identification:
     """Least-squares per-leg geometry from measurements theta (n, 6) and poses (n, 6), from ``geometry``."""
     theta, poses = np.asarray(theta, dtype=float), np.asarray(poses, dtype=float)
@@ -110,12 +120,7 @@ def identify(geometry: Geometry, theta: np.ndarray, poses: np.ndarray, max_iter:
     n_obs = theta.shape[0]
     for i in range(N_LEGS):
         for it in range(max_iter):
-            A = poses[:, 0:3] + R @ a[i]
-            r, J = _leg_jacobian(R, A, b[i], u[i], l[i], theta[:, i])
-            scale = np.linalg.norm(J, axis=0)
-            scale[scale == 0] = 1.0
-            U, s, Vt = np.linalg.svd(J / scale, full_matrices=False)
-            keep = s > RANK_RTOL * s[0]
+            r, scale, U, s, Vt, keep = _leg_svd(R, poses, a[i], b[i], u[i], l[i], theta[:, i])
             step = -(Vt[keep].T @ ((U[:, keep].T @ r) / s[keep])) / scale
             b[i] += step[0:3]
             t = tangent_basis(u[i])
@@ -126,12 +131,7 @@ def identify(geometry: Geometry, theta: np.ndarray, poses: np.ndarray, max_iter:
             iterations = max(iterations, it + 1)
             if np.max(np.abs(step)) < tol:
                 break
-        A = poses[:, 0:3] + R @ a[i]
-        r, J = _leg_jacobian(R, A, b[i], u[i], l[i], theta[:, i])
-        scale = np.linalg.norm(J, axis=0)
-        scale[scale == 0] = 1.0
-        _, s, Vt = np.linalg.svd(J / scale, full_matrices=False)
-        keep = s > RANK_RTOL * s[0]
+        r, scale, _, s, Vt, keep = _leg_svd(R, poses, a[i], b[i], u[i], l[i], theta[:, i])
         rank[i] = int(np.sum(keep))
         dof = max(n_obs - rank[i], 1)
         s2 = float(r @ r) / dof

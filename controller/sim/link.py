@@ -65,15 +65,10 @@ class DirectLink:
         start = end if self._previous is None else self._previous
         self._previous = end
         before = servo.saturations
-        if n == 1:
-            Q = servo.step(cmd, self._theta, cmd.Q_ff)
-            self.Q_applied = self.plant.step(Q).Q_applied
-            self._saturated += servo.saturations > before
-            return Q
         Q_sum, applied, theta = np.zeros(6), np.zeros(6), self._theta
         for j in range(1, n + 1):
             f = j / n
-            sp = _Interpolated(start[0] + f * (end[0] - start[0]), start[1] + f * (end[1] - start[1]))
+            sp = cmd if n == 1 else _Interpolated(start[0] + f * (end[0] - start[0]), start[1] + f * (end[1] - start[1]))
             Q = servo.step(sp, theta, cmd.Q_ff)
             Q_sum += Q
             applied += self.plant.step(Q, servo.cycle).Q_applied

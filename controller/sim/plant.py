@@ -236,7 +236,7 @@ class Plant:
             i = next(k for k, v in enumerate(values) if not math.isfinite(v))
             raise InputError(f"Q[{i}] = {values[i]}: actuator force not finite")
         if dt is None:
-            dt = self.h_max
+            dt = self.machine.drive_cycle
         elif not (dt > 0 and math.isfinite(dt)):
             raise InputError(f"dt = {dt!r}: expected a time step > 0 s")
         lim = self.force_limit
