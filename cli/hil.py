@@ -68,13 +68,13 @@ def nmpc_worker(args: argparse.Namespace) -> bool:
     return bool(args.realtime) if args.nmpc_worker is None else bool(args.nmpc_worker)
 
 
-def cycles_text(t: Any, stop: dict[str, Any], cycle: float) -> str:
+def cycles_text(cycles: int, stop: dict[str, Any], cycle: float) -> str:
     """The cycles of a HIL run split at the stop: "1.000 s, 500 cycles of 2 ms, then the
-    controlled stop: 47 cycles (0.094 s)"; a run stopped early says when and why. ``t``: the
-    log's time column, ``stop``: the summary's."""
+    controlled stop: 47 cycles (0.094 s)"; a run stopped early says when and why. ``cycles``: the
+    run's drive cycles (cycle k at k * cycle), ``stop``: the summary's."""
     at = stop.get("time")
-    run = len(t) if at is None else int(sum(1 for v in t if v < at - 1e-12))
-    tail = len(t) - run
+    run = cycles if at is None else min(cycles, max(0, math.ceil(at / cycle - 1e-9)))
+    tail = cycles - run
     head = f"{run * cycle:.3f} s, {plural(run, 'cycle')} of {cycle * 1e3:g} ms"
     if at is not None and not stop.get("normal_end", True):
         head = f"stopped at t = {at:.3f} s ({stop['reason']}) after {plural(run, 'cycle')} of {cycle * 1e3:g} ms"
@@ -132,7 +132,7 @@ def run_hil_command(args: argparse.Namespace) -> int:
                        nmpc_worker=nmpc_worker(args), faults=faults, can_log=args.can_log)
     s, t = run.summary, run.summary["timing"]
     rms, rms_angle = s.get("rms_position_error"), s.get("rms_orientation_error")
-    print(f"hil {run.result.mode} {scenario.name} on {settings.interface}: {cycles_text(run.result.log[:, 0], s['stop'], machine.drive_cycle)}; "
+    print(f"hil {run.result.mode} {scenario.name} on {settings.interface}: {cycles_text(s['cycles'], s['stop'], machine.drive_cycle)}; "
           f"frames sent {s['frames']['sent']:,}, received {s['frames']['received']:,}, lost {s['frames']['lost']:,}; "
           f"{plural(len(s['events']), 'event')}")
     if rms is not None:

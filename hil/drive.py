@@ -84,6 +84,13 @@ class DriveSimulator:
         """Index of the last drive cycle (-1 before the first)."""
         self.t = 0.0
         self._sync_heard: dict[int, int] = {}
+        self._sync_counter: int | None = None
+        """The counter of the last SYNC received (None: a SYNC without one)."""
+        self._overflow = int(settings.sync_overflow)
+        self.syncs_passed = 0
+        """SYNCs that came for a cycle the drives had already run on their own clock (real time: a
+        master's cycle late by more than half a cycle): answered with that cycle's sample, or by
+        nothing when the drives ran past it."""
         self.events: list[dict[str, Any]] = []
         """What happened in the drives (ground truth): faults, state changes, quick stops."""
         self._sent: dict[int, int] = {d.node_id: 0 for d in self.drives}
@@ -134,6 +141,7 @@ class DriveSimulator:
         lost = _NOBODY if self._faulty is None else self._faulty.lost_by
         if cob == COB_SYNC:
             counter = data[0] if len(data) else 0
+            self._sync_counter = data[0] if len(data) else None
             for d in self.drives:
                 if d.node_id not in lost:
                     self._sync_heard[d.node_id] = counter
@@ -256,6 +264,22 @@ class DriveSimulator:
             return
         self._sent[node] += 1
 
+    def report_late(self, counter: int) -> None:
+        """The TPDOs of the present cycle's sample, for a SYNC that came after the drives ran the
+        cycle on their own clock (no new sample, no servo step)."""
+        with self._lock:
+            heard, send, sent = self._sync_heard, self.bus.send, self._sent
+            for d in self.drives:
+                if d.node_id not in heard:
+                    continue
+                for cob, data in d.late_report(self.k, counter):
+                    try:
+                        send(frame(cob, data))
+                    except can.CanOperationError:  # the drive's transmit queue is full: the frame is lost
+                        self.tx_lost[d.node_id] += 1
+                        continue
+                    sent[d.node_id] += 1
+
     def history_arrays(self) -> dict[str, np.ndarray]:
         """:attr:`history` as arrays (one row per drive cycle)."""
         return {k: np.array(v) for k, v in self.history.items()}
@@ -282,9 +306,16 @@ class DriveSimulator:
         if self.error is not None:
             raise self.error
 
+    def _passed(self, counter: int, slot: int) -> bool:
+        """A SYNC with ``counter`` belongs to the cycle whose counter is ``slot`` or to one before
+        it (the counter runs 1..overflow, 0x1019)."""
+        ahead = (counter - slot) % self._overflow
+        return ahead == 0 or ahead > self._overflow // 2
+
     def _serve(self, ticking: bool) -> None:
         try:
             last_tick = None
+            slot: int | None = None  # the SYNC counter of the cycle the drives ran last
             while not self._stop.is_set():
                 wait = 0.005 if last_tick is None or not ticking else max(0.0, last_tick + 1.5 * self.cycle - time.perf_counter())
                 syncs = self.pump(min(wait, 0.005), until_sync=True)
@@ -292,11 +323,21 @@ class DriveSimulator:
                     continue
                 now = time.perf_counter()
                 if syncs:
+                    counter = self._sync_counter
+                    if slot is not None and counter is not None and self._passed(counter, slot):
+                        # the SYNC of a cycle the drives already ran on their own clock (the master
+                        # was late): no second plant step for it; answered with the latest sample
+                        # (the master's to judge), the SYNCs after the master caught up are in step
+                        self.syncs_passed += 1
+                        self.report_late(counter)
+                        self._sync_heard.clear()
+                        continue
                     self.tick(defer_plant=True)
-                    last_tick = now
+                    last_tick, slot = now, counter
                 elif last_tick is not None and now - last_tick >= 1.5 * self.cycle:
                     self.tick(defer_plant=True)  # SYNC lost: the drives' clocks go on
                     last_tick += self.cycle
+                    slot = None if slot is None else slot % self._overflow + 1
                 elif self._pending_forces is not None:
                     # woken by the master's frames after this cycle's reports: now the plant
                     # moves through the cycle (the master has what it needs; the next sample

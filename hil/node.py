@@ -384,6 +384,14 @@ class SimulatedDrive:
                    state == _QUICK_STOP and axis.ramp_done, load)
         return frames
 
+    def late_report(self, k: int, counter: int) -> list[tuple[int, bytes]]:
+        """The TPDOs of cycle k's sample again, for a SYNC (``counter``) heard after the drive ran
+        cycle k on its own clock; none unless OPERATIONAL."""
+        if self.node.nmt.state != "OPERATIONAL":
+            return []
+        self.live[_SAMPLE] = counter
+        return self._report(k)
+
     def _latch(self, t: float) -> None:
         """Apply the RPDO received since the last cycle (at this SYNC; a drive that missed the
         SYNC applies it on its own clock, which keeps the cycle)."""

@@ -195,3 +195,15 @@ def test_console_script_exit_status(tmp_path):
     assert ok.returncode == 0 and json.loads(ok.stdout)["reachable"] is True
     bad = subprocess.run([str(exe), "analyze", "--pose", "0", "0", "inf", "0", "0", "0"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stdout == "" and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_hil_console_counts_the_cycles_of_the_run_not_the_plotted_rows():
+    """The console line of a HIL run comes from the run's cycle count and stop time (a streamed
+    run's log in memory holds only the plots' rows): 12 s at 2 ms and a 49-cycle stop."""
+    from hexapod.cli.hil import cycles_text
+
+    assert cycles_text(6049, {"time": 12.0, "normal_end": True}, 0.002) == (
+        "12.000 s, 6,000 cycles of 2 ms, then the controlled stop: 49 cycles (0.098 s)")
+    assert cycles_text(846, {"time": 1.448, "normal_end": False, "reason": "tracking error"}, 0.002) == (
+        "stopped at t = 1.448 s (tracking error) after 724 cycles of 2 ms, then the controlled stop: 122 cycles (0.244 s)")
+    assert cycles_text(500, {}, 0.002) == "1.000 s, 500 cycles of 2 ms"
