@@ -86,6 +86,7 @@ def run_hil_command(args: argparse.Namespace) -> int:
     from hexapod.controller.runtime import EndKind
     from hexapod.controller.scenario import load_scenario
     from hexapod.hil.faults import parse_fault
+    from hexapod.hil.exceptions import RunFailed
     from hexapod.hil.report import check_can_log, check_fault_times, run_scenario
     from hexapod.hil.profiles import load_profiles
     from hexapod.hil.runner import check_descriptions
@@ -128,8 +129,14 @@ def run_hil_command(args: argparse.Namespace) -> int:
         print(f"bus load{which}: {load.describe()}")
     for warning in warnings:
         print(warning)
-    run = run_scenario(scenario, settings, out=out, solver=args.solver, duration=duration, realtime=args.realtime,
-                       nmpc_worker=nmpc_worker(args), faults=faults, can_log=args.can_log)
+    try:
+        run = run_scenario(scenario, settings, out=out, solver=args.solver, duration=duration, realtime=args.realtime,
+                           nmpc_worker=nmpc_worker(args), faults=faults, can_log=args.can_log)
+    except RunFailed as err:  # the CAN log and the summary are written: say where, then the error (exit 1)
+        print(f"report: {out}")
+        for path in err.paths:
+            print(f"  wrote {path}")
+        raise
     s, t = run.summary, run.summary["timing"]
     rms, rms_angle = s.get("rms_position_error"), s.get("rms_orientation_error")
     print(f"hil {run.result.mode} {scenario.name} on {settings.interface}: {cycles_text(s['cycles'], s['stop'], machine.drive_cycle)}; "

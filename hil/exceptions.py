@@ -9,6 +9,8 @@ They extend the project's hierarchy (:mod:`hexapod.models.exceptions`)::
           +-- ConfigurationError             a drive refused or answered wrongly during set-up
                                              (SDO abort or timeout, wrong device type, mode
                                              not accepted, state machine did not enable)
+          +-- RunFailed                      one of these, after the run's files were written
+                                             (its ``paths``: the CAN log, the summary)
 
 Faults that happen while the loop runs (lost frames, a lost heartbeat, an EMCY, a drive in
 FAULT, bus-off) are not exceptions: they are events with a reaction, recorded in the run's
@@ -18,9 +20,11 @@ log and summary (:class:`hexapod.hil.runner.Event`). Messages name the quantity,
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from hexapod.models.exceptions import HexapodError
 
-__all__ = ["BusError", "ConfigurationError", "HilError"]
+__all__ = ["BusError", "ConfigurationError", "HilError", "RunFailed"]
 
 
 class HilError(HexapodError, RuntimeError):
@@ -33,3 +37,12 @@ class BusError(HilError):
 
 class ConfigurationError(HilError):
     """A drive refused or answered wrongly while the master configured it."""
+
+
+class RunFailed(HilError):
+    """A HIL run that could not go on (``cause``: the BusError, ConfigurationError, ...), whose
+    files were written all the same (``paths``: the CAN log up to the failure, the summary)."""
+
+    def __init__(self, cause: HilError, paths: list[Path]):
+        super().__init__(str(cause))
+        self.cause, self.paths = cause, list(paths)

@@ -39,6 +39,7 @@ from hexapod.models.exceptions import InputError
 from hexapod.models.figures import finish, limit_lines, run_title
 from hexapod.models.fileio import ResultSet, plain
 
+from .exceptions import HilError, RunFailed
 from .faults import Fault
 from .runner import HilResult, run_hil, start_pose_check
 from .settings import HilSettings
@@ -147,6 +148,12 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
         try:
             run_kwargs.setdefault("check_start", start_pose_check(model))
             result = run_hil(machine, make, settings, duration=duration, plant=plant, faults=faults, realtime=realtime, **run_kwargs)
+        except HilError as err:  # set-up failed (a drive, the bus): the run's files all the same
+            if rs is None:
+                raise
+            run_kwargs["can_writer"].stop()  # the frames up to the failure
+            rs.write_json("summary.json", failure_summary(err, scenario, settings, machine, realtime, solver))
+            raise RunFailed(err, rs.commit()) from err
         finally:
             if rs is not None:
                 run_kwargs["can_writer"].stop()
@@ -169,6 +176,15 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
             write_run_report(rs.path("report.html"), result.log, result.columns, summary, model)
     paths = [] if rs is None else rs.paths
     return HilRun(result, summary, paths, loops[0], wall)
+
+
+def failure_summary(err: HilError, scenario: Scenario, settings: HilSettings, machine: Machine, realtime: bool,
+                    solver: str) -> dict[str, Any]:
+    """The summary of a HIL run that could not go on (set-up failed): what was asked, and why."""
+    return {"mode": "realtime" if realtime else "lockstep", "interface": settings.interface, "drives": settings.drives,
+            "node_ids": list(settings.node_ids), "drive_cycle": machine.drive_cycle, "scenario": scenario.name,
+            "solver": solver, "cycles": 0, "stopped": True, "failed": True, "error": str(err),
+            "error_kind": type(err).__name__, "stop_reason": f"set-up failed: {err}"}
 
 
 def _nmpc_worker(scenario: Scenario, model: Model, solver: str, realtime: bool, duration: float,
