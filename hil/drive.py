@@ -46,12 +46,21 @@ _NOBODY: frozenset[int] = frozenset()
 class DriveSimulator:
     """The simulated drives of one machine and the plant they move, on one bus handle."""
 
+    SWITCH_INSET = 0.005
+    """Where the simulated limit switches sit by default: this far inside each end of the stroke
+    (m), so that a homed pose is a valid start pose and a search braking from its speed stops before
+    the mechanical end (the stroke's end)."""
+
     def __init__(self, machine: Machine, settings: HilSettings, bus: can.BusABC, *, plant: Plant,
                  injector: FaultInjector | None = None, gains: ServoGains | None = None,
-                 eds: str | Path | Sequence[str | Path] | None = None, incremental: bool = False):
+                 eds: str | Path | Sequence[str | Path] | None = None, incremental: bool | None = None,
+                 switches: tuple[float | None, float | None] | None = None):
         """``eds``: the drives' object dictionary (EDS/DCF; one for all or one per leg), default the
         settings' (:meth:`HilSettings.eds_of`); ``incremental``: encoders that count from where the
-        drives powered up until homed."""
+        drives powered up until homed (None: ``settings.encoders == "incremental"``);
+        ``switches``: where each drive's negative and positive limit switch become active, m of
+        actuator position (None for a missing one; default :attr:`SWITCH_INSET` inside each end of
+        the stroke; the stroke's ends are the mechanical travel)."""
         self.plant = plant
         self.injector = injector
         gains = ServoGains() if gains is None else gains
@@ -69,11 +78,20 @@ class DriveSimulator:
             self.bus = self._faulty = FaultyBus(bus, injector, settings.node_ids, settings.master_node_id,
                                                 lambda: self.frame_cycle)
         encoder = plant.measure()
+        if incremental is None:
+            incremental = settings.encoders == "incremental"
+        lim = machine.limits
+        if switches is None:
+            switches = (float(lim.stroke_min) + self.SWITCH_INSET, float(lim.stroke_max) - self.SWITCH_INSET)
+        theta = plant.theta
         self.drives = []
         for leg, nid in enumerate(settings.node_ids):
             axis = Axis(self.cycle, gains, float(machine.limits.force), float(encoder[leg]))
             path = settings.eds_of(leg) if eds is None else Path(eds) if isinstance(eds, (str, Path)) else Path(eds[leg])
             drive = SimulatedDrive(nid, leg, load_description(path, nid), self, axis)
+            drive.limit_switches = switches
+            drive.travel = (float(lim.stroke_min), float(lim.stroke_max))
+            drive.true_position = float(theta[leg])
             if incremental:
                 drive.make_incremental()
             self.network.add_node(drive.node)
@@ -95,6 +113,7 @@ class DriveSimulator:
         internal targets, the forces applied over the cycle (their mean over its servo periods),
         the CiA 402 states."""
         self._pending_forces: np.ndarray | None = None
+        self._setup_forces = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -224,6 +243,22 @@ class DriveSimulator:
             if not defer_plant:
                 self.advance_plant()
 
+    def setup_tick(self) -> None:
+        """One drive cycle before NMT start, on the drives' own clock (a drive homing on a limit
+        switch moves the plant): no SYNC, no PDOs, no history; the plant advances with the forces."""
+        with self._lock:
+            plant = self.plant
+            encoder, theta = plant.measure().tolist(), plant.theta.tolist()
+            load = plant.model.num.gravity_compensation(plant.q)["Q"].tolist()
+            self._pending_forces = np.array([d.setup_cycle(encoder[d.leg], theta[d.leg], load[d.leg]) for d in self.drives])
+            self._setup_forces = True
+            self.advance_plant()
+
+    @property
+    def homing(self) -> bool:
+        """A drive is homing on a switch (the drives' clocks run during set-up)."""
+        return any(d.homing_active for d in self.drives)
+
     def advance_plant(self) -> None:
         """The plant's step over the last drive cycle with its forces, if not taken yet."""
         forces = self._pending_forces
@@ -233,6 +268,7 @@ class DriveSimulator:
         n = self.substeps
         if n == 1:
             self.plant.step(forces)
+            self._setup_forces = False
             return
         # the drives' servo periods within the cycle: each reads its encoder and sets its force
         plant, axes, dt = self.plant, [d.axis for d in self.drives], self.cycle / n
@@ -246,6 +282,9 @@ class DriveSimulator:
         mean = total / n
         for leg, axis in enumerate(axes):
             axis.applied = float(mean[leg])
+        if self._setup_forces:  # a set-up cycle keeps no history
+            self._setup_forces = False
+            return
         self.history["force"][-1] = mean
 
     def _send(self, node: int, cob: int, data: bytes) -> None:
@@ -285,7 +324,18 @@ class DriveSimulator:
     def _serve(self, ticking: bool) -> None:
         try:
             last_tick = None
+            setup_due: float | None = None
             while not self._stop.is_set():
+                if not ticking and self.homing:  # set-up: a drive homes on its own clock, at the drive cycle
+                    now = time.perf_counter()
+                    if setup_due is None or now - setup_due > 10 * self.cycle:
+                        setup_due = now  # (re)start the clock: a late thread does not catch up in a burst
+                    if now >= setup_due:
+                        self.setup_tick()
+                        setup_due += self.cycle
+                    self.pump(max(0.0, min(setup_due - time.perf_counter(), 0.005)))
+                    continue
+                setup_due = None
                 wait = 0.005 if last_tick is None or not ticking else max(0.0, last_tick + 1.5 * self.cycle - time.perf_counter())
                 syncs = self.pump(min(wait, 0.005), until_sync=True)
                 if not ticking:

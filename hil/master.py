@@ -42,7 +42,7 @@ from hexapod.models.exceptions import InputError
 from .bus import frame
 from .exceptions import BusError, ConfigurationError
 from .description import check_description, has, layouts_for, load_description, mapped_sub, object_name
-from .profiles import DriveProfile, load_profiles, match_profile
+from .profiles import ON_THE_SPOT, DriveProfile, load_profiles, match_profile
 from .protocol import (COB_NMT, COB_SYNC, CW_OPERATION_MODE, DEVICE_TYPE, HEARTBEAT_BASE, MAPPINGS, MODE_BIT, MODE_CSP,
                        MODE_HOMING, MODE_IP, MODE_NAMES, OD, SW_HOMING_ATTAINED, SW_HOMING_ERROR, SW_TARGET_REACHED,
                        Controlword, DriveState, NmtState, Scaling, frame_bits, state_from_statusword)
@@ -385,11 +385,23 @@ class Cia402Master:
                     raise BusError(f"cannot send on {self.bus.channel_info}: {err}") from err
             wait = max(0.5, 2 * s.sdo_timeout)
         theta0 = np.empty(6)
-        actual = []
+        actual: list[int | None] = []
+        homing = []
         for leg, node in enumerate(self.nodes):
-            self._configure(leg, node)
+            if self._configure(leg, node):
+                homing.append(leg)
+                actual.append(None)
+                continue
             actual.append(self._sdo_read(node, OD.POSITION_ACTUAL))
-            theta0[leg] = self.scaling.position(actual[-1])
+        if homing:
+            self._home_all(homing)
+            for leg in homing:
+                node = self.nodes[leg]
+                self._set_mode(node, self.modes[leg])
+                self._map(leg, node)
+                actual[leg] = self._sdo_read(node, OD.POSITION_ACTUAL)
+        for leg, counts in enumerate(actual):
+            theta0[leg] = self.scaling.position(counts)
         broken = check_start(theta0) if check_start is not None else []
         if broken:
             raise ConfigurationError(f"start pose from the drives' positions {np.round(theta0, 6).tolist()} m breaks "
@@ -423,11 +435,17 @@ class Cia402Master:
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
             raise ConfigurationError(f"node {node.id}: SDO read {object_name(index, sub)}: {err}") from err
 
-    def _configure(self, leg: int, node: canopen.RemoteNode) -> None:
+    def incremental(self, profile: DriveProfile) -> bool:
+        """The drive's encoder is incremental (``hil.encoders``, else its profile): homing first."""
+        encoders = self.settings.encoders
+        return profile.encoder == "incremental" if encoders is None else encoders == "incremental"
+
+    def _configure(self, leg: int, node: canopen.RemoteNode) -> bool:
         """Identify the drive (0x1000, 0x1018 -> its profile), check its description against what
         the master needs (the modes the drive reports in 0x6502), write the settings it lists
         (the optional ones it lacks are skipped and reported in :attr:`skipped`), home an
-        incremental encoder, set the cyclic mode and map the PDOs."""
+        incremental encoder, set the cyclic mode and map the PDOs. Returns True for a drive to
+        home first (its mode and PDOs are set after homing)."""
         s, lim, sc = self.settings, self.limits, self.scaling
         od = node.object_dictionary
         device = self._sdo_read(node, OD.DEVICE_TYPE)
@@ -500,10 +518,12 @@ class Cia402Master:
                 skipped.append(object_name(index, sub))
                 continue
             self._sdo_write(node, index, sub, value)
-        if profile.encoder == "incremental":
-            self._home(leg, node, profile, supported)
+        if self.incremental(profile):
+            self._homing_checks(leg, node, profile, supported)
+            return True  # homed with the others, then its mode and PDOs (setup)
         self._set_mode(node, mode)
         self._map(leg, node)
+        return False
 
     def _scaling_writes(self, node: canopen.RemoteNode, profile: DriveProfile) -> list[tuple[int, int | None, Any, bool]]:
         """The writes that make the drive's position unit ``count_scale`` m (the profile's way)."""
@@ -547,41 +567,91 @@ class Cia402Master:
                                          f"expected {mode} ({MODE_NAMES.get(mode, 'mode')})")
             time.sleep(ENABLE_POLL)
 
-    def _home(self, leg: int, node: canopen.RemoteNode, profile: DriveProfile, supported: int) -> None:
-        """Homing (mode 6) of an incremental encoder: 0x6098 = the profile's method, 0x607C = the
-        leg's home position, enable, start (controlword bit 4), wait for homing attained and target
-        reached, then shutdown; 0x6064 is valid from then on."""
-        s = self.settings
-        od = node.object_dictionary
+    def _homing_checks(self, leg: int, node: canopen.RemoteNode, profile: DriveProfile, supported: int) -> None:
+        """What homing needs of the settings and of the drive (refused naming it)."""
+        s, od = self.settings, node.object_dictionary
         if s.home_positions is None:
             raise ConfigurationError(f"node {node.id}: {profile.describe()} has an incremental encoder: hil.home_positions "
                                      "(the actuator positions homing establishes) is needed before theta0 is read")
         if not supported & MODE_BIT[MODE_HOMING]:
             raise ConfigurationError(f"node {node.id}: {object_name(OD.SUPPORTED_MODES)} = 0x{supported:08X} has no homing "
                                      f"(6, bit 5); the incremental encoder of {profile.describe()} needs it")
-        for index in (OD.HOMING_METHOD, OD.HOME_OFFSET):
-            if not has(od, index):
-                raise ConfigurationError(f"node {node.id}: {object_name(index)} missing from the drive's description; homing needs it")
-        self._sdo_write(node, OD.HOMING_METHOD, None, profile.homing_method)
-        self._sdo_write(node, OD.HOME_OFFSET, None, self.scaling.counts(s.home_positions[leg]))
-        self._set_mode(node, MODE_HOMING)
-        self._enable(node)
-        self._sdo_write(node, OD.CONTROLWORD, None, int(Controlword.ENABLE_OPERATION) | CW_OPERATION_MODE)
-        deadline = time.monotonic() + HOMING_TIMEOUT
+        needed = [(OD.HOMING_METHOD, None), (OD.HOME_OFFSET, None)]
+        if profile.homing_method not in ON_THE_SPOT:
+            needed += [(OD.HOMING_SPEEDS, 1), (OD.HOMING_SPEEDS, 2), (OD.HOMING_ACCELERATION, None)]
+        for index, sub in needed:
+            if not has(od, index, sub):
+                raise ConfigurationError(f"node {node.id}: {object_name(index, sub)} missing from the drive's description; "
+                                         f"homing method {profile.homing_method} needs it")
+
+    def _home_all(self, legs: list[int]) -> None:
+        """Homing (mode 6) of the drives with incremental encoders, all together: 0x6098 = the
+        profile's method, 0x607C = the leg's home position, the speeds 0x6099:1/2 and acceleration
+        0x609A (a method that moves), enable, start every drive (controlword bit 4), wait for
+        homing attained and target reached on all of them within :func:`homing_timeout`, then
+        shutdown; 0x6064 is valid from then on. A homing error or the time-out stops every drive
+        (quick stop) and refuses the set-up.
+
+        Homing on a switch moves the platform: it is run only when all six legs home with the same
+        method, speeds and acceleration (the legs move together, at one speed, toward the same end:
+        a platform that starts level moves vertically), started one after the other within a few
+        SDO exchanges."""
+        s, sc = self.settings, self.scaling
+        profiles = [self.profile[self.nodes[leg].id] for leg in legs]
+        moving = [p for p in profiles if p.homing_method not in ON_THE_SPOT]
+        if moving:
+            plans = {(p.homing_method, p.homing_switch_speed, p.homing_zero_speed, p.homing_acceleration) for p in profiles}
+            if len(legs) != 6 or len(plans) != 1:
+                raise ConfigurationError(
+                    f"node {self.nodes[legs[0]].id}: homing method {moving[0].homing_method} moves the platform: all six legs must "
+                    f"home together with one method, speeds and acceleration (homing: legs {', '.join(str(leg + 1) for leg in legs)}; "
+                    f"plans {sorted(plans, key=str)})")
+        for leg, profile in zip(legs, profiles):
+            node = self.nodes[leg]
+            self._sdo_write(node, OD.HOMING_METHOD, None, profile.homing_method)
+            self._sdo_write(node, OD.HOME_OFFSET, None, sc.counts(s.home_positions[leg]))
+            if profile.homing_method not in ON_THE_SPOT:
+                self._sdo_write(node, OD.HOMING_SPEEDS, 1, max(1, int(round(profile.homing_switch_speed / s.count_scale))))
+                self._sdo_write(node, OD.HOMING_SPEEDS, 2, max(1, int(round(profile.homing_zero_speed / s.count_scale))))
+                self._sdo_write(node, OD.HOMING_ACCELERATION, None, max(1, int(round(profile.homing_acceleration / s.count_scale))))
+            self._set_mode(node, MODE_HOMING)
+            self._enable(node)
+        timeout = max(homing_timeout(p, float(self.limits.stroke_max - self.limits.stroke_min)) for p in profiles)
+        for leg in legs:  # start them together
+            self._sdo_write(self.nodes[leg], OD.CONTROLWORD, None, int(Controlword.ENABLE_OPERATION) | CW_OPERATION_MODE)
+        deadline = time.monotonic() + timeout
         done = SW_HOMING_ATTAINED | SW_TARGET_REACHED
-        while True:
-            sw = self._sdo_read(node, OD.STATUSWORD)
-            if sw & SW_HOMING_ERROR:
-                raise ConfigurationError(f"node {node.id}: homing method {profile.homing_method}: homing error (statusword 0x{sw:04X})")
-            if sw & done == done:
+        waiting = list(legs)
+        while waiting:
+            for leg in list(waiting):
+                node = self.nodes[leg]
+                sw = self._sdo_read(node, OD.STATUSWORD)
+                if sw & SW_HOMING_ERROR:
+                    self._stop_homing(legs)
+                    raise ConfigurationError(f"node {node.id}: homing method {profiles[legs.index(leg)].homing_method}: homing "
+                                             f"error (statusword 0x{sw:04X}); every homing drive quick-stopped")
+                if sw & done == done:
+                    waiting.remove(leg)
+            if not waiting:
                 break
             if time.monotonic() >= deadline:
-                raise ConfigurationError(f"node {node.id}: homing method {profile.homing_method} not attained in "
-                                         f"{HOMING_TIMEOUT:g} s (statusword 0x{sw:04X})")
+                self._stop_homing(legs)
+                raise ConfigurationError(
+                    f"node {self.nodes[waiting[0]].id}: homing method {profiles[legs.index(waiting[0])].homing_method} not attained in "
+                    f"{timeout:.3g} s (the time-out from the stroke and the homing speeds; not attained: nodes "
+                    f"{', '.join(str(self.nodes[leg].id) for leg in waiting)}); every homing drive quick-stopped")
             time.sleep(ENABLE_POLL)
-        self._sdo_write(node, OD.CONTROLWORD, None, int(Controlword.SHUTDOWN))
-        self._wait_state(node, Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON)
-        self.homed[node.id] = profile.homing_method
+        for leg, profile in zip(legs, profiles):
+            node = self.nodes[leg]
+            self._sdo_write(node, OD.CONTROLWORD, None, int(Controlword.SHUTDOWN))
+            self._wait_state(node, Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON)
+            self.homed[node.id] = profile.homing_method
+
+    def _stop_homing(self, legs: list[int]) -> None:
+        """Quick stop (controlword 0x0002) to every homing drive, errors ignored (set-up fails anyway)."""
+        for leg in legs:
+            with contextlib.suppress(ConfigurationError):
+                self._sdo_write(self.nodes[leg], OD.CONTROLWORD, None, int(Controlword.QUICK_STOP))
 
     def _map(self, leg: int, node: canopen.RemoteNode) -> None:
         """Write the PDO mapping of the settings (:data:`.protocol.MAPPINGS`, the target in 0x60C1:1
@@ -791,8 +861,18 @@ BOOT_ATTEMPTS = 3
 ENABLE_TIMEOUT = 1.0
 """Longest wait for a drive to reach the state a controlword asks for, s."""
 ENABLE_POLL = 0.005
-HOMING_TIMEOUT = 5.0
-"""Longest wait for homing attained, s."""
+
+
+def homing_timeout(profile: DriveProfile, stroke: float) -> float:
+    """The longest wait for homing attained, s: on the current position (35, 37) 1 s; on a switch
+    1.5 times the time to search the whole stroke at 0x6099:1, to brake from it and to leave the
+    switch over the braking distance at 0x6099:2 (with the accelerations at 0x609A), plus 0.5 s
+    for the set-up's SDO exchanges."""
+    if profile.homing_method in ON_THE_SPOT:
+        return 1.0
+    fast, slow, accel = profile.homing_switch_speed, profile.homing_zero_speed, profile.homing_acceleration
+    motion = stroke / fast + 2.0 * fast / accel + fast ** 2 / (2.0 * accel) / slow + 2.0 * slow / accel
+    return 1.5 * motion + 0.5
 
 
 def interpolation_period(cycle: float) -> tuple[int, int]:

@@ -31,7 +31,7 @@ from canopen.objectdictionary import ODVariable
 
 from .cia402 import StateMachine
 from .description import has
-from .protocol import (CW_OPERATION_MODE, ERROR_REGISTER, HEARTBEAT_BASE, MODE_BIT, MODE_CSP, MODE_HOMING, MODE_IP, OD,
+from .protocol import (CW_OPERATION_MODE, DI_NEGATIVE_LIMIT, DI_POSITIVE_LIMIT, ERROR_REGISTER, HEARTBEAT_BASE, MODE_BIT, MODE_CSP, MODE_HOMING, MODE_IP, OD,
                        SW_FOLLOWING_ERROR, SW_FOLLOWS_COMMAND, SW_HOMING_ATTAINED, SW_HOMING_ERROR, SW_INTERNAL_LIMIT,
                        SW_TARGET_REACHED, DriveState, EmcyCode, NmtState, Scaling)
 from .servo import Axis
@@ -109,6 +109,22 @@ class _Pdo:
 
 
 @dataclass
+class _SwitchHoming:
+    """A homing on a limit switch under way (SI): the method, its direction (-1: toward the
+    negative switch), the speeds 0x6099:1/2 and the acceleration 0x609A, the phase (search, brake,
+    leave, stop), the motion's target and velocity."""
+
+    method: int
+    direction: float
+    fast: float
+    slow: float
+    accel: float
+    target: float
+    phase: str = "search"
+    v: float = 0.0
+
+
+@dataclass
 class _Config:
     """What the drive reads from its dictionary when it goes OPERATIONAL (SI)."""
 
@@ -138,8 +154,9 @@ class SimulatedDrive:
     ENABLE_TIME = 0.005
     """Default time the power stage takes from enable operation to OPERATION ENABLED, s (no longer
     than the master's poll interval, so that its first statusword read finds it enabled)."""
-    HOMING_METHODS = (35, 37)
-    """Homing methods the simulated drive runs: on the current position (0x6064 := 0x607C)."""
+    HOMING_METHODS = (17, 18, 35, 37)
+    """Homing methods the simulated drive runs: 17/18 on the negative/positive limit switch (no
+    index pulse), 35/37 on the current position (0x6064 := 0x607C)."""
 
     LIVE = (OD.STATUSWORD, OD.MODES_DISPLAY, OD.POSITION_ACTUAL, OD.VELOCITY_ACTUAL, OD.TORQUE_ACTUAL, OD.ERROR_CODE,
             OD.ERROR_REGISTER, OD.SAMPLE_SYNC)
@@ -184,6 +201,20 @@ class SimulatedDrive:
         an incremental one starts at its power-on reading, homing moves it."""
         self.homed = False
         self._homing_error = False
+        self._homing: _SwitchHoming | None = None
+        """The homing on a limit switch under way (None: none)."""
+        self.limit_switches: tuple[float | None, float | None] = (None, None)
+        """Where the negative and the positive limit switch become active, as actuator positions
+        (m; the plant's true slider position): active at and below the first, at and above the
+        second (None: no such switch). Set by the drive model (:class:`~.drive.DriveSimulator`)."""
+        self.travel: tuple[float, float] = (-math.inf, math.inf)
+        """The mechanical travel (m): homing that reaches an end without finding its switch is a
+        homing error (statusword bit 13)."""
+        self.max_homing_speed: float | None = None
+        """The drive model's own cap on the homing speeds 0x6099, m/s (None: none; a drive that
+        moves slower than its profile says times the master's homing out)."""
+        self.true_position = axis.encoder
+        """The slider's true position at the last sample (m): the switches act on it."""
         self._sync_missing = 0
 
     def make_incremental(self) -> None:
@@ -200,6 +231,12 @@ class SimulatedDrive:
             return self.LEAD_PM * v(OD.FEED_CONSTANT, 2) / v(OD.FEED_CONSTANT, 1) * 1e-12
         return self.DEFAULT_SCALE_PM * 1e-12
 
+    def digital_inputs(self) -> int:
+        """0x60FD: the limit switches at the slider's true position (bit 0 negative, bit 1 positive)."""
+        neg, pos = self.limit_switches
+        x = self.true_position
+        return (DI_NEGATIVE_LIMIT if neg is not None and x <= neg else 0) | (DI_POSITIVE_LIMIT if pos is not None and x >= pos else 0)
+
     def _get(self, index: int, sub: int | None = None, default: Any = None) -> Any:
         """An object's value, or ``default`` when the drive's dictionary lacks it."""
         if not has(self.node.object_dictionary, index, sub):
@@ -208,6 +245,8 @@ class SimulatedDrive:
 
     # -- dictionary hooks ----------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
+        if index == OD.DIGITAL_INPUTS:
+            return self.digital_inputs()
         if index in self.live:
             if index == OD.STATUSWORD:
                 return self.statusword()
@@ -229,14 +268,112 @@ class SimulatedDrive:
             self.live[OD.MODES_DISPLAY] = mode if mode in self.modes else self.live[OD.MODES_DISPLAY]
 
     def _home(self) -> None:
-        """Homing on the current position (methods 35, 37): the position here becomes 0x607C."""
+        """Start homing (controlword bit 4 rising in mode 6): on the current position (methods 35,
+        37: the position here becomes 0x607C at once), or on a limit switch (17, 18: a motion run
+        by :meth:`setup_cycle` on the drive's own clock)."""
         method = self._get(OD.HOMING_METHOD, default=0)
+        self.homed, self._homing_error, self._homing = False, False, None
         if method not in self.HOMING_METHODS:
             self._homing_error = True
+            self.sim.record(self.sim.t, "homing", self.node_id, f"method {method}: not offered by this drive (homing error)")
             return
-        self.origin = self.axis.encoder - self._get(OD.HOME_OFFSET, default=0) * self.scale()
-        self.homed, self._homing_error = True, False
-        self.sim.record(self.sim.t, "homing", self.node_id, f"method {method}: position {self._get(OD.HOME_OFFSET, default=0)} counts here")
+        if method in (35, 37):
+            self.origin = self.axis.encoder - self._get(OD.HOME_OFFSET, default=0) * self.scale()
+            self.homed = True
+            self.sim.record(self.sim.t, "homing", self.node_id, f"method {method}: position {self._get(OD.HOME_OFFSET, default=0)} counts here")
+            return
+        scale = self.scale()
+        fast, slow = (self._get(OD.HOMING_SPEEDS, sub, default=0) * scale for sub in (1, 2))
+        accel = self._get(OD.HOMING_ACCELERATION, default=0) * scale
+        if self.max_homing_speed is not None:
+            fast, slow = min(fast, self.max_homing_speed), min(slow, self.max_homing_speed)
+        if fast <= 0 or slow <= 0 or accel <= 0:  # a drive cannot search at no speed
+            self._homing_error = True
+            self.sim.record(self.sim.t, "homing", self.node_id, f"method {method}: homing speeds 0x6099 or acceleration 0x609A are 0 (homing error)")
+            return
+        direction = -1.0 if method == 17 else 1.0
+        self._homing = _SwitchHoming(method, direction, fast, slow, accel, self.axis.target)
+        if self.digital_inputs() & (DI_NEGATIVE_LIMIT if direction < 0 else DI_POSITIVE_LIMIT):
+            self._homing.phase = "leave"  # already on the switch: move off it at the slow speed
+        self.sim.record(self.sim.t, "homing", self.node_id, f"method {method}: searching the {'negative' if direction < 0 else 'positive'} "
+                        f"limit switch at {fast * 1e3:g} mm/s")
+
+    @property
+    def homing_active(self) -> bool:
+        """A homing motion is under way (the drive moves on its own clock during set-up)."""
+        return self._homing is not None
+
+    def setup_cycle(self, encoder: float, true_position: float, load: float | None) -> float:
+        """One drive cycle before NMT start (the drive's own clock while it homes): sample, the
+        homing motion's target, the servo (or the brake); returns the force over the cycle's first
+        servo period."""
+        axis, sm = self.axis, self.sm
+        before = self.true_position
+        axis.sample(encoder)
+        self.true_position = true_position
+        homing = self._homing
+        if homing is not None and sm.state == _ENABLED:
+            self._homing_step(homing, before, load)
+        else:
+            if homing is not None:  # left OPERATION ENABLED (a quick stop, a disable): homing interrupted
+                self._homing = None
+                self.sim.record(self.sim.t, "homing", self.node_id, f"interrupted in {sm.state.name}")
+            axis.hold()
+        return axis.servo(sm.torque_on, False, load)
+
+    SETTLED = (1e-6, 1e-3)
+    """Homing's target reached: the slider within this distance of the target (m) and slower than
+    this (m/s)."""
+
+    def _settled(self) -> bool:
+        axis = self.axis
+        tol, speed = self.SETTLED
+        return (abs(axis.target - axis.encoder) <= tol and not axis.first
+                and abs(axis.encoder - axis.prev_encoder) <= speed * axis.dt)
+
+    def _homing_step(self, h: _SwitchHoming, before: float, load: float | None) -> None:
+        """One cycle of homing on a limit switch: search at the fast speed until the switch is
+        active, brake, leave it at the slow speed; the position where it goes inactive again (its
+        edge, captured between two samples as a touch-probe input latches it) becomes 0x607C."""
+        axis, dt = self.axis, self.axis.dt
+        mask = DI_NEGATIVE_LIMIT if h.direction < 0 else DI_POSITIVE_LIMIT
+        on = bool(self.digital_inputs() & mask)
+        if h.phase == "search":
+            goal = h.direction * h.fast
+            if on:
+                h.phase = "brake"
+        elif h.phase == "brake":
+            goal = 0.0
+            if h.v == 0.0:
+                h.phase = "leave"
+        elif h.phase == "leave":
+            goal = -h.direction * h.slow
+            if not on:
+                edge = self.limit_switches[0 if h.direction < 0 else 1]
+                x0, x1 = before, self.true_position
+                frac = 0.0 if x1 == x0 else min(1.0, max(0.0, (edge - x0) / (x1 - x0)))
+                captured = axis.prev_encoder + frac * (axis.encoder - axis.prev_encoder)
+                offset = self._get(OD.HOME_OFFSET, default=0)
+                self.origin = captured - offset * self.scale()
+                h.phase = "stop"
+                self.sim.record(self.sim.t, "homing", self.node_id, f"method {h.method}: switch edge found, position {offset} counts there")
+        else:  # stop
+            goal = 0.0
+        dv = h.accel * dt
+        v_new = goal if abs(goal - h.v) <= dv else h.v + math.copysign(dv, goal - h.v)
+        h.target += 0.5 * (h.v + v_new) * dt
+        h.v = v_new
+        lo, hi = self.travel
+        if not lo <= h.target <= hi:  # the end of the travel without the switch
+            h.target = min(max(h.target, lo), hi)
+            self._homing, self._homing_error = None, True
+            self.sim.record(self.sim.t, "homing", self.node_id, f"method {h.method}: reached the end of travel at "
+                            f"{h.target:.4f} m without the switch (homing error)")
+        elif h.phase == "stop" and h.v == 0.0 and self._settled():
+            self._homing, self.homed = None, True
+        axis.prev_target_v = (axis.target - axis.prev_target) / dt
+        axis.prev_target, axis.target = axis.target, h.target
+        axis.ff = 0.0 if load is None else load
 
     def load_configuration(self) -> None:
         """Read the configuration the master wrote (or the EDS defaults); what the dictionary lacks

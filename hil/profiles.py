@@ -20,7 +20,10 @@ of the same shape; its profiles come first, so a file can replace a shipped one:
     lead = "10 mm"
     gear = [1, 1]
     encoder = "incremental"
-    homing_method = 37
+    homing_method = 17
+    homing_switch_speed = "50 mm/s"
+    homing_zero_speed = "5 mm/s"
+    homing_acceleration = "1 m/s^2"
 
 The keys (``PROFILE_KEYS``) are documented in docs/files.md, "Drive profile file".
 """
@@ -40,6 +43,8 @@ __all__ = ["DriveProfile", "PROFILE_FILE_KEYS", "PROFILE_KEYS", "VENDOR_QUANTITI
            "shipped_profiles_path"]
 
 SCALINGS = ("factor-group", "counts", "vendor")
+ON_THE_SPOT = (35, 37)
+"""Homing methods that do not move the axis (on the current position)."""
 ENCODERS = ("absolute", "incremental")
 
 VENDOR_QUANTITIES: dict[str, str] = {
@@ -64,6 +69,9 @@ PROFILE_KEYS: dict[str, Key | Table] = {
     "max_speed": Key("velocity", "m/s", lo=0.0, lo_open=True, hi=100.0),
     "encoder": Key("choice", choices=ENCODERS),
     "homing_method": Key("int", lo=-128, hi=127),
+    "homing_switch_speed": Key("velocity", "m/s", lo=0.0, lo_open=True, hi=100.0),
+    "homing_zero_speed": Key("velocity", "m/s", lo=0.0, lo_open=True, hi=100.0),
+    "homing_acceleration": Key("acceleration", "m/s^2", lo=0.0, lo_open=True, hi=1e4),
     "vendor": Table({name: _INDEX for name in VENDOR_QUANTITIES}),
 }
 """The keys of one ``[[profile]]`` table."""
@@ -93,7 +101,14 @@ class DriveProfile:
     encoder: str = "absolute"
     """``absolute``: 0x6064 is valid after boot; ``incremental``: the master homes (mode 6) first."""
     homing_method: int = 37
-    """0x6098 for an incremental encoder (37: homing on the current position, CiA 402)."""
+    """0x6098 for an incremental encoder (37: homing on the current position; 17/18: on the
+    negative/positive limit switch, CiA 402)."""
+    homing_switch_speed: float | None = None
+    """0x6099:1, speed during the search for the switch, m/s (a method that moves needs it)."""
+    homing_zero_speed: float | None = None
+    """0x6099:2, speed during the search for zero (leaving the switch for its edge), m/s."""
+    homing_acceleration: float | None = None
+    """0x609A, homing acceleration, m/s^2."""
     vendor: dict[str, int] = field(default_factory=dict)
     """Quantity (:data:`VENDOR_QUANTITIES`) -> the manufacturer object that carries it."""
     source: str = ""
@@ -120,6 +135,11 @@ def _profile(values: dict[str, Any], where: str, source: str) -> DriveProfile:
         raise InputError(f"{where}.counts_per_metre: missing; scaling = 'counts' needs the drive's counts per metre")
     if p.scaling == "vendor" and "position_scale" not in vendor:
         raise InputError(f"{where}.vendor.position_scale: missing; scaling = 'vendor' needs the object that carries it")
+    if p.homing_method not in ON_THE_SPOT:
+        for name in ("homing_switch_speed", "homing_zero_speed", "homing_acceleration"):
+            if getattr(p, name) is None:
+                raise InputError(f"{where}.{name}: missing; homing_method = {p.homing_method} moves the axis "
+                                 f"(0x6099/0x609A), expected its speeds and acceleration")
     used: dict[int, str] = {}
     for name, index in vendor.items():
         if index in used:

@@ -29,7 +29,7 @@ __all__ = [
     "DriveState", "EmcyCode", "NmtState", "Scaling", "state_from_statusword", "frame_bits", "eds_path", "MODE_CSP",
     "DEVICE_TYPE", "SW_FOLLOWING_ERROR", "SW_INTERNAL_LIMIT", "SW_REMOTE", "SW_TARGET_REACHED", "SW_FOLLOWS_COMMAND",
     "SW_WARNING", "SW_FAULT", "MODE_IP", "MODE_HOMING", "MODE_BIT", "MODE_NAMES", "CW_OPERATION_MODE",
-    "SW_HOMING_ATTAINED", "SW_HOMING_ERROR", "standard_eds_path",
+    "SW_HOMING_ATTAINED", "SW_HOMING_ERROR", "DI_NEGATIVE_LIMIT", "DI_POSITIVE_LIMIT", "DI_HOME_SWITCH", "standard_eds_path",
 ]
 
 
@@ -51,6 +51,7 @@ class OD(IntEnum):
     DEVICE_TYPE = 0x1000
     ERROR_REGISTER = 0x1001
     CYCLE_PERIOD = 0x1006
+    SYNC_WINDOW = 0x1007  # synchronous window length, us (0: none)
     CONSUMER_HEARTBEAT = 0x1016  # sub 1: (producer node id << 16) | ms
     PRODUCER_HEARTBEAT = 0x1017
     SYNC_OVERFLOW = 0x1019
@@ -94,6 +95,9 @@ class OD(IntEnum):
     GEAR_RATIO = 0x6091  # sub 1 motor revolutions, sub 2 shaft revolutions
     FEED_CONSTANT = 0x6092  # sub 1 feed (position units), sub 2 shaft revolutions
     HOMING_METHOD = 0x6098
+    HOMING_SPEEDS = 0x6099  # sub 1 search for switch, sub 2 search for zero: velocity units (counts/s)
+    HOMING_ACCELERATION = 0x609A  # acceleration units (counts/s^2)
+    DIGITAL_INPUTS = 0x60FD  # bit 0 negative limit switch, bit 1 positive limit switch, bit 2 home switch
     IP_SUB_MODE = 0x60C0
     IP_DATA = 0x60C1  # sub 1: the interpolated position mode's target
     SUPPORTED_MODES = 0x6502  # bit 5 homing, bit 6 interpolated position, bit 7 cyclic synchronous position
@@ -224,6 +228,8 @@ when its power stage is on)."""
 SW_FAULT = 1 << 3
 SW_VOLTAGE_ENABLED = 1 << 4
 SW_WARNING = 1 << 7
+DI_NEGATIVE_LIMIT, DI_POSITIVE_LIMIT, DI_HOME_SWITCH = 1 << 0, 1 << 1, 1 << 2
+"""Digital inputs 0x60FD (CiA 402): the limit switches and the home switch, 1 = active."""
 SW_REMOTE = 1 << 9
 SW_TARGET_REACHED = 1 << 10
 SW_INTERNAL_LIMIT = 1 << 11

@@ -30,10 +30,12 @@ from hexapod.models.schema import Key, Settings, Table, in_file, read_table
 if TYPE_CHECKING:
     from .faults import Fault
 
-__all__ = ["DRIVES", "HIL_CONFIG_KEYS", "HilSettings", "known_interfaces", "read_hil_config"]
+__all__ = ["DRIVES", "ENCODERS", "HIL_CONFIG_KEYS", "HilSettings", "known_interfaces", "read_hil_config"]
 
 MAPPING_NAMES = ("csp-ff", "csp", "vendor")
 """The names of :data:`hexapod.hil.protocol.MAPPINGS`."""
+ENCODERS = ("absolute", "incremental")
+"""``hil.encoders``: how the drives' position is made valid (docs/hil.md, "Homing")."""
 DRIVES = ("simulated", "external")
 """``simulated``: this process runs six simulated CiA 402 drives and the plant on the same bus;
 ``external``: the drives are real (or another program's) and only the master runs here."""
@@ -137,6 +139,15 @@ class HilSettings(Settings):
     home_positions: tuple[float, ...] | None = None
     """Actuator positions of legs 1..6 that homing establishes (the home offset 0x607C), m; needed
     for drives whose profile says ``encoder = "incremental"``."""
+    encoders: str | None = None
+    """``incremental``: the simulated drives' encoders count from where they powered up, and the
+    master homes every drive (mode 6) before reading θ0, whatever its profile says; ``absolute``:
+    no drive is homed and the simulated encoders are absolute; None: each drive's profile says
+    (``profile.encoder``; the simulated drives absolute)."""
+    sync_window: float | None = None
+    """Synchronous window length 0x1007, s (whole µs): written where the drive's description lists
+    it; the drives send their TPDOs and take RPDOs only within it after SYNC, and the master
+    judges a TPDO received later as late. None: the drive's own value is read (0: no window)."""
     buses: int = 1
     """Number of CAN buses the drives are split across (each with its own SYNC, heartbeats,
     load check and canopen network; the master is on every one)."""
@@ -172,6 +183,8 @@ class HilSettings(Settings):
         "drive_eds": Key("str", optional=True), "node_eds": Key("str", length=6, optional=True),
         "drive_profiles": Key("str", optional=True),
         "home_positions": Key("length", "m", lo=-100.0, hi=100.0, length=6, optional=True),
+        "encoders": Key("choice", choices=ENCODERS, optional=True),
+        "sync_window": Key("time", "s", lo=0.0, hi=4294.967295, optional=True),
         "buses": Key("int", lo=1, hi=6), "channels": Key("str", optional=True, max_length=6),
         "nodes_per_bus": Key("int", lo=1, hi=6, optional=True, max_length=6),
         "fd": Key("bool"), "data_bitrate": Key("int", "bit/s", lo=10_000, hi=16_000_000),
@@ -223,8 +236,24 @@ class HilSettings(Settings):
                                  f"expected one count per bus")
             if sum(split) != 6:
                 raise InputError(f"{w}.nodes_per_bus = {list(split)!r}: {sum(split)} drives in all; expected 6")
+        window = v["sync_window"]
+        if window is not None and abs(window * 1e6 - round(window * 1e6)) > 1e-6:
+            raise InputError(f"{w}.sync_window = {window!r} s: expected a whole number of microseconds (0x1007)")
         if v["fd"] and v["data_bitrate"] < v["bitrate"]:
             raise InputError(f"{w}.data_bitrate = {v['data_bitrate']} bit/s: expected >= bitrate = {v['bitrate']} bit/s")
+
+    def check_external(self) -> None:
+        """External drives are real ones: every leg needs its own device description (the master
+        must not assume the simulated drive's); raises InputError naming ``drive_eds``."""
+        w = self._WHERE
+        if self.drives != "external":
+            return
+        for leg in range(6):
+            own = self.node_eds[leg] if self.node_eds is not None else ""
+            if not (own or self.drive_eds):
+                raise InputError(f"{w}.drive_eds: required with {w}.drives = 'external' (--drive-eds FILE, or leg {leg + 1} "
+                                 f"in {w}.node_eds): the real drives' EDS/DCF is the truth about them; the simulated "
+                                 f"drive's description is not assumed")
 
     def check_machine(self, limits: Any, cycle: float) -> None:
         """The integer fields of the protocol hold this machine's values (raises InputError).
