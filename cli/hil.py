@@ -14,7 +14,7 @@ def add_parser(sub: Any) -> None:
     from hexapod.controller.scenario import SHIPPED
     from hexapod.hil.faults import FAULT_KINDS
     from hexapod.hil.report import CAN_LOG_SUFFIXES
-    from hexapod.hil.settings import DRIVES, MAPPING_NAMES
+    from hexapod.hil.settings import DRIVES, ENCODERS, MAPPING_NAMES
 
     p = sub.add_parser("hil")
     p.add_argument("scenario", nargs="?", default="figure8", metavar="SCENARIO",
@@ -50,6 +50,13 @@ def add_parser(sub: Any) -> None:
                         "(default: the shipped standard-only CiA 402 drive)")
     p.add_argument("--drive-profiles", metavar="FILE", default=None,
                    help="TOML of [[profile]] tables matched by 0x1018 identity, before the shipped ones (docs/files.md)")
+    p.add_argument("--encoders", choices=ENCODERS, default=None,
+                   help="incremental: the simulated drives' encoders count from power-up and the master homes every drive "
+                        "(needs hil.home_positions / --home-positions); absolute: none homed (default: each drive's profile)")
+    p.add_argument("--home-positions", type=number, nargs=6, default=None, metavar="M",
+                   help="actuator positions of legs 1..6 that homing establishes (0x607C), m")
+    p.add_argument("--sync-window", type=number, default=None, metavar="S",
+                   help="synchronous window 0x1007, s (whole us), written where the drives' description lists it")
     p.add_argument("--config", metavar="FILE", default=None,
                    help="TOML with a [hil] table (HilSettings keys) and optionally faults = [\"SPEC\", ...]")
     p.add_argument("--solver", choices=METHODS, default="rti", help="NMPC solver (default rti)")
@@ -110,11 +117,14 @@ def run_hil_command(args: argparse.Namespace) -> int:
                                        bitrate=args.bitrate, fd=args.fd, data_bitrate=args.data_bitrate,
                                        drives=args.drives, node_ids=tuple(args.node_ids) if args.node_ids else None,
                                        pdo_mapping=args.pdo_mapping, max_bus_load=args.max_bus_load,
-                                       drive_eds=args.drive_eds, drive_profiles=args.drive_profiles)
+                                       drive_eds=args.drive_eds, drive_profiles=args.drive_profiles,
+                                       encoders=args.encoders, sync_window=args.sync_window,
+                                       home_positions=tuple(args.home_positions) if args.home_positions else None)
     faults += [parse_fault(s, settings.node_ids) for s in args.fault]
     if settings.drives == "external" and not args.realtime:
         raise InputError("--drives external needs --realtime: real drives run on their own clock, "
                          "a lockstep master would run against them unpaced")
+    settings.check_external()  # real drives: their own description, never the simulated drive's
     machine = scenario.machine
     settings.check_machine(machine.limits, machine.drive_cycle)
     check_can_log(args.can_log, "--can-log")

@@ -43,6 +43,17 @@ __all__ = ["DriveSimulator", "SimulatedDrive"]
 _NOBODY: frozenset[int] = frozenset()
 
 
+def _on_wire(bus: can.BusABC) -> bool:
+    """The bus (or every bus of a group) is the wire model, whose time stamps are HIL time."""
+    from .wire import WireBus
+
+    members = getattr(bus, "members", None)
+    if members:
+        return all(_on_wire(b) for b in members)
+    inner = getattr(bus, "_inner", None)
+    return isinstance(bus, WireBus) or (inner is not None and _on_wire(inner))
+
+
 class DriveSimulator:
     """The simulated drives of one machine and the plant they move, on one bus handle."""
 
@@ -84,6 +95,9 @@ class DriveSimulator:
         if switches is None:
             switches = (float(lim.stroke_min) + self.SWITCH_INSET, float(lim.stroke_max) - self.SWITCH_INSET)
         theta = plant.theta
+        # the static load's function built now, not in the drives' thread where its first call
+        # (compiled on a cold cache) would hold up the SDO answers of the set-up
+        plant.model.num.gravity_compensation(plant.q)
         self.drives = []
         for leg, nid in enumerate(settings.node_ids):
             axis = Axis(self.cycle, gains, float(machine.limits.force), float(encoder[leg]))
@@ -119,6 +133,9 @@ class DriveSimulator:
         self._lock = threading.Lock()
         self.error: BaseException | None = None
         self._started = False
+        self.timed = _on_wire(bus)
+        """The frames' time stamps are on the bus's own clock (the wire model; real time sets it
+        too): the synchronous window 0x1007 is judged by them."""
 
     @property
     def frames_sent(self) -> dict[int, int]:
@@ -157,11 +174,16 @@ class DriveSimulator:
                 if d.node_id not in lost:
                     self._sync_heard[d.node_id] = counter
                     self.frames_received[d.node_id] += 1
+                    d.sync_stamp = msg.timestamp
             return 1
         drive = self._rpdo_cob.get(cob)
         if drive is not None:
-            drive.pending = bytes(data)
             self.frames_received[drive.node_id] += 1
+            window = drive.sync_window
+            if window and self.timed and msg.timestamp > drive.sync_stamp + window:
+                drive.outside_window += 1  # CiA 301: a synchronous RPDO after the window is discarded until the next SYNC
+                return 0
+            drive.pending = bytes(data)
             return 0
         if cob == self._master_hb:
             for d in self.drives:
@@ -306,6 +328,8 @@ class DriveSimulator:
         cycle when SYNCs stop coming after the first one."""
         if self._thread is not None:
             raise RuntimeError("the drive simulator already runs a thread")
+        if ticking:
+            self.timed = True
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, args=(ticking,), name="hil-drives", daemon=True)
         self._thread.start()

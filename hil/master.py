@@ -183,6 +183,14 @@ class Cia402Master:
         """Per leg: the cyclic position mode set up (8 CSP, 7 interpolated position)."""
         self.skipped: dict[int, list[str]] = {}
         """Per node id: the optional settings skipped because the drive's description lacks them."""
+        self.sync_windows = [0.0] * 6
+        """Per leg: the synchronous window 0x1007 (s) written or read at set-up; 0: none (the
+        freshness of its TPDOs is judged by receive time after SYNC alone)."""
+        self.window_clock: bool | None = None
+        """The receive time stamps share the SYNC's clock closely enough to judge the window by
+        (the wire model's clock, or real time); None: decided at the first collect (lockstep on
+        python-can's virtual bus stamps with the wall clock of a simulation: not judged)."""
+        self._window_end: list[float] | None = None
         self.homed: dict[int, int] = {}
         """Per node id: the homing method run at set-up (incremental encoders)."""
         for leg, nid in enumerate(settings.node_ids):
@@ -261,6 +269,7 @@ class Cia402Master:
         self._expected = 0
         self._boot_callbacks: dict[int, bool] = {}
         self._ip: list[bool] | None = None
+        self._windowed = False
 
     # -- receiving -------------------------------------------------------------------------------
     def _emcy_callback(self, leg: int) -> Callable[[Any], None]:
@@ -284,6 +293,9 @@ class Cia402Master:
             if len(data) >= size:
                 raw = bytes(data) if len(data) == size else bytes(data[:size])
                 ctr = self._expected if stamp >= self._sync_stamp else -2  # received before this SYNC: older
+                ends = self._window_end
+                if ends is not None and stamp > ends[leg]:
+                    ctr = -3  # after the synchronous window 0x1007: late
                 for field, value in zip(fields, unpack(raw)):
                     if field is None:
                         ctr = value
@@ -510,6 +522,10 @@ class Cia402Master:
         ]
         if mode == MODE_IP:
             writes.append((OD.IP_SUB_MODE, None, 0, False))  # linear interpolation
+        if s.sync_window is not None:
+            writes.append((OD.SYNC_WINDOW, None, int(round(s.sync_window * 1e6)), False))
+        elif has(od, OD.SYNC_WINDOW):  # the drive's own window: the freshness of its TPDOs is judged by it
+            self.sync_windows[leg] = int(self._sdo_read(node, OD.SYNC_WINDOW)) * 1e-6
         for index, sub, value, required in writes:
             if not has(od, index, sub):
                 if required:
@@ -518,6 +534,8 @@ class Cia402Master:
                 skipped.append(object_name(index, sub))
                 continue
             self._sdo_write(node, index, sub, value)
+            if index == OD.SYNC_WINDOW:
+                self.sync_windows[leg] = value * 1e-6
         if self.incremental(profile):
             self._homing_checks(leg, node, profile, supported)
             return True  # homed with the others, then its mode and PDOs (setup)
@@ -724,6 +742,7 @@ class Cia402Master:
     def start(self) -> None:
         """NMT start (all nodes): the drives go OPERATIONAL, PDOs flow from the next SYNC."""
         self._ip = [mode == MODE_IP for mode in self.modes] if MODE_IP in self.modes else None
+        self._windowed = any(w > 0 for w in self.sync_windows)
         self.log.start_cyclic()
         self._send(frame(COB_NMT, bytes([0x01, 0x00])), None)  # start remote node
         for node in self.nodes:
@@ -767,7 +786,9 @@ class Cia402Master:
         self._expected = counter
         self.late = [False] * 6
         self.repeated = [False] * 6
-        self._sync_stamp = self.stamp()
+        self._sync_stamp = stamp = self.stamp()
+        if self.window_clock and self._windowed:
+            self._window_end = [stamp + w if w > 0 else math.inf for w in self.sync_windows]
         self._send(frame(COB_SYNC, bytes((counter,))), None)
         if k % self._heartbeat_every == 0:
             self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes((NmtState.OPERATIONAL,))), None)
@@ -776,6 +797,8 @@ class Cia402Master:
         """Read what arrived: everything waiting (deadline None, lockstep), or until every TPDO of
         this SYNC is in or ``time.perf_counter()`` passes the deadline (real time)."""
         recv, dispatch = self.bus.recv, self._dispatch
+        if self.window_clock is None:
+            self.window_clock = deadline is not None or self.stamp is not time.time
         if deadline is None:
             msg = recv(0.0)
             while msg is not None:

@@ -213,6 +213,12 @@ class SimulatedDrive:
         self.max_homing_speed: float | None = None
         """The drive model's own cap on the homing speeds 0x6099, m/s (None: none; a drive that
         moves slower than its profile says times the master's homing out)."""
+        self.sync_window = 0.0
+        """The synchronous window 0x1007 (s; 0: none): RPDOs received later after SYNC are discarded."""
+        self.sync_stamp = -math.inf
+        """Receive time of the last SYNC."""
+        self.outside_window = 0
+        """RPDOs discarded because they came after the synchronous window."""
         self.true_position = axis.encoder
         """The slider's true position at the last sample (m): the switches act on it."""
         self._sync_missing = 0
@@ -414,6 +420,7 @@ class SimulatedDrive:
             # every mapped object is a live value: read them in one call (else one get each)
             pdo.getter = (operator.itemgetter(*pdo.indices) if len(pdo.indices) > 1
                           and all(i in self.live for i in pdo.indices) else None)
+        self.sync_window = get(OD.SYNC_WINDOW, default=0) * 1e-6
         hb = self.config.heartbeat_ms
         self.heartbeat_every = max(1, int(round(hb * 1e-3 / self.sim.cycle))) if hb > 0 else 0
 

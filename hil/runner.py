@@ -219,6 +219,8 @@ def setup_record(master: Cia402Master) -> dict[str, Any]:
         profile = master.profile.get(nid)
         out[nid] = {"vendor_id": vendor, "product_code": product, "profile": None if profile is None else profile.name,
                     "mode": master.modes[leg], "homing_method": master.homed.get(nid), "skipped": list(master.skipped.get(nid, []))}
+        if master.sync_windows[leg] > 0:
+            out[nid]["sync_window"] = master.sync_windows[leg]
     return out
 
 

@@ -236,6 +236,9 @@ class HilSettings(Settings):
                                  f"expected one count per bus")
             if sum(split) != 6:
                 raise InputError(f"{w}.nodes_per_bus = {list(split)!r}: {sum(split)} drives in all; expected 6")
+        if v["encoders"] == "incremental" and v["home_positions"] is None:
+            raise InputError(f"{w}.encoders = 'incremental': every drive is homed before theta0 is read; expected "
+                             f"{w}.home_positions (the actuator positions homing establishes, --home-positions)")
         window = v["sync_window"]
         if window is not None and abs(window * 1e6 - round(window * 1e6)) > 1e-6:
             raise InputError(f"{w}.sync_window = {window!r} s: expected a whole number of microseconds (0x1007)")
@@ -261,6 +264,9 @@ class HilSettings(Settings):
         limits: :class:`hexapod.models.Limits`; cycle: the drive cycle, s.
         """
         w = self._WHERE
+        if self.sync_window is not None and self.sync_window >= cycle:
+            raise InputError(f"{w}.sync_window = {self.sync_window:g} s: expected less than the drive cycle {cycle:g} s "
+                             "(the synchronous PDOs of a SYNC go within the cycle), or 0 for none")
         s = self.count_scale
         for name, value, top in (("stroke", max(abs(limits.stroke_min), abs(limits.stroke_max)), _INT32),
                                  ("velocity", limits.velocity * 2, _INT32),
