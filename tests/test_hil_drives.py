@@ -266,3 +266,58 @@ def test_description_and_profile_paths_in_a_config_file_are_relative_to_its_fold
     assert settings.drive_profiles == str(folder / "p.toml")
     with pytest.raises(InputError, match=r"x.eds: drive description \(EDS/DCF\) not found"):
         load_description(settings.eds_of(0), 1)
+
+
+def test_tpdos_after_the_synchronous_window_are_late_and_rpdos_after_it_discarded(tmp_path):
+    # On the wire model (1 Mbit/s) a classical frame of n bytes takes 47 + 8 n bits plus at most
+    # (34 + 8 n - 1) // 4 stuff bits: SYNC (1 byte) 55..65 us, an 8-byte TPDO 111..135 us. They
+    # follow SYNC in node order (arbitration by identifier), so node 1's TPDO is in by 65 + 135 =
+    # 200 us and node 2's not before 55 + 2 * 111 = 277 us: with a 250 us window only node 1's is
+    # in time. The master's RPDOs go after every TPDO, outside the window: the drives discard them
+    # and their RPDO deadline (0x1400:05, 20 ms) faults them.
+    window = 250e-6
+    result = _run(tmp_path, HilSettings(sync_window=window), duration=0.1)
+    downloads = _sdo_downloads(tmp_path / "run.log")
+    assert {(nid, data) for nid, index, _, data in downloads if index == 0x1007} == {(n, struct.pack("<I", 250)) for n in range(1, 7)}
+    per = result.frames["per_node"]
+    cycles = int(round(result.stop["time"] / load_machine().drive_cycle))
+    assert all(per[n]["late"] >= cycles for n in range(2, 7))  # late in every cycle up to the stop
+    assert per[1]["late"] <= 0.05 * per[2]["late"]  # node 1: in time (bar a SYNC held up behind other frames)
+    assert not result.stop["normal_end"]
+    faults = {e.node for e in result.events if e.kind == "drive_fault" and "0x8250" in e.detail}
+    assert faults == set(range(1, 7))
+    # the same run without a window: nothing late, a normal end
+    plain = _run(tmp_path, HilSettings(), "plain.log", duration=0.1)
+    assert plain.stop["normal_end"] and plain.frames["late"] == 0
+
+
+def test_incremental_encoders_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["hil", "figure8", "--duration", "0.1", "--encoders", "incremental", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "hil.encoders = 'incremental'" in err and "hil.home_positions" in err and err.count("\n") == 1
+    config = tmp_path / "hil.toml"
+    config.write_text('[hil]\nencoders = "relative"\n', encoding="utf-8")
+    assert main(["hil", "figure8", "--duration", "0.1", "--config", str(config), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "hil.toml: hil.encoders = 'relative': expected one of absolute, incremental" in err and err.count("\n") == 1
+    assert not out.exists()
+    # with the home positions given, the master homes every drive (on the shipped profile's method 17)
+    # before theta0; the simulated encoders counted from 0 where they powered up
+    settings, _ = __import__("hexapod.hil.settings", fromlist=["x"]).read_hil_config(None, encoders="incremental",
+                                                                                      home_positions=(0.005,) * 6)
+    machine = load_machine()
+    plant = Plant(machine)
+    theta0, master, _ = _setup(settings, plant=plant)
+    assert master.homed == {n: 17 for n in range(1, 7)}
+    assert np.abs(theta0 - plant.theta).max() <= 0.005 * machine.drive_cycle  # the zero speed's travel in a cycle
+
+
+def test_external_drives_need_their_own_description(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["hil", "figure8", "--duration", "0.1", "--drives", "external", "--realtime", "--interface", "virtual",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "hil.drive_eds: required with hil.drives = 'external' (--drive-eds FILE" in err and err.count("\n") == 1
+    assert not out.exists()
+    HilSettings(drives="external", drive_eds="drive.eds").check_external()  # given: accepted
