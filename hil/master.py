@@ -522,6 +522,7 @@ class Cia402Master:
         ]
         if mode == MODE_IP:
             writes.append((OD.IP_SUB_MODE, None, 0, False))  # linear interpolation
+            writes += self._ip_buffer_writes(node)
         if s.sync_window is not None:
             writes.append((OD.SYNC_WINDOW, None, int(round(s.sync_window * 1e6)), False))
         elif has(od, OD.SYNC_WINDOW):  # the drive's own window: the freshness of its TPDOs is judged by it
@@ -560,6 +561,21 @@ class Cia402Master:
         motor, shaft = profile.gear
         return [(OD.FEED_CONSTANT, 1, int(round(feed)), True), (OD.FEED_CONSTANT, 2, 1, True),
                 (OD.GEAR_RATIO, 1, motor, False), (OD.GEAR_RATIO, 2, shaft, False)]
+
+    def _ip_buffer_writes(self, node: canopen.RemoteNode) -> list[tuple[int, int | None, Any, bool]]:
+        """Interpolated position's input buffer 0x60C4, where the drive has it: clear it (sub 6 =
+        0), its size ``hil.ip_buffer`` records (sub 2; at most sub 1, read from the drive), a FIFO
+        (sub 3 = 0), then enable it (sub 6 = 1)."""
+        od, n = node.object_dictionary, self.settings.ip_buffer
+        if not has(od, OD.IP_DATA_CONFIGURATION, 2):
+            return []
+        if has(od, OD.IP_DATA_CONFIGURATION, 1):
+            most = int(self._sdo_read(node, OD.IP_DATA_CONFIGURATION, 1))
+            if n > most:
+                raise ConfigurationError(f"node {node.id}: hil.ip_buffer = {n} records, more than the drive's maximum buffer size "
+                                         f"{object_name(OD.IP_DATA_CONFIGURATION, 1)} = {most}")
+        index = OD.IP_DATA_CONFIGURATION
+        return [(index, 6, 0, False), (index, 2, n, True), (index, 3, 0, False), (index, 6, 1, False)]
 
     def _speed_writes(self, node: canopen.RemoteNode, profile: DriveProfile) -> list[tuple[int, int | None, Any, bool]]:
         """0x6080 max motor speed (rpm) from the actuator speed limit, where the profile gives the lead."""

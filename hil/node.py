@@ -18,6 +18,7 @@ the simulator's injector here; the line faults act on the bus (:mod:`.faultbus`)
 
 from __future__ import annotations
 
+import collections
 import math
 import operator
 import struct
@@ -33,7 +34,7 @@ from .cia402 import StateMachine
 from .description import has
 from .protocol import (CW_OPERATION_MODE, DI_NEGATIVE_LIMIT, DI_POSITIVE_LIMIT, ERROR_REGISTER, HEARTBEAT_BASE, MODE_BIT, MODE_CSP, MODE_HOMING, MODE_IP, OD,
                        SW_FOLLOWING_ERROR, SW_FOLLOWS_COMMAND, SW_HOMING_ATTAINED, SW_HOMING_ERROR, SW_INTERNAL_LIMIT,
-                       SW_TARGET_REACHED, DriveState, EmcyCode, NmtState, Scaling)
+                       SW_TARGET_REACHED, SW_WARNING, DriveState, EmcyCode, NmtState, Scaling)
 from .servo import Axis
 
 if TYPE_CHECKING:
@@ -106,6 +107,51 @@ class _Pdo:
         self.struct = struct.Struct(fmt)
         self.getter: Any = None
         """``operator.itemgetter`` of the indices from the drive's live values (set by the drive)."""
+
+
+class _IpBuffer:
+    """The input buffer of interpolated position (0x60C4): ``size`` records (0x60C4:02), a FIFO
+    (0x60C4:03 = 0: a record that finds it full is dropped, an overflow) or a ring (1: the newest
+    overwrites the oldest). Interpolation starts taking records, one per SYNC, once the buffer has
+    been full; from then on an empty buffer at a SYNC is an underflow."""
+
+    def __init__(self, size: int, ring: bool):
+        self.size = max(1, size)
+        self.ring = ring
+        self.records: collections.deque[float] = collections.deque()
+        self.enabled = True
+        """Access enabled (0x60C4:06 = 1; 0 clears the buffer and disables it)."""
+        self.started = False
+        self.overflows = 0
+        self.underflows = 0
+
+    def clear(self, enable: bool) -> None:
+        self.records.clear()
+        self.started = False
+        self.enabled = enable
+
+    def push(self, record: float) -> bool:
+        """Store a record; False: the FIFO was full (or access disabled) and the record is lost."""
+        if not self.enabled:
+            return False
+        if len(self.records) >= self.size:
+            if not self.ring:
+                self.overflows += 1
+                return False
+            self.records.popleft()
+        self.records.append(record)
+        if len(self.records) >= self.size:
+            self.started = True
+        return True
+
+    def pop(self) -> float | None:
+        """This SYNC's record: None while filling, or when empty after the start (an underflow)."""
+        if not self.started:
+            return None
+        if not self.records:
+            self.underflows += 1
+            return None
+        return self.records.popleft()
 
 
 @dataclass
@@ -213,6 +259,10 @@ class SimulatedDrive:
         self.max_homing_speed: float | None = None
         """The drive model's own cap on the homing speeds 0x6099, m/s (None: none; a drive that
         moves slower than its profile says times the master's homing out)."""
+        self.ip_buffer: _IpBuffer | None = None
+        """Interpolated position's input buffer, where the dictionary has 0x60C4 (None: a record
+        is applied at the SYNC after it came, as in CSP)."""
+        self._underflow = False
         self.sync_window = 0.0
         """The synchronous window 0x1007 (s; 0: none): RPDOs received later after SYNC are discarded."""
         self.sync_stamp = -math.inf
@@ -269,6 +319,8 @@ class SimulatedDrive:
             self.controlword(cw, self.sim.t)
             if start and self.live[OD.MODES_DISPLAY] == MODE_HOMING and self.sm.state == _ENABLED:
                 self._home()
+        elif index == OD.IP_DATA_CONFIGURATION and subindex == 6 and self.ip_buffer is not None:
+            self.ip_buffer.clear(enable=bool(od.decode_raw(bytes(data))))  # 0: clear, access disabled; 1: enabled
         elif index == OD.MODES_OF_OPERATION:
             mode = od.decode_raw(bytes(data))
             self.live[OD.MODES_DISPLAY] = mode if mode in self.modes else self.live[OD.MODES_DISPLAY]
@@ -421,6 +473,12 @@ class SimulatedDrive:
             pdo.getter = (operator.itemgetter(*pdo.indices) if len(pdo.indices) > 1
                           and all(i in self.live for i in pdo.indices) else None)
         self.sync_window = get(OD.SYNC_WINDOW, default=0) * 1e-6
+        if has(od, OD.IP_DATA_CONFIGURATION, 2):
+            size = min(get(OD.IP_DATA_CONFIGURATION, 2, 1), get(OD.IP_DATA_CONFIGURATION, 1, 1))
+            old = self.ip_buffer
+            self.ip_buffer = _IpBuffer(size, get(OD.IP_DATA_CONFIGURATION, 3, 0) == 1)
+            if old is not None:
+                self.ip_buffer.enabled = old.enabled
         hb = self.config.heartbeat_ms
         self.heartbeat_every = max(1, int(round(hb * 1e-3 / self.sim.cycle))) if hb > 0 else 0
 
@@ -432,7 +490,8 @@ class SimulatedDrive:
             self._start_target()
             self.sim.record(self.sim.t, "drive_state", self.node_id,
                             f"SWITCHED_ON -> OPERATION_ENABLED ({self.enable_time * 1e3:g} ms after controlword 0x000F)")
-        extra = (SW_FOLLOWING_ERROR if self.following_error else 0) | (SW_INTERNAL_LIMIT if self.internal_limit else 0)
+        extra = ((SW_FOLLOWING_ERROR if self.following_error else 0) | (SW_INTERNAL_LIMIT if self.internal_limit else 0)
+                 | (SW_WARNING if self._underflow else 0))
         sw = self.sm.statusword(extra)
         mode = self.live[OD.MODES_DISPLAY]
         if mode == MODE_CSP:
@@ -505,7 +564,11 @@ class SimulatedDrive:
         elif operational and sm.state == _ENABLED:
             # no setpoint this cycle (the setpoint time out is judged by _supervise)
             self._missing += 1
-            axis.extrapolate()
+            if (self.ip_buffer is not None and self.live[OD.MODES_DISPLAY] == MODE_IP
+                    and self.live.get(_CW, 0) & CW_OPERATION_MODE):
+                self._buffered(t, None, axis.ff)  # the buffer's next record, if it holds one
+            else:
+                axis.extrapolate()
         else:
             axis.hold()
         self._supervise(k, t)
@@ -548,10 +611,37 @@ class SimulatedDrive:
         if self._cw_noop != (cw, self.sm.state):
             self.controlword(cw, t)
         if self.sm.state == _ENABLED:
-            if self.live[OD.MODES_DISPLAY] == MODE_IP and not cw & CW_OPERATION_MODE:
-                axis.hold()  # interpolated position with the interpolation not enabled (bit 4): hold
-                return
+            if self.live[OD.MODES_DISPLAY] == MODE_IP:
+                if not cw & CW_OPERATION_MODE:
+                    axis.hold()  # interpolated position with the interpolation not enabled (bit 4): hold
+                    return
+                if self.ip_buffer is not None:
+                    self._buffered(t, target, ff)
+                    return
             self.internal_limit = axis.latch(target, ff)
+
+    def _buffered(self, t: float, record: float | None, ff: float) -> None:
+        """Interpolated position through the input buffer: store this SYNC's record (None: no RPDO
+        came), take the next one; a FIFO overflow drops the record (EMCY 0x8110), an empty buffer
+        is an underflow (warning bit 7 while it lasts; the target goes on as without a setpoint)."""
+        buf, axis = self.ip_buffer, self.axis
+        if record is not None and not buf.push(record):
+            if buf.enabled:
+                self.live[OD.ERROR_CODE] = int(EmcyCode.OBJECTS_LOST)
+                self.sim.emcy(self, EmcyCode.OBJECTS_LOST, t)
+                self.sim.record(t, "ip_buffer", self.node_id, f"overflow: {buf.size} records held, one dropped (EMCY 0x8110)")
+        if not buf.started:
+            axis.hold()  # filling
+            return
+        target = buf.pop()
+        if target is None:
+            if not self._underflow:
+                self.sim.record(t, "ip_buffer", self.node_id, "underflow: no interpolation record at this SYNC (warning)")
+            self._underflow = True
+            axis.extrapolate()
+            return
+        self._underflow = False
+        self.internal_limit = axis.latch(target, ff)
 
     def _supervise(self, k: int, t: float) -> None:
         """The drive's own watchdogs: setpoint time out, the injected drive fault, the master's

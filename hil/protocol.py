@@ -100,6 +100,7 @@ class OD(IntEnum):
     DIGITAL_INPUTS = 0x60FD  # bit 0 negative limit switch, bit 1 positive limit switch, bit 2 home switch
     IP_SUB_MODE = 0x60C0
     IP_DATA = 0x60C1  # sub 1: the interpolated position mode's target
+    IP_DATA_CONFIGURATION = 0x60C4  # sub 1 max buffer size, 2 actual size, 3 organisation (0 FIFO, 1 ring), 4 position, 5 record size, 6 clear
     SUPPORTED_MODES = 0x6502  # bit 5 homing, bit 6 interpolated position, bit 7 cyclic synchronous position
 
 COB_NMT = 0x000
@@ -264,10 +265,14 @@ class EmcyCode(IntEnum):
     """Communication (generic): no SYNC for longer than the drive's SYNC supervision allows."""
     FOLLOWING_ERROR = 0x8611
     """Following error: |target - actual| > 0x6065 for longer than 0x6066."""
+    OBJECTS_LOST = 0x8110
+    """CAN overrun, objects lost (CiA 301): an interpolation record that found the FIFO input
+    buffer 0x60C4 full was dropped (CiA 402 has no code of its own for the IP buffer)."""
 
 
 ERROR_REGISTER = {EmcyCode.ERROR_RESET: 0x00, EmcyCode.OVER_CURRENT: 0x03, EmcyCode.HEARTBEAT: 0x11,
-                  EmcyCode.RPDO_TIMEOUT: 0x11, EmcyCode.SYNC_LOST: 0x11, EmcyCode.FOLLOWING_ERROR: 0x21}
+                  EmcyCode.RPDO_TIMEOUT: 0x11, EmcyCode.SYNC_LOST: 0x11, EmcyCode.FOLLOWING_ERROR: 0x21,
+                  EmcyCode.OBJECTS_LOST: 0x11}
 """Error register 0x1001 sent with each code (bit 0 generic, 1 current, 4 communication,
 5 device profile specific)."""
 

@@ -148,6 +148,10 @@ class HilSettings(Settings):
     """Synchronous window length 0x1007, s (whole µs): written where the drive's description lists
     it; the drives send their TPDOs and take RPDOs only within it after SYNC, and the master
     judges a TPDO received later as late. None: the drive's own value is read (0: no window)."""
+    ip_buffer: int = 1
+    """Interpolated position, a drive whose description lists 0x60C4: the records its input
+    buffer holds (0x60C4:02, a FIFO). 1 (default): a record is applied at the SYNC after it came,
+    as in CSP; N adds N - 1 cycles of setpoint latency that the loop does not compensate."""
     buses: int = 1
     """Number of CAN buses the drives are split across (each with its own SYNC, heartbeats,
     load check and canopen network; the master is on every one)."""
@@ -185,6 +189,7 @@ class HilSettings(Settings):
         "home_positions": Key("length", "m", lo=-100.0, hi=100.0, length=6, optional=True),
         "encoders": Key("choice", choices=ENCODERS, optional=True),
         "sync_window": Key("time", "s", lo=0.0, hi=4294.967295, optional=True),
+        "ip_buffer": Key("int", "records", lo=1, hi=2**32 - 1),
         "buses": Key("int", lo=1, hi=6), "channels": Key("str", optional=True, max_length=6),
         "nodes_per_bus": Key("int", lo=1, hi=6, optional=True, max_length=6),
         "fd": Key("bool"), "data_bitrate": Key("int", "bit/s", lo=10_000, hi=16_000_000),
