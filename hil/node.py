@@ -626,8 +626,7 @@ class SimulatedDrive:
         is an underflow (warning bit 7 while it lasts; the target goes on as without a setpoint)."""
         buf, axis = self.ip_buffer, self.axis
         if record is not None and not buf.push(record):
-            if buf.enabled:
-                self.live[OD.ERROR_CODE] = int(EmcyCode.OBJECTS_LOST)
+            if buf.enabled:  # a warning, not a fault: the drive goes on with the records it holds
                 self.sim.emcy(self, EmcyCode.OBJECTS_LOST, t)
                 self.sim.record(t, "ip_buffer", self.node_id, f"overflow: {buf.size} records held, one dropped (EMCY 0x8110)")
         if not buf.started:

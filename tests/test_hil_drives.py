@@ -321,3 +321,83 @@ def test_external_drives_need_their_own_description(tmp_path, capsys):
     assert "hil.drive_eds: required with hil.drives = 'external' (--drive-eds FILE" in err and err.count("\n") == 1
     assert not out.exists()
     HilSettings(drives="external", drive_eds="drive.eds").check_external()  # given: accepted
+
+
+def _with_ip_buffer(tmp_path, name: str, most: int = 8) -> str:
+    """An interpolated-position-only drive (0x6502 = bit 6) whose description has the input buffer
+    0x60C4 (CiA 402: max size, actual size, organisation, position, record size, clear)."""
+    path = _eds(tmp_path, name, modes=0x40)
+    cp = configparser.ConfigParser()
+    cp.optionxform = str
+    cp.read(path)
+    cp["60C4"] = {"ParameterName": "Interpolation data configuration", "ObjectType": "0x9", "SubNumber": "7"}
+    subs = [("Highest sub-index supported", "0x0005", "ro", "6"), ("Maximum buffer size", "0x0007", "ro", str(most)),
+            ("Actual buffer size", "0x0007", "rw", "1"), ("Buffer organisation", "0x0005", "rw", "0"),
+            ("Buffer position", "0x0006", "rw", "0"), ("Size of data record", "0x0005", "wo", "4"),
+            ("Buffer clear", "0x0005", "wo", "0")]
+    for sub, (pname, dtype, access, default) in enumerate(subs):
+        cp[f"60C4sub{sub}"] = {"ParameterName": pname, "ObjectType": "0x7", "DataType": dtype, "AccessType": access,
+                               "DefaultValue": default, "PDOMapping": "0"}
+    listed = cp["OptionalObjects"]
+    n = int(listed["SupportedObjects"]) + 1
+    listed[str(n)], listed["SupportedObjects"] = "0x60C4", str(n)
+    with open(path, "w") as f:
+        cp.write(f, space_around_delimiters=False)
+    return path
+
+
+def _ip_cycles(settings, records: list[int]):
+    """Set up, start the drives and feed them one interpolation record per SYNC (None: no RPDO);
+    returns the simulator and each drive cycle's internal target of leg 1 (m)."""
+    from hexapod.hil.protocol import RPDO1
+
+    theta0, master, sim = _setup(settings)
+    assert master.modes == [7] * 6
+    for d in sim.drives:  # NMT start: the drives read the configuration the master wrote
+        d.node.nmt.state = "OPERATIONAL"
+        d.load_configuration()
+    targets = []
+    for record in records:
+        for d in sim.drives:
+            d.pending = None if record is None else RPDO1.pack(0x1F, record, 0)
+        sim.tick()
+        targets.append(sim.drives[0].axis.target)
+    return theta0, sim, targets
+
+
+def test_the_ip_buffer_adds_its_depth_less_one_cycles_of_latency(tmp_path):
+    path = _with_ip_buffer(tmp_path, "ipbuf.eds")
+    settings = HilSettings(drive_eds=path, ip_buffer=3)
+    base = round(0.1106495 / settings.count_scale)  # where the sliders are (the plant's home), counts
+    records = [base + 100 * k for k in range(8)]
+    theta0, sim, targets = _ip_cycles(settings, records)
+    d = sim.drives[0]
+    assert d.node.value(0x60C4, 2) == 3 and d.node.value(0x60C4, 3) == 0  # what the master wrote: 3 records, FIFO
+    scale = settings.count_scale
+    # by hand: the FIFO of 3 is full at the third SYNC, which takes the first record; each later
+    # SYNC takes the next one: the record sent before SYNC k is applied at SYNC k + 2
+    assert targets[0] == targets[1] == pytest.approx(theta0[0], abs=scale)  # filling: holding where it stood
+    for k in range(2, 8):
+        assert targets[k] == pytest.approx(records[k - 2] * scale, abs=1e-9)
+    # depth 1 (the default): applied at the SYNC after it came, as in CSP
+    _, _, plain = _ip_cycles(HilSettings(drive_eds=path), records)
+    assert [round(x / scale) for x in plain] == records
+
+
+def test_an_ip_buffer_that_runs_empty_is_an_underflow(tmp_path):
+    settings = HilSettings(drive_eds=_with_ip_buffer(tmp_path, "ipbuf.eds"), ip_buffer=3)
+    base = round(0.1106495 / settings.count_scale)
+    records = [base + 100 * k for k in range(5)] + [None] * 4  # the master stops sending
+    _, sim, targets = _ip_cycles(settings, records)
+    d = sim.drives[0]
+    under = [e for e in sim.events if e["kind"] == "ip_buffer" and e["node"] == 1]
+    assert len(under) == 1 and "underflow" in under[0]["detail"]
+    # by hand: after the last record (SYNC 4) the buffer holds records 3 and 4, taken at SYNCs 5 and
+    # 6; SYNC 7 finds it empty
+    scale = settings.count_scale
+    assert targets[6] == pytest.approx(records[4] * scale, abs=1e-9)
+    assert under[0]["time"] == pytest.approx(7 * load_machine().drive_cycle)
+    assert d.statusword() & 0x80  # warning while it is empty
+    too_deep = HilSettings(drive_eds=_with_ip_buffer(tmp_path, "small.eds", most=2), ip_buffer=3)
+    with pytest.raises(ConfigurationError, match=r"hil.ip_buffer = 3 records, more than .*0x60C4:1 .* = 2"):
+        _setup(too_deep)
