@@ -177,6 +177,8 @@ def setup_lines(setup: dict[Any, dict[str, Any]]) -> list[str]:
         text = f"profile {rec['profile']!r}, mode {rec['mode']} ({MODE_NAMES.get(rec['mode'], '?')})"
         if rec.get("homing_method") is not None:
             text += f", homed (method {rec['homing_method']})"
+        if rec.get("sync_window"):
+            text += f", synchronous window {rec['sync_window'] * 1e6:.0f} us"
         if rec["skipped"]:
             text += f"; skipped, not in the drive's description: {', '.join(rec['skipped'])}"
         groups.setdefault(text, []).append(str(nid))
