@@ -235,6 +235,7 @@ class DriveSimulator:
             for d in drives:
                 nid, leg = d.node_id, d.leg
                 counter = heard.pop(nid, None)
+                d.true_position = theta[leg]  # the switches of 0x60FD act on the true slider
                 if d.config is None:
                     d.load_configuration()
                 for cob, data in d.cycle(k, t, counter is not None, counter or 0, encoder[leg], None if load is None else load[leg]):
