@@ -401,3 +401,17 @@ def test_an_ip_buffer_that_runs_empty_is_an_underflow(tmp_path):
     too_deep = HilSettings(drive_eds=_with_ip_buffer(tmp_path, "small.eds", most=2), ip_buffer=3)
     with pytest.raises(ConfigurationError, match=r"hil.ip_buffer = 3 records, more than .*0x60C4:1 .* = 2"):
         _setup(too_deep)
+
+
+def test_the_ip_buffer_fifo_drops_a_record_that_finds_it_full_and_the_ring_overwrites():
+    from hexapod.hil.node import _IpBuffer
+
+    fifo, ring = _IpBuffer(2, ring=False), _IpBuffer(2, ring=True)
+    for buf in (fifo, ring):
+        assert buf.push(1.0) and buf.pop() is None  # filling: nothing taken yet
+        assert buf.push(2.0)
+    assert not fifo.push(3.0) and fifo.overflows == 1 and list(fifo.records) == [1.0, 2.0]
+    assert ring.push(3.0) and list(ring.records) == [2.0, 3.0]
+    assert [fifo.pop(), fifo.pop(), fifo.pop()] == [1.0, 2.0, None] and fifo.underflows == 1
+    fifo.clear(enable=False)
+    assert not fifo.push(4.0) and not fifo.records  # 0x60C4:06 = 0: cleared, access disabled
