@@ -42,7 +42,7 @@ from hexapod.models.exceptions import InputError
 from .bus import frame
 from .exceptions import BusError, ConfigurationError
 from .description import check_description, has, layouts_for, load_description, mapped_sub, object_name
-from .profiles import DriveProfile, load_profiles, match_profile
+from .profiles import ON_THE_SPOT, DriveProfile, load_profiles, match_profile
 from .protocol import (COB_NMT, COB_SYNC, CW_OPERATION_MODE, DEVICE_TYPE, HEARTBEAT_BASE, MAPPINGS, MODE_BIT, MODE_CSP,
                        MODE_HOMING, MODE_IP, MODE_NAMES, OD, SW_HOMING_ATTAINED, SW_HOMING_ERROR, SW_TARGET_REACHED,
                        Controlword, DriveState, NmtState, Scaling, frame_bits, state_from_statusword)
@@ -183,6 +183,14 @@ class Cia402Master:
         """Per leg: the cyclic position mode set up (8 CSP, 7 interpolated position)."""
         self.skipped: dict[int, list[str]] = {}
         """Per node id: the optional settings skipped because the drive's description lacks them."""
+        self.sync_windows = [0.0] * 6
+        """Per leg: the synchronous window 0x1007 (s) written or read at set-up; 0: none (the
+        freshness of its TPDOs is judged by receive time after SYNC alone)."""
+        self.window_clock: bool | None = None
+        """The receive time stamps share the SYNC's clock closely enough to judge the window by
+        (the wire model's clock, or real time); None: decided at the first collect (lockstep on
+        python-can's virtual bus stamps with the wall clock of a simulation: not judged)."""
+        self._window_end: list[float] | None = None
         self.homed: dict[int, int] = {}
         """Per node id: the homing method run at set-up (incremental encoders)."""
         for leg, nid in enumerate(settings.node_ids):
@@ -261,6 +269,7 @@ class Cia402Master:
         self._expected = 0
         self._boot_callbacks: dict[int, bool] = {}
         self._ip: list[bool] | None = None
+        self._windowed = False
 
     # -- receiving -------------------------------------------------------------------------------
     def _emcy_callback(self, leg: int) -> Callable[[Any], None]:
@@ -284,6 +293,9 @@ class Cia402Master:
             if len(data) >= size:
                 raw = bytes(data) if len(data) == size else bytes(data[:size])
                 ctr = self._expected if stamp >= self._sync_stamp else -2  # received before this SYNC: older
+                ends = self._window_end
+                if ends is not None and stamp > ends[leg]:
+                    ctr = -3  # after the synchronous window 0x1007: late
                 for field, value in zip(fields, unpack(raw)):
                     if field is None:
                         ctr = value
@@ -385,11 +397,23 @@ class Cia402Master:
                     raise BusError(f"cannot send on {self.bus.channel_info}: {err}") from err
             wait = max(0.5, 2 * s.sdo_timeout)
         theta0 = np.empty(6)
-        actual = []
+        actual: list[int | None] = []
+        homing = []
         for leg, node in enumerate(self.nodes):
-            self._configure(leg, node)
+            if self._configure(leg, node):
+                homing.append(leg)
+                actual.append(None)
+                continue
             actual.append(self._sdo_read(node, OD.POSITION_ACTUAL))
-            theta0[leg] = self.scaling.position(actual[-1])
+        if homing:
+            self._home_all(homing)
+            for leg in homing:
+                node = self.nodes[leg]
+                self._set_mode(node, self.modes[leg])
+                self._map(leg, node)
+                actual[leg] = self._sdo_read(node, OD.POSITION_ACTUAL)
+        for leg, counts in enumerate(actual):
+            theta0[leg] = self.scaling.position(counts)
         broken = check_start(theta0) if check_start is not None else []
         if broken:
             raise ConfigurationError(f"start pose from the drives' positions {np.round(theta0, 6).tolist()} m breaks "
@@ -423,11 +447,17 @@ class Cia402Master:
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
             raise ConfigurationError(f"node {node.id}: SDO read {object_name(index, sub)}: {err}") from err
 
-    def _configure(self, leg: int, node: canopen.RemoteNode) -> None:
+    def incremental(self, profile: DriveProfile) -> bool:
+        """The drive's encoder is incremental (``hil.encoders``, else its profile): homing first."""
+        encoders = self.settings.encoders
+        return profile.encoder == "incremental" if encoders is None else encoders == "incremental"
+
+    def _configure(self, leg: int, node: canopen.RemoteNode) -> bool:
         """Identify the drive (0x1000, 0x1018 -> its profile), check its description against what
         the master needs (the modes the drive reports in 0x6502), write the settings it lists
         (the optional ones it lacks are skipped and reported in :attr:`skipped`), home an
-        incremental encoder, set the cyclic mode and map the PDOs."""
+        incremental encoder, set the cyclic mode and map the PDOs. Returns True for a drive to
+        home first (its mode and PDOs are set after homing)."""
         s, lim, sc = self.settings, self.limits, self.scaling
         od = node.object_dictionary
         device = self._sdo_read(node, OD.DEVICE_TYPE)
@@ -492,6 +522,11 @@ class Cia402Master:
         ]
         if mode == MODE_IP:
             writes.append((OD.IP_SUB_MODE, None, 0, False))  # linear interpolation
+            writes += self._ip_buffer_writes(node)
+        if s.sync_window is not None:
+            writes.append((OD.SYNC_WINDOW, None, int(round(s.sync_window * 1e6)), False))
+        elif has(od, OD.SYNC_WINDOW):  # the drive's own window: the freshness of its TPDOs is judged by it
+            self.sync_windows[leg] = int(self._sdo_read(node, OD.SYNC_WINDOW)) * 1e-6
         for index, sub, value, required in writes:
             if not has(od, index, sub):
                 if required:
@@ -500,10 +535,14 @@ class Cia402Master:
                 skipped.append(object_name(index, sub))
                 continue
             self._sdo_write(node, index, sub, value)
-        if profile.encoder == "incremental":
-            self._home(leg, node, profile, supported)
+            if index == OD.SYNC_WINDOW:
+                self.sync_windows[leg] = value * 1e-6
+        if self.incremental(profile):
+            self._homing_checks(leg, node, profile, supported)
+            return True  # homed with the others, then its mode and PDOs (setup)
         self._set_mode(node, mode)
         self._map(leg, node)
+        return False
 
     def _scaling_writes(self, node: canopen.RemoteNode, profile: DriveProfile) -> list[tuple[int, int | None, Any, bool]]:
         """The writes that make the drive's position unit ``count_scale`` m (the profile's way)."""
@@ -522,6 +561,21 @@ class Cia402Master:
         motor, shaft = profile.gear
         return [(OD.FEED_CONSTANT, 1, int(round(feed)), True), (OD.FEED_CONSTANT, 2, 1, True),
                 (OD.GEAR_RATIO, 1, motor, False), (OD.GEAR_RATIO, 2, shaft, False)]
+
+    def _ip_buffer_writes(self, node: canopen.RemoteNode) -> list[tuple[int, int | None, Any, bool]]:
+        """Interpolated position's input buffer 0x60C4, where the drive has it: clear it (sub 6 =
+        0), its size ``hil.ip_buffer`` records (sub 2; at most sub 1, read from the drive), a FIFO
+        (sub 3 = 0), then enable it (sub 6 = 1)."""
+        od, n = node.object_dictionary, self.settings.ip_buffer
+        if not has(od, OD.IP_DATA_CONFIGURATION, 2):
+            return []
+        if has(od, OD.IP_DATA_CONFIGURATION, 1):
+            most = int(self._sdo_read(node, OD.IP_DATA_CONFIGURATION, 1))
+            if n > most:
+                raise ConfigurationError(f"node {node.id}: hil.ip_buffer = {n} records, more than the drive's maximum buffer size "
+                                         f"{object_name(OD.IP_DATA_CONFIGURATION, 1)} = {most}")
+        index = OD.IP_DATA_CONFIGURATION
+        return [(index, 6, 0, False), (index, 2, n, True), (index, 3, 0, False), (index, 6, 1, False)]
 
     def _speed_writes(self, node: canopen.RemoteNode, profile: DriveProfile) -> list[tuple[int, int | None, Any, bool]]:
         """0x6080 max motor speed (rpm) from the actuator speed limit, where the profile gives the lead."""
@@ -547,41 +601,91 @@ class Cia402Master:
                                          f"expected {mode} ({MODE_NAMES.get(mode, 'mode')})")
             time.sleep(ENABLE_POLL)
 
-    def _home(self, leg: int, node: canopen.RemoteNode, profile: DriveProfile, supported: int) -> None:
-        """Homing (mode 6) of an incremental encoder: 0x6098 = the profile's method, 0x607C = the
-        leg's home position, enable, start (controlword bit 4), wait for homing attained and target
-        reached, then shutdown; 0x6064 is valid from then on."""
-        s = self.settings
-        od = node.object_dictionary
+    def _homing_checks(self, leg: int, node: canopen.RemoteNode, profile: DriveProfile, supported: int) -> None:
+        """What homing needs of the settings and of the drive (refused naming it)."""
+        s, od = self.settings, node.object_dictionary
         if s.home_positions is None:
             raise ConfigurationError(f"node {node.id}: {profile.describe()} has an incremental encoder: hil.home_positions "
                                      "(the actuator positions homing establishes) is needed before theta0 is read")
         if not supported & MODE_BIT[MODE_HOMING]:
             raise ConfigurationError(f"node {node.id}: {object_name(OD.SUPPORTED_MODES)} = 0x{supported:08X} has no homing "
                                      f"(6, bit 5); the incremental encoder of {profile.describe()} needs it")
-        for index in (OD.HOMING_METHOD, OD.HOME_OFFSET):
-            if not has(od, index):
-                raise ConfigurationError(f"node {node.id}: {object_name(index)} missing from the drive's description; homing needs it")
-        self._sdo_write(node, OD.HOMING_METHOD, None, profile.homing_method)
-        self._sdo_write(node, OD.HOME_OFFSET, None, self.scaling.counts(s.home_positions[leg]))
-        self._set_mode(node, MODE_HOMING)
-        self._enable(node)
-        self._sdo_write(node, OD.CONTROLWORD, None, int(Controlword.ENABLE_OPERATION) | CW_OPERATION_MODE)
-        deadline = time.monotonic() + HOMING_TIMEOUT
+        needed = [(OD.HOMING_METHOD, None), (OD.HOME_OFFSET, None)]
+        if profile.homing_method not in ON_THE_SPOT:
+            needed += [(OD.HOMING_SPEEDS, 1), (OD.HOMING_SPEEDS, 2), (OD.HOMING_ACCELERATION, None)]
+        for index, sub in needed:
+            if not has(od, index, sub):
+                raise ConfigurationError(f"node {node.id}: {object_name(index, sub)} missing from the drive's description; "
+                                         f"homing method {profile.homing_method} needs it")
+
+    def _home_all(self, legs: list[int]) -> None:
+        """Homing (mode 6) of the drives with incremental encoders, all together: 0x6098 = the
+        profile's method, 0x607C = the leg's home position, the speeds 0x6099:1/2 and acceleration
+        0x609A (a method that moves), enable, start every drive (controlword bit 4), wait for
+        homing attained and target reached on all of them within :func:`homing_timeout`, then
+        shutdown; 0x6064 is valid from then on. A homing error or the time-out stops every drive
+        (quick stop) and refuses the set-up.
+
+        Homing on a switch moves the platform: it is run only when all six legs home with the same
+        method, speeds and acceleration (the legs move together, at one speed, toward the same end:
+        a platform that starts level moves vertically), started one after the other within a few
+        SDO exchanges."""
+        s, sc = self.settings, self.scaling
+        profiles = [self.profile[self.nodes[leg].id] for leg in legs]
+        moving = [p for p in profiles if p.homing_method not in ON_THE_SPOT]
+        if moving:
+            plans = {(p.homing_method, p.homing_switch_speed, p.homing_zero_speed, p.homing_acceleration) for p in profiles}
+            if len(legs) != 6 or len(plans) != 1:
+                raise ConfigurationError(
+                    f"node {self.nodes[legs[0]].id}: homing method {moving[0].homing_method} moves the platform: all six legs must "
+                    f"home together with one method, speeds and acceleration (homing: legs {', '.join(str(leg + 1) for leg in legs)}; "
+                    f"plans {sorted(plans, key=str)})")
+        for leg, profile in zip(legs, profiles):
+            node = self.nodes[leg]
+            self._sdo_write(node, OD.HOMING_METHOD, None, profile.homing_method)
+            self._sdo_write(node, OD.HOME_OFFSET, None, sc.counts(s.home_positions[leg]))
+            if profile.homing_method not in ON_THE_SPOT:
+                self._sdo_write(node, OD.HOMING_SPEEDS, 1, max(1, int(round(profile.homing_switch_speed / s.count_scale))))
+                self._sdo_write(node, OD.HOMING_SPEEDS, 2, max(1, int(round(profile.homing_zero_speed / s.count_scale))))
+                self._sdo_write(node, OD.HOMING_ACCELERATION, None, max(1, int(round(profile.homing_acceleration / s.count_scale))))
+            self._set_mode(node, MODE_HOMING)
+            self._enable(node)
+        timeout = max(homing_timeout(p, float(self.limits.stroke_max - self.limits.stroke_min)) for p in profiles)
+        for leg in legs:  # start them together
+            self._sdo_write(self.nodes[leg], OD.CONTROLWORD, None, int(Controlword.ENABLE_OPERATION) | CW_OPERATION_MODE)
+        deadline = time.monotonic() + timeout
         done = SW_HOMING_ATTAINED | SW_TARGET_REACHED
-        while True:
-            sw = self._sdo_read(node, OD.STATUSWORD)
-            if sw & SW_HOMING_ERROR:
-                raise ConfigurationError(f"node {node.id}: homing method {profile.homing_method}: homing error (statusword 0x{sw:04X})")
-            if sw & done == done:
+        waiting = list(legs)
+        while waiting:
+            for leg in list(waiting):
+                node = self.nodes[leg]
+                sw = self._sdo_read(node, OD.STATUSWORD)
+                if sw & SW_HOMING_ERROR:
+                    self._stop_homing(legs)
+                    raise ConfigurationError(f"node {node.id}: homing method {profiles[legs.index(leg)].homing_method}: homing "
+                                             f"error (statusword 0x{sw:04X}); every homing drive quick-stopped")
+                if sw & done == done:
+                    waiting.remove(leg)
+            if not waiting:
                 break
             if time.monotonic() >= deadline:
-                raise ConfigurationError(f"node {node.id}: homing method {profile.homing_method} not attained in "
-                                         f"{HOMING_TIMEOUT:g} s (statusword 0x{sw:04X})")
+                self._stop_homing(legs)
+                raise ConfigurationError(
+                    f"node {self.nodes[waiting[0]].id}: homing method {profiles[legs.index(waiting[0])].homing_method} not attained in "
+                    f"{timeout:.3g} s (the time-out from the stroke and the homing speeds; not attained: nodes "
+                    f"{', '.join(str(self.nodes[leg].id) for leg in waiting)}); every homing drive quick-stopped")
             time.sleep(ENABLE_POLL)
-        self._sdo_write(node, OD.CONTROLWORD, None, int(Controlword.SHUTDOWN))
-        self._wait_state(node, Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON)
-        self.homed[node.id] = profile.homing_method
+        for leg, profile in zip(legs, profiles):
+            node = self.nodes[leg]
+            self._sdo_write(node, OD.CONTROLWORD, None, int(Controlword.SHUTDOWN))
+            self._wait_state(node, Controlword.SHUTDOWN, DriveState.READY_TO_SWITCH_ON)
+            self.homed[node.id] = profile.homing_method
+
+    def _stop_homing(self, legs: list[int]) -> None:
+        """Quick stop (controlword 0x0002) to every homing drive, errors ignored (set-up fails anyway)."""
+        for leg in legs:
+            with contextlib.suppress(ConfigurationError):
+                self._sdo_write(self.nodes[leg], OD.CONTROLWORD, None, int(Controlword.QUICK_STOP))
 
     def _map(self, leg: int, node: canopen.RemoteNode) -> None:
         """Write the PDO mapping of the settings (:data:`.protocol.MAPPINGS`, the target in 0x60C1:1
@@ -654,6 +758,7 @@ class Cia402Master:
     def start(self) -> None:
         """NMT start (all nodes): the drives go OPERATIONAL, PDOs flow from the next SYNC."""
         self._ip = [mode == MODE_IP for mode in self.modes] if MODE_IP in self.modes else None
+        self._windowed = any(w > 0 for w in self.sync_windows)
         self.log.start_cyclic()
         self._send(frame(COB_NMT, bytes([0x01, 0x00])), None)  # start remote node
         for node in self.nodes:
@@ -697,7 +802,9 @@ class Cia402Master:
         self._expected = counter
         self.late = [False] * 6
         self.repeated = [False] * 6
-        self._sync_stamp = self.stamp()
+        self._sync_stamp = stamp = self.stamp()
+        if self.window_clock and self._windowed:
+            self._window_end = [stamp + w if w > 0 else math.inf for w in self.sync_windows]
         self._send(frame(COB_SYNC, bytes((counter,))), None)
         if k % self._heartbeat_every == 0:
             self._send(frame(HEARTBEAT_BASE + self.settings.master_node_id, bytes((NmtState.OPERATIONAL,))), None)
@@ -706,6 +813,8 @@ class Cia402Master:
         """Read what arrived: everything waiting (deadline None, lockstep), or until every TPDO of
         this SYNC is in or ``time.perf_counter()`` passes the deadline (real time)."""
         recv, dispatch = self.bus.recv, self._dispatch
+        if self.window_clock is None:
+            self.window_clock = deadline is not None or self.stamp is not time.time
         if deadline is None:
             msg = recv(0.0)
             while msg is not None:
@@ -791,8 +900,18 @@ BOOT_ATTEMPTS = 3
 ENABLE_TIMEOUT = 1.0
 """Longest wait for a drive to reach the state a controlword asks for, s."""
 ENABLE_POLL = 0.005
-HOMING_TIMEOUT = 5.0
-"""Longest wait for homing attained, s."""
+
+
+def homing_timeout(profile: DriveProfile, stroke: float) -> float:
+    """The longest wait for homing attained, s: on the current position (35, 37) 1 s; on a switch
+    1.5 times the time to search the whole stroke at 0x6099:1, to brake from it and to leave the
+    switch over the braking distance at 0x6099:2 (with the accelerations at 0x609A), plus 0.5 s
+    for the set-up's SDO exchanges."""
+    if profile.homing_method in ON_THE_SPOT:
+        return 1.0
+    fast, slow, accel = profile.homing_switch_speed, profile.homing_zero_speed, profile.homing_acceleration
+    motion = stroke / fast + 2.0 * fast / accel + fast ** 2 / (2.0 * accel) / slow + 2.0 * slow / accel
+    return 1.5 * motion + 0.5
 
 
 def interpolation_period(cycle: float) -> tuple[int, int]:

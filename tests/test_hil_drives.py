@@ -266,3 +266,152 @@ def test_description_and_profile_paths_in_a_config_file_are_relative_to_its_fold
     assert settings.drive_profiles == str(folder / "p.toml")
     with pytest.raises(InputError, match=r"x.eds: drive description \(EDS/DCF\) not found"):
         load_description(settings.eds_of(0), 1)
+
+
+def test_tpdos_after_the_synchronous_window_are_late_and_rpdos_after_it_discarded(tmp_path):
+    # On the wire model (1 Mbit/s) a classical frame of n bytes takes 47 + 8 n bits plus at most
+    # (34 + 8 n - 1) // 4 stuff bits: SYNC (1 byte) 55..65 us, an 8-byte TPDO 111..135 us. They
+    # follow SYNC in node order (arbitration by identifier), so node 1's TPDO is in by 65 + 135 =
+    # 200 us and node 2's not before 55 + 2 * 111 = 277 us: with a 250 us window only node 1's is
+    # in time. The master's RPDOs go after every TPDO, outside the window: the drives discard them
+    # and their RPDO deadline (0x1400:05, 20 ms) faults them.
+    window = 250e-6
+    result = _run(tmp_path, HilSettings(sync_window=window), duration=0.1)
+    downloads = _sdo_downloads(tmp_path / "run.log")
+    assert {(nid, data) for nid, index, _, data in downloads if index == 0x1007} == {(n, struct.pack("<I", 250)) for n in range(1, 7)}
+    per = result.frames["per_node"]
+    cycles = int(round(result.stop["time"] / load_machine().drive_cycle))
+    assert all(per[n]["late"] >= cycles for n in range(2, 7))  # late in every cycle up to the stop
+    assert per[1]["late"] <= 0.05 * per[2]["late"]  # node 1: in time (bar a SYNC held up behind other frames)
+    assert not result.stop["normal_end"]
+    faults = {e.node for e in result.events if e.kind == "drive_fault" and "0x8250" in e.detail}
+    assert faults == set(range(1, 7))
+    # the same run without a window: nothing late, a normal end
+    plain = _run(tmp_path, HilSettings(), "plain.log", duration=0.1)
+    assert plain.stop["normal_end"] and plain.frames["late"] == 0
+
+
+def test_incremental_encoders_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["hil", "figure8", "--duration", "0.1", "--encoders", "incremental", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "hil.encoders = 'incremental'" in err and "hil.home_positions" in err and err.count("\n") == 1
+    config = tmp_path / "hil.toml"
+    config.write_text('[hil]\nencoders = "relative"\n', encoding="utf-8")
+    assert main(["hil", "figure8", "--duration", "0.1", "--config", str(config), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "hil.toml: hil.encoders = 'relative': expected one of absolute, incremental" in err and err.count("\n") == 1
+    assert not out.exists()
+    # with the home positions given, the master homes every drive (on the shipped profile's method 17)
+    # before theta0; the simulated encoders counted from 0 where they powered up
+    settings, _ = __import__("hexapod.hil.settings", fromlist=["x"]).read_hil_config(None, encoders="incremental",
+                                                                                      home_positions=(0.005,) * 6)
+    machine = load_machine()
+    plant = Plant(machine)
+    theta0, master, _ = _setup(settings, plant=plant)
+    assert master.homed == {n: 17 for n in range(1, 7)}
+    assert np.abs(theta0 - plant.theta).max() <= 0.005 * machine.drive_cycle  # the zero speed's travel in a cycle
+
+
+def test_external_drives_need_their_own_description(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["hil", "figure8", "--duration", "0.1", "--drives", "external", "--realtime", "--interface", "virtual",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "hil.drive_eds: required with hil.drives = 'external' (--drive-eds FILE" in err and err.count("\n") == 1
+    assert not out.exists()
+    HilSettings(drives="external", drive_eds="drive.eds").check_external()  # given: accepted
+
+
+def _with_ip_buffer(tmp_path, name: str, most: int = 8) -> str:
+    """An interpolated-position-only drive (0x6502 = bit 6) whose description has the input buffer
+    0x60C4 (CiA 402: max size, actual size, organisation, position, record size, clear)."""
+    path = _eds(tmp_path, name, modes=0x40)
+    cp = configparser.ConfigParser()
+    cp.optionxform = str
+    cp.read(path)
+    cp["60C4"] = {"ParameterName": "Interpolation data configuration", "ObjectType": "0x9", "SubNumber": "7"}
+    subs = [("Highest sub-index supported", "0x0005", "ro", "6"), ("Maximum buffer size", "0x0007", "ro", str(most)),
+            ("Actual buffer size", "0x0007", "rw", "1"), ("Buffer organisation", "0x0005", "rw", "0"),
+            ("Buffer position", "0x0006", "rw", "0"), ("Size of data record", "0x0005", "wo", "4"),
+            ("Buffer clear", "0x0005", "wo", "0")]
+    for sub, (pname, dtype, access, default) in enumerate(subs):
+        cp[f"60C4sub{sub}"] = {"ParameterName": pname, "ObjectType": "0x7", "DataType": dtype, "AccessType": access,
+                               "DefaultValue": default, "PDOMapping": "0"}
+    listed = cp["OptionalObjects"]
+    n = int(listed["SupportedObjects"]) + 1
+    listed[str(n)], listed["SupportedObjects"] = "0x60C4", str(n)
+    with open(path, "w") as f:
+        cp.write(f, space_around_delimiters=False)
+    return path
+
+
+def _ip_cycles(settings, records: list[int]):
+    """Set up, start the drives and feed them one interpolation record per SYNC (None: no RPDO);
+    returns the simulator and each drive cycle's internal target of leg 1 (m)."""
+    from hexapod.hil.protocol import RPDO1
+
+    theta0, master, sim = _setup(settings)
+    assert master.modes == [7] * 6
+    for d in sim.drives:  # NMT start: the drives read the configuration the master wrote
+        d.node.nmt.state = "OPERATIONAL"
+        d.load_configuration()
+    targets = []
+    for record in records:
+        for d in sim.drives:
+            d.pending = None if record is None else RPDO1.pack(0x1F, record, 0)
+        sim.tick()
+        targets.append(sim.drives[0].axis.target)
+    return theta0, sim, targets
+
+
+def test_the_ip_buffer_adds_its_depth_less_one_cycles_of_latency(tmp_path):
+    path = _with_ip_buffer(tmp_path, "ipbuf.eds")
+    settings = HilSettings(drive_eds=path, ip_buffer=3)
+    base = round(0.1106495 / settings.count_scale)  # where the sliders are (the plant's home), counts
+    records = [base + 100 * k for k in range(8)]
+    theta0, sim, targets = _ip_cycles(settings, records)
+    d = sim.drives[0]
+    assert d.node.value(0x60C4, 2) == 3 and d.node.value(0x60C4, 3) == 0  # what the master wrote: 3 records, FIFO
+    scale = settings.count_scale
+    # by hand: the FIFO of 3 is full at the third SYNC, which takes the first record; each later
+    # SYNC takes the next one: the record sent before SYNC k is applied at SYNC k + 2
+    assert targets[0] == targets[1] == pytest.approx(theta0[0], abs=scale)  # filling: holding where it stood
+    for k in range(2, 8):
+        assert targets[k] == pytest.approx(records[k - 2] * scale, abs=1e-9)
+    # depth 1 (the default): applied at the SYNC after it came, as in CSP
+    _, _, plain = _ip_cycles(HilSettings(drive_eds=path), records)
+    assert [round(x / scale) for x in plain] == records
+
+
+def test_an_ip_buffer_that_runs_empty_is_an_underflow(tmp_path):
+    settings = HilSettings(drive_eds=_with_ip_buffer(tmp_path, "ipbuf.eds"), ip_buffer=3)
+    base = round(0.1106495 / settings.count_scale)
+    records = [base + 100 * k for k in range(5)] + [None] * 4  # the master stops sending
+    _, sim, targets = _ip_cycles(settings, records)
+    d = sim.drives[0]
+    under = [e for e in sim.events if e["kind"] == "ip_buffer" and e["node"] == 1]
+    assert len(under) == 1 and "underflow" in under[0]["detail"]
+    # by hand: after the last record (SYNC 4) the buffer holds records 3 and 4, taken at SYNCs 5 and
+    # 6; SYNC 7 finds it empty
+    scale = settings.count_scale
+    assert targets[6] == pytest.approx(records[4] * scale, abs=1e-9)
+    assert under[0]["time"] == pytest.approx(7 * load_machine().drive_cycle)
+    assert d.statusword() & 0x80  # warning while it is empty
+    too_deep = HilSettings(drive_eds=_with_ip_buffer(tmp_path, "small.eds", most=2), ip_buffer=3)
+    with pytest.raises(ConfigurationError, match=r"hil.ip_buffer = 3 records, more than .*0x60C4:1 .* = 2"):
+        _setup(too_deep)
+
+
+def test_the_ip_buffer_fifo_drops_a_record_that_finds_it_full_and_the_ring_overwrites():
+    from hexapod.hil.node import _IpBuffer
+
+    fifo, ring = _IpBuffer(2, ring=False), _IpBuffer(2, ring=True)
+    for buf in (fifo, ring):
+        assert buf.push(1.0) and buf.pop() is None  # filling: nothing taken yet
+        assert buf.push(2.0)
+    assert not fifo.push(3.0) and fifo.overflows == 1 and list(fifo.records) == [1.0, 2.0]
+    assert ring.push(3.0) and list(ring.records) == [2.0, 3.0]
+    assert [fifo.pop(), fifo.pop(), fifo.pop()] == [1.0, 2.0, None] and fifo.underflows == 1
+    fifo.clear(enable=False)
+    assert not fifo.push(4.0) and not fifo.records  # 0x60C4:06 = 0: cleared, access disabled
