@@ -9,6 +9,7 @@ import json
 import can
 
 from hexapod.cli.main import main
+from hexapod.hil.protocol import standard_eds_path
 
 NMT_RESET_COMMUNICATION = 0x82
 """CiA 301 NMT command specifier."""
@@ -29,7 +30,8 @@ def test_bus_off_from_the_start_fails_set_up_with_its_files_written(tmp_path, ca
 
 def test_external_drives_that_never_boot_leave_the_master_s_nmt_resets_in_the_can_log(tmp_path, capsys):
     out = tmp_path / "run"
-    args = ["hil", "--drives", "external", "--realtime", "--duration", "0.01", "--out", str(out)]
+    args = ["hil", "--drives", "external", "--realtime", "--drive-eds", str(standard_eds_path()), "--duration", "0.01",
+            "--out", str(out)]
     assert main(args) == 1
     err = capsys.readouterr().err
     assert "no boot-up message" in err and "missing: 1, 2, 3, 4, 5, 6" in err
