@@ -11,6 +11,8 @@ simulated drives) are one :class:`BusGroup`, routing each frame to its drive's b
 
 from __future__ import annotations
 
+import selectors
+import time
 from typing import Any
 
 import can
@@ -88,7 +90,9 @@ class ChannelBus(can.BusABC):
     (their node ids) and, on a CAN FD bus, the frame format. With ``fd`` every data frame sent
     goes out in FD format with bit-rate switch, its data padded with zeros to an FD length (the
     CANopen content is unchanged: docs/hil.md, "CAN FD"); remote frames stay classical (FD has
-    none). Received frames pass unchanged.
+    none). Received frames pass unchanged but for their ``channel``, which becomes the bus's
+    index (0-based, python-can's field for the channel a frame was received on): the master logs
+    each frame with its bus, and the simulated drives hear a broadcast only on their own bus.
     """
 
     def __init__(self, bus: can.BusABC, nodes: tuple[int, ...], index: int = 0, fd: bool = False, **kwargs: Any):
@@ -109,7 +113,12 @@ class ChannelBus(can.BusABC):
         self._inner.send(msg, timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        return self._inner.recv(timeout), False
+        # the inner handle's own _recv_internal: its BusABC.recv layer (filters: none are set on
+        # it) costs a few microseconds per poll, and the group polls every bus each time
+        msg, filtered = self._inner._recv_internal(timeout)
+        if msg is not None:
+            msg.channel = self.index
+        return msg, filtered
 
     def fileno(self) -> int:
         return self._inner.fileno()
@@ -143,9 +152,11 @@ class BusGroup(can.BusABC):
 
     ``send`` routes by COB-ID: a frame of a node (COB-ID & 0x7F a node id on one bus: RPDO, SDO,
     TPDO, EMCY, heartbeat of a drive) goes to that node's bus; the broadcasts (NMT, SYNC, the
-    master's heartbeat: any other COB-ID) go to every bus, each bus carrying its own. ``recv``
-    returns what any bus received, taking the buses in turn; waiting with a time-out polls them
-    (select on their file descriptors where every bus has one).
+    master's heartbeat: any other COB-ID) go to every bus, each bus carrying its own, but a bus
+    :meth:`silence`\ d (its controller bus-off: the master no longer transmits there). ``recv``
+    returns what any bus received, taking the buses in turn (each frame's ``channel`` its bus's
+    index); waiting with a time-out polls them (select on their file descriptors where every bus
+    has one).
     """
 
     def __init__(self, members: list[ChannelBus], **kwargs: Any):
@@ -154,14 +165,23 @@ class BusGroup(can.BusABC):
         self.members = list(members)
         self._route = {nid: m for m in self.members for nid in m.nodes}
         self._next = 0
+        self._fds: list[int] | None | bool = False  # not looked up yet
         self.refused: list[tuple[int, int, str]] = []
         """(COB-ID, bus index, error) of each broadcast some but not all buses refused (lost on those)."""
+        self.last_refused: list[tuple[int, can.CanError]] = []
+        """(bus index, error) of each bus that refused the last broadcast sent."""
+        self.silenced: set[int] = set()
+        """The indices of the buses broadcasts no longer go to."""
         super().__init__(channel=", ".join(m.channel_info for m in self.members), **kwargs)
         self.channel_info = " + ".join(m.channel_info for m in self.members)
 
     def bus_of(self, node_id: int) -> ChannelBus | None:
         """The bus the drive ``node_id`` is on (None: on none)."""
         return self._route.get(node_id)
+
+    def silence(self, index: int) -> None:
+        """Send no more broadcasts on bus ``index`` (its controller went bus-off)."""
+        self.silenced.add(int(index))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         member = self._route.get(msg.arbitration_id & 0x7F) if not msg.is_error_frame else None
@@ -170,13 +190,17 @@ class BusGroup(can.BusABC):
             return
         # a broadcast: a bus that refuses it does not keep it from the others, and a retry of the
         # caller must not repeat it on those that took it: it fails only if every bus refused it
-        errors = []
-        for m in self.members:
+        errors: list[tuple[int, can.CanError]] = []
+        live = [m for m in self.members if m.index not in self.silenced] if self.silenced else self.members
+        for m in live:
             try:
                 m.send(msg, timeout)
             except can.CanError as err:
                 errors.append((m.index, err))
-        if len(errors) == len(self.members):
+        self.last_refused = errors
+        if len(errors) == len(live):
+            if not live:
+                raise can.CanOperationError("every bus of the group is silenced (bus-off)")
             raise errors[0][1]
         self.refused.extend((msg.arbitration_id, index, str(err)) for index, err in errors)
 
@@ -185,7 +209,7 @@ class BusGroup(can.BusABC):
         start = self._next
         for i in range(n):
             m = members[(start + i) % n]
-            msg = m.recv(0.0)
+            msg = m._recv_internal(0.0)[0]  # no filters on the members: past BusABC.recv's layer
             if msg is not None:
                 self._next = (start + i + 1) % n
                 return msg
@@ -195,32 +219,38 @@ class BusGroup(can.BusABC):
         msg = self._poll()
         if msg is not None or timeout == 0.0:
             return msg, False
-        import selectors
-        import time
-
         deadline = None if timeout is None else time.monotonic() + timeout
-        try:
-            files = [m.fileno() for m in self.members]
-        except (NotImplementedError, OSError, AttributeError):
-            files = None
+        files = self._files()
         while True:
             left = None if deadline is None else deadline - time.monotonic()
             if left is not None and left <= 0:
                 return None, False
-            if files is not None and all(isinstance(f, int) and f >= 0 for f in files):
+            if files is not None:
                 with selectors.DefaultSelector() as sel:
                     for f in files:
                         sel.register(f, selectors.EVENT_READ)
                     sel.select(left)
+            elif len(self.members) == 1:  # one bus (CAN FD): wait on it
+                return self.members[0]._recv_internal(left)[0], False
             else:  # block briefly on one bus (in turn), then look at all
                 m = self.members[self._next]
                 self._next = (self._next + 1) % len(self.members)
-                msg = m.recv(min(1e-4, left) if left is not None else 1e-4)
+                msg = m._recv_internal(min(1e-4, left) if left is not None else 1e-4)[0]
                 if msg is not None:
                     return msg, False
             msg = self._poll()
             if msg is not None:
                 return msg, False
+
+    def _files(self) -> list[int] | None:
+        """The members' file descriptors, if every one has one (socketcan), else None (virtual)."""
+        if self._fds is False:
+            try:
+                files = [m.fileno() for m in self.members]
+            except (NotImplementedError, OSError, AttributeError):
+                files = None
+            self._fds = files if files is not None and all(isinstance(f, int) and f >= 0 for f in files) else None
+        return self._fds
 
     @property
     def state(self) -> can.BusState:

@@ -79,6 +79,13 @@ class DriveSimulator:
             self.network.add_node(drive.node)
             self.drives.append(drive)
         self._rpdo_cob = {RPDO1_BASE + d.node_id: d for d in self.drives}
+        members = getattr(bus, "members", None)
+        self._on_bus: dict[int, list[SimulatedDrive]] | None = None
+        """Several buses (a BusGroup): per bus index, the drives on it (a broadcast received on a
+        bus, its ``channel``, is heard by those only); None: one bus, every drive hears it."""
+        if members is not None and len(members) > 1:
+            self._on_bus = {m.index: [d for d in self.drives if d.node_id in m.nodes] for m in members}
+        self.buses = 1 if self._on_bus is None else len(self._on_bus)
         self._master_hb = HEARTBEAT_BASE + settings.master_node_id
         self.k = -1
         """Index of the last drive cycle (-1 before the first)."""
@@ -117,24 +124,38 @@ class DriveSimulator:
     # -- receiving ---------------------------------------------------------------------------------
     def pump(self, timeout: float = 0.0, until_sync: bool = False) -> int:
         """Handle every frame waiting on the bus (the first one waited for up to ``timeout``), or
-        those up to the first SYNC; returns the number of SYNCs among them."""
+        those up to the first SYNC; returns the number of SYNCs among them. Several buses: up to
+        the SYNC of every bus (the master sends them together, one per bus), waiting for the
+        others up to a tenth of the drive cycle after the first (a bus whose SYNC does not come,
+        bus-off, does not hold the drives of the others back longer)."""
         syncs = 0
         msg = self.bus.recv(timeout)
         while msg is not None:
             syncs += self._handle(msg)
             if until_sync and syncs:
-                break
+                if syncs >= self.buses:
+                    break
+                msg = self.bus.recv(0.0)
+                if msg is None:
+                    msg = self._next_sync(syncs)
+                continue
             msg = self.bus.recv(0.0)
         return syncs
+
+    def _next_sync(self, syncs: int) -> can.Message | None:
+        """Several buses, after ``syncs`` of their SYNCs: the next frame, waited for up to a tenth
+        of the drive cycle from now."""
+        return self.bus.recv(0.1 * self.cycle)
 
     def _handle(self, msg: can.Message) -> int:
         if msg.is_error_frame or msg.is_remote_frame:
             return 0
         cob, data = msg.arbitration_id, msg.data
         lost = _NOBODY if self._faulty is None else self._faulty.lost_by
+        hearers = self.drives if self._on_bus is None else self._on_bus.get(msg.channel, self.drives)
         if cob == COB_SYNC:
             counter = data[0] if len(data) else 0
-            for d in self.drives:
+            for d in hearers:
                 if d.node_id not in lost:
                     self._sync_heard[d.node_id] = counter
                     self.frames_received[d.node_id] += 1
@@ -145,14 +166,14 @@ class DriveSimulator:
             self.frames_received[drive.node_id] += 1
             return 0
         if cob == self._master_hb:
-            for d in self.drives:
+            for d in hearers:
                 if d.node_id not in lost:
                     d.master_heartbeat = (self.k + 1) * self.cycle if self._started else self.t
                     self.frames_received[d.node_id] += 1
             return 0
         if cob == COB_NMT:
             target = data[1] if len(data) > 1 else 0
-            for d in self.drives:
+            for d in hearers:
                 if target in (0, d.node_id) and d.node_id not in lost:
                     if d.ignore_resets and data and data[0] in (0x81, 0x82):  # still powering up: deaf to it
                         d.ignore_resets -= 1
