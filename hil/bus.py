@@ -153,7 +153,7 @@ class BusGroup(can.BusABC):
     ``send`` routes by COB-ID: a frame of a node (COB-ID & 0x7F a node id on one bus: RPDO, SDO,
     TPDO, EMCY, heartbeat of a drive) goes to that node's bus; the broadcasts (NMT, SYNC, the
     master's heartbeat: any other COB-ID) go to every bus, each bus carrying its own, but a bus
-    :meth:`silence`\ d (its controller bus-off: the master no longer transmits there). ``recv``
+    silenced by :meth:`silence` (its controller bus-off: the master no longer transmits there). ``recv``
     returns what any bus received, taking the buses in turn (each frame's ``channel`` its bus's
     index); waiting with a time-out polls them (select on their file descriptors where every bus
     has one).

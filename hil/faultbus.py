@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import can
 import numpy as np
 
+from .bus import frame
 from .protocol import COB_NMT, COB_SYNC, EMCY_BASE, HEARTBEAT_BASE, RPDO1_BASE, TPDO1_BASE, TPDO2_BASE
 
 if TYPE_CHECKING:
@@ -209,14 +210,17 @@ class FaultyBus(can.BusABC):
 
 class BusOffBus(can.BusABC):
     """A python-can bus in front of another that goes bus-off at a given time: from then on
-    ``send`` raises :class:`can.CanOperationError` and nothing is received, as a CAN controller
-    in bus-off state. ``now()`` gives the HIL time (s) against which ``at`` is compared.
+    ``send`` raises :class:`can.CanOperationError` and nothing is received but, once, the error
+    frame socketcan reports the state change with (class ``CAN_ERR_BUSOFF``), as a CAN controller
+    in bus-off state. ``now()`` gives the HIL time (s) against which ``at`` is compared. With
+    several buses it stands in front of one of them (the fault's ``bus``).
     """
 
     def __init__(self, bus: can.BusABC, at: float, now: Any, **kwargs: Any):
         self._inner = bus
         self._at = float(at)
         self._now = now
+        self._reported = False
         super().__init__(channel=getattr(bus, "channel_info", "bus-off"), **kwargs)
         self.channel_info = f"bus-off injector in front of {bus.channel_info}"
 
@@ -237,9 +241,23 @@ class BusOffBus(can.BusABC):
         if self.is_off:  # what arrives is not received: drain it
             while self._inner.recv(0.0) is not None:
                 pass
+            if not self._reported:
+                self._reported = True
+                return bus_off_frame(), False
             return None, False
         return self._inner.recv(timeout), False
 
     def shutdown(self) -> None:
         super().shutdown()
         self._inner.shutdown()
+
+
+CAN_ERR_BUSOFF = 0x00000040
+"""socketcan's error class of a controller gone bus-off (linux/can/error.h)."""
+
+
+def bus_off_frame() -> can.Message:
+    """The error frame socketcan delivers when the controller goes bus-off."""
+    msg = frame(CAN_ERR_BUSOFF, bytes(8))
+    msg.is_error_frame = True
+    return msg

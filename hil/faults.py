@@ -12,13 +12,15 @@ node id)::
     spike:node=2,at=1.0,counts=50000               one TPDO1 of node 2 reports its position
                                                    off by 50000 counts (the servo is unaffected)
     stale:node=4,at=3.0[,duration=D]               node 4 repeats its last TPDOs unchanged
-    bus-off:at=4.0                                 the master's controller goes bus-off: it can
-                                                   neither send nor receive from then on
+    bus-off:at=4.0[,bus=2]                         the master's controller of bus 2 (default 1, in
+                                                   the order of hil.buses) goes bus-off: it can
+                                                   neither send nor receive on it from then on
 
 Where faults act: frame loss, bursts and delays are applied where the drives receive and
 transmit (a frame lost towards a drive was sent by the master and is in its CAN log; a frame
 lost from a drive never reached the master); ``spike`` and ``stale`` corrupt what a drive
-reports, not what its servo sees; ``bus-off`` acts on the master's bus handle. Faults never
+reports, not what its servo sees; ``bus-off`` acts on the master's handle of that bus (the other
+buses go on). Faults never
 act before the first control cycle (set-up is clean).
 """
 
@@ -32,7 +34,7 @@ from typing import Any
 from hexapod.models.exceptions import InputError
 from hexapod.models.schema import Key, Table, read_table
 
-__all__ = ["FAULT_KEYS", "FAULT_KINDS", "Fault", "parse_fault", "faults_from_config"]
+__all__ = ["FAULT_KEYS", "FAULT_KINDS", "Fault", "check_fault_buses", "parse_fault", "faults_from_config"]
 
 _INT32 = 2**31 - 1
 _LONGEST = 1e6
@@ -50,7 +52,7 @@ FAULT_KEYS: dict[str, dict[str, Key | Table]] = {
     "drive-fault": {"node": _REQUIRED_NODE, "at": _REQUIRED_AT, "code": Key("int", lo=0x1000, hi=0xFFFF)},
     "spike": {"node": _REQUIRED_NODE, "at": _REQUIRED_AT, "counts": Key("int", lo=-_INT32, hi=_INT32, required=True)},
     "stale": {"node": _REQUIRED_NODE, "at": _REQUIRED_AT, "duration": _DURATION},
-    "bus-off": {"at": _REQUIRED_AT},
+    "bus-off": {"at": _REQUIRED_AT, "bus": Key("int", lo=1, hi=6)},
 }
 """The keys of each kind of fault spec (``docs/files.md``); a missing key has the default of :class:`Fault`."""
 FAULT_KINDS = tuple(FAULT_KEYS)
@@ -76,6 +78,8 @@ class Fault:
     """spike: offset of the reported position, counts."""
     code: int = 0x2310
     """drive-fault: EMCY error code."""
+    bus: int | None = None
+    """bus-off: the bus, 1-based in the order of ``hil.buses`` (None: bus 1)."""
     spec: str = ""
     """The text the fault was parsed from."""
 
@@ -112,6 +116,13 @@ def parse_fault(spec: str, node_ids: tuple[int, ...] = (1, 2, 3, 4, 5, 6), where
     if values.get("counts") == 0:
         raise InputError(f"{where}: counts = 0: expected a non-zero count within int32")
     return Fault(kind=kind, spec=text, **values)
+
+
+def check_fault_buses(faults: list[Fault], buses: int) -> None:
+    """Every fault's ``bus`` is one of the ``buses`` buses (InputError naming the spec otherwise)."""
+    for f in faults:
+        if f.bus is not None and not 1 <= f.bus <= buses:
+            raise InputError(f"--fault {f.describe()!r}: bus = {f.bus}: expected 1..{buses} (hil.buses = {buses})")
 
 
 def _number(key: Key | Table | None, raw: str) -> Any:

@@ -84,6 +84,13 @@ class CanLink:
         grouped = len(per_bus) > 1 or settings.fd  # one ChannelBus per bus (FD framing, routing)
         pairs: list[list[WireBus]] = [[] for _ in per_bus]
         opened_buses: list[can.BusABC] = []
+        off: dict[int, float] = {}
+        """Per bus index: when the master's controller of that bus goes bus-off (the fault's bus,
+        default the first), half a cycle before the fault's time (the cycle at ``at`` finds it off)."""
+        for f in faults:
+            if f.kind == "bus-off":
+                i = (f.bus or 1) - 1
+                off[i] = min(off.get(i, f.at), f.at)
 
         def opened(i: int, per_node: bool) -> can.BusABC:
             kwargs = per_bus[i]
@@ -94,6 +101,8 @@ class CanLink:
                             data_bitrate=settings.data_bitrate if settings.fd else None)
                 pairs[i].append(b)
             opened_buses.append(b)
+            if not per_node and i in off:  # the master's handle of a bus that goes bus-off
+                b = BusOffBus(b, off[i] - 0.5 * cycle, clock.now)
             return b
 
         def side(per_node: bool) -> can.BusABC:
@@ -105,9 +114,6 @@ class CanLink:
         drive_bus = sim = bus = None
         try:
             bus = side(False)
-            off = [f.at for f in faults if f.kind == "bus-off"]
-            if off:
-                bus = BusOffBus(bus, min(off) - 0.5 * cycle, clock.now)
             if settings.drives == "simulated":
                 drive_bus = side(True)
                 sim = DriveSimulator(machine, settings, drive_bus, plant=plant, injector=injector)

@@ -28,7 +28,7 @@ import errno
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -60,11 +60,25 @@ class FrameLog:
     that the order survives tools that sort). Frames before the first SYNC (set-up) are held and
     written when :meth:`start_cyclic` is called, with negative times (wall-clock seconds before
     the first SYNC).
+
+    ``channel``: the name of the bus, or one name per bus (several buses): each frame is logged
+    with the bus it was on (:meth:`log`'s ``bus``), as its ``Message.channel``. The candump
+    writer writes that name as the interface; ASC and BLF number their channels, and python-can's
+    writers take the name's trailing digits for the number, so with several buses these get the
+    bus index instead (bus i is channel i + 1 in the file; python-can's readers give i back).
     """
 
-    def __init__(self, writer: can.Listener | None, channel: str = "can0"):
+    def __init__(self, writer: can.Listener | None, channel: str | Sequence[str] = "can0"):
         self.writer = writer
-        self.channel = channel
+        names = (channel,) if isinstance(channel, str) else tuple(channel)
+        if not names:
+            raise ValueError("a frame log needs the name of at least one bus")
+        self.names = names
+        """The name of each bus."""
+        self.channel = names[0]
+        numbered = isinstance(writer, (can.ASCWriter, can.BLFWriter))
+        self.channels: tuple[str | int, ...] = tuple(range(len(names))) if numbered and len(names) > 1 else names
+        """What each bus's frames get as ``channel`` (:class:`FrameLog` docstring)."""
         self.deferred: collections.deque[can.Message] | None = None
         """With :meth:`defer`: the stamped frames not written yet (real time writes them in the
         cycle's idle time, :meth:`flush`)."""
@@ -72,7 +86,7 @@ class FrameLog:
         self.time = 0.0
         self._step = 0
         self.bits = [0, 0]
-        """(nominal, worst case) bits of the frames logged since the first SYNC."""
+        """(nominal, worst case) bits of the frames logged since the first SYNC (every bus's)."""
 
     def start_cyclic(self) -> None:
         if self._setup is None:
@@ -89,7 +103,9 @@ class FrameLog:
         self.time = t
         self._step = 0
 
-    def log(self, msg: can.Message, rx: bool) -> None:
+    def log(self, msg: can.Message, rx: bool, bus: int = 0) -> None:
+        """Log a frame sent (``rx`` False) or received on bus ``bus`` (index); it is stamped in
+        place (it is the master's own: sent, or received from its own handle)."""
         if self._setup is None:
             nominal, worst = _BITS[min(len(msg.data), 8)]
             bits = self.bits
@@ -97,9 +113,9 @@ class FrameLog:
             bits[1] += worst
         if self.writer is None:
             return
-        out = msg  # the frame is the master's (sent, or received from its own bus handle): stamp it in place
+        out = msg
         out.is_rx = rx
-        out.channel = self.channel
+        out.channel = self.channels[bus]
         if self._setup is not None:
             self._setup.append((time.perf_counter(), out))
             return
@@ -137,9 +153,11 @@ class _LoggedNetwork(canopen.Network):
     """canopen's network whose own transmissions (SDO requests, NMT commands) go to the CAN log
     too (canopen sends them past the master's cyclic path)."""
 
-    def __init__(self, bus: can.BusABC, log: FrameLog):
+    def __init__(self, bus: can.BusABC, log: FrameLog, index: int = 0):
         super().__init__(bus)
         self.frame_log = log
+        self.index = index
+        """The bus this network is on (index into the master's buses)."""
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         super().send_message(can_id, data, remote)
@@ -147,7 +165,7 @@ class _LoggedNetwork(canopen.Network):
         msg.is_remote_frame = remote
         if getattr(self.bus, "fd", False) and not remote:  # a CAN FD bus (ChannelBus) sent it as an FD frame
             msg.is_fd = msg.bitrate_switch = True
-        self.frame_log.log(msg, rx=False)
+        self.frame_log.log(msg, rx=False, bus=self.index)
 
 
 class Cia402Master:
@@ -166,7 +184,11 @@ class Cia402Master:
         # one canopen network per bus (a BusGroup of several: each drive's on its own bus), fed by
         # _dispatch (Notifier in set-up, polled when cyclic)
         members = getattr(bus, "members", None) or [bus]
-        self.networks = [_LoggedNetwork(b, self.log) for b in members]
+        self.members = members
+        """The handle of each bus (one: the bus itself)."""
+        self.grouped = len(members) > 1 or members[0] is not bus
+        """The bus is a BusGroup: received frames carry their bus index as ``channel``."""
+        self.networks = [_LoggedNetwork(b, self.log, i) for i, b in enumerate(members)]
         self.network = self.networks[0]
         bus_of = getattr(bus, "bus_of", None)
         network_of = {nid: self.networks[members.index(bus_of(nid))] if bus_of is not None and bus_of(nid) is not None
@@ -193,6 +215,12 @@ class Cia402Master:
             self.nodes.append(node)
         self._leg_of = {nid: leg for leg, nid in enumerate(settings.node_ids)}
         self._ids = tuple(settings.node_ids)
+        self.leg_bus = [members.index(bus_of(nid)) if bus_of is not None and bus_of(nid) is not None else 0
+                        for nid in settings.node_ids]
+        """Per leg: the index of the bus its drive is on."""
+        self.bus_nodes = tuple(tuple(nid for leg, nid in enumerate(self._ids) if self.leg_bus[leg] == i)
+                               for i in range(len(members)))
+        """Per bus: the node ids of the drives on it."""
         n = 6
         self.mapping = MAPPINGS[settings.pdo_mapping]
         rpdo = next(layout for layout in self.mapping if layout.receive)
@@ -240,7 +268,11 @@ class Cia402Master:
         self.lost = {nid: 0 for nid in settings.node_ids}
         self.late_frames = {nid: 0 for nid in settings.node_ids}
         self.bus_failure: str | None = None
-        """Why the bus failed (bus-off, send error), None while it works."""
+        """Why the bus failed (bus-off, send error), None while it works; with several buses:
+        once every bus has failed (the master can no longer transmit at all)."""
+        self.bus_failures: list[str | None] = [None] * len(members)
+        """Per bus: why it failed, None while it works (the master no longer transmits on a
+        failed bus; the others go on)."""
         self.boot_retries: dict[int, int] = {}
         """Per node id: the NMT resets sent to it alone because its boot-up did not come."""
         self.identity: dict[int, tuple[int, int]] = {}
@@ -252,9 +284,14 @@ class Cia402Master:
         self.error_frames = 0
         self.bus_state = "error active"
         """The controller's state as the interface's error frames report it: error active, error
-        warning, error passive, bus-off."""
+        warning, error passive, bus-off; with several buses the worst of :attr:`bus_states`."""
+        self.bus_states = ["error active"] * len(members)
+        """Per bus: its controller's state, as that bus's error frames report it."""
+        self.bus_error_frames = [0] * len(members)
+        """Per bus: the error frames received from it."""
         self.bus_errors: list[tuple[float, str, str]] = []
-        """(HIL time, bus state, detail) of every error frame received."""
+        """(HIL time, bus state, detail) of every error frame received (the detail names the bus
+        when there are several)."""
         self._notifier: can.Notifier | None = None
         self._heartbeat_every = max(1, int(round(settings.heartbeat_period / self.cycle)))
         self._cyclic = False
@@ -270,9 +307,10 @@ class Cia402Master:
 
     def _dispatch(self, msg: can.Message) -> None:
         stamp = msg.timestamp  # the receive time (the log stamps the frame with HIL time)
-        self.log.log(msg, rx=True)
+        bus = msg.channel if self.grouped else 0  # the bus index (ChannelBus); the log renames it
+        self.log.log(msg, rx=True, bus=bus)
         if msg.is_error_frame:
-            self._error_frame(msg)
+            self._error_frame(msg, bus)
             return
         if msg.is_remote_frame:
             return
@@ -303,7 +341,7 @@ class Cia402Master:
             self.received_other += 1
         self._notify(cob, data, self.clock())
 
-    def _error_frame(self, msg: can.Message) -> None:
+    def _error_frame(self, msg: can.Message, bus: int = 0) -> None:
         """An error frame of the interface (socketcan's CAN_ERR_*: the class in the identifier,
         the controller's state in data[1]): the bus state it reports goes to :attr:`bus_errors`;
         bus-off is the bus failing."""
@@ -319,12 +357,29 @@ class Cia402Master:
         elif err & _CAN_ERR_CRTL and ctrl & _CTRL_ACTIVE or err & _CAN_ERR_RESTARTED:
             state = "error active"
         self.error_frames += 1
+        self.bus_error_frames[bus] += 1
         detail = f"error frame class 0x{err:08X}, data {data.hex(' ')}"
-        if state is not None and state != self.bus_state:
-            self.bus_state = state
-        self.bus_errors.append((self.clock(), state or self.bus_state, detail))
-        if state == "bus-off" and self.bus_failure is None:
-            self.bus_failure = "bus-off (error frame from the interface)"
+        if len(self.members) > 1:
+            detail = f"{self.bus_label(bus)}: {detail}"
+        if state is not None:
+            self.bus_states[bus] = state
+            self.bus_state = max(self.bus_states, key=_STATE_RANK.index)
+        self.bus_errors.append((self.clock(), state or self.bus_states[bus], detail))
+        if state == "bus-off" and self.bus_failures[bus] is None:
+            self._fail(bus, "bus-off (error frame from the interface)")
+
+    def bus_label(self, bus: int) -> str:
+        """``bus 2 of 2 (nodes 4, 5, 6)``: a bus in words."""
+        return f"bus {bus + 1} of {len(self.members)} (nodes {', '.join(map(str, self.bus_nodes[bus]))})"
+
+    def _fail(self, bus: int, why: str) -> None:
+        """Bus ``bus`` failed: nothing more is sent on it; when every bus has, :attr:`bus_failure`."""
+        self.bus_failures[bus] = why
+        silence = getattr(self.bus, "silence", None)
+        if silence is not None:
+            silence(bus)
+        if all(f is not None for f in self.bus_failures):
+            self.bus_failure = why if len(self.members) == 1 else f"every bus failed ({why})"
 
     @contextlib.contextmanager
     def receiving(self) -> Iterator[None]:
@@ -660,35 +715,55 @@ class Cia402Master:
             node.nmt.timestamp = 0.0  # supervised from the first SYNC on
         self._cyclic = True
 
-    def _transmit(self, msg: can.Message, refused: can.CanError | None = None) -> bool:
-        """Send one frame (``refused``: the error its first send raised); a full transmit queue
-        (ENOBUFS, "Transmit buffer full") is retried once, waiting up to a tenth of the cycle for
-        room, and then counted as a lost frame: it is not bus-off. Any other send error is the bus
-        failing (:attr:`bus_failure`)."""
+    def _transmit(self, msg: can.Message, refused: can.CanError | None = None, bus: int = 0,
+                  handle: can.BusABC | None = None) -> bool:
+        """Send one frame on bus ``bus`` (through ``handle``, default the master's bus;
+        ``refused``: the error its first send raised); a full transmit queue (ENOBUFS, "Transmit
+        buffer full") is retried once, waiting up to a tenth of the cycle for room, and then
+        counted as a lost frame: it is not bus-off. Any other send error is that bus failing
+        (:attr:`bus_failures`)."""
+        handle = self.bus if handle is None else handle
         if refused is None:
             try:
-                self.bus.send(msg)
+                handle.send(msg)
                 return True
             except can.CanError as err:
                 refused = err
         if not _queue_full(refused):
-            self.bus_failure = str(refused) or type(refused).__name__
+            self._fail(bus, str(refused) or type(refused).__name__)
             return False
         self.tx_queue_full += 1
         try:
-            self.bus.send(msg, timeout=0.1 * self.cycle)
+            handle.send(msg, timeout=0.1 * self.cycle)
             return True
         except can.CanError as err:
             if not _queue_full(err):
-                self.bus_failure = str(err) or type(err).__name__
+                self._fail(bus, str(err) or type(err).__name__)
                 return False
         self.tx_lost += 1
         return False
 
     def _send(self, msg: can.Message, node_id: int | None) -> bool:
-        if self.bus_failure is not None or not self._transmit(msg):
+        """Send a frame of the master's cyclic path and log it: a broadcast (``node_id`` None) on
+        every bus that has not failed, each bus's copy logged with its bus."""
+        if self.bus_failure is not None:
             return False
-        self.log.log(msg, rx=False)
+        if node_id is not None or len(self.members) == 1:
+            bus = 0 if node_id is None else self.leg_bus[self._leg_of[node_id]]
+            if self.bus_failures[bus] is not None or not self._transmit(msg, bus=bus):
+                return False
+            self.log.log(msg, rx=False, bus=bus)
+        else:
+            first = True
+            for bus, handle in enumerate(self.members):
+                if self.bus_failures[bus] is not None:
+                    continue
+                copy = msg if first else frame(msg.arbitration_id, msg.data)
+                if self._transmit(copy, bus=bus, handle=handle):
+                    self.log.log(copy, rx=False, bus=bus)
+                    first = False
+            if first:
+                return False
         self.sent["broadcast" if node_id is None else node_id] += 1
         return True
 
@@ -758,22 +833,25 @@ class Cia402Master:
         cw = int(controlword)
         if self.bus_failure is not None:
             return
-        send, log, sent = self.bus.send, self.log.log, self.sent
+        send, log, sent, legs, failed = self.bus.send, self.log.log, self.sent, self.leg_bus, self.bus_failures
         counts, units, pack, cob, ff = self.scaling.counts, self.scaling.force_units, self._pack_rpdo, self._rpdo_cob, self._rpdo_ff
         ip = self._ip
         cw_ip = cw | CW_OPERATION_MODE if cw & 0x0F == 0x0F else cw  # interpolated position: bit 4 enables the interpolation
         for leg, nid in enumerate(self._ids):
+            bus = legs[leg]
+            if failed[bus] is not None:  # that drive's bus is off: it stops on its own
+                continue
             c = cw_ip if ip and ip[leg] else cw
             data = pack(c, counts(theta[leg]), units(force[leg])) if ff else pack(c, counts(theta[leg]))
             msg = frame(cob + nid, data)
             try:
                 send(msg)
             except can.CanError as err:
-                if not self._transmit(msg, err):  # retried once if the queue was full, else the bus failed
+                if not self._transmit(msg, err, bus):  # retried once if the queue was full, else the bus failed
                     if self.bus_failure is not None:
                         return
                     continue
-            log(msg, rx=False)
+            log(msg, False, bus)
             sent[nid] += 1
 
     # -- end ---------------------------------------------------------------------------------------
@@ -810,6 +888,10 @@ _CAN_ERR_CRTL = 0x00000004
 _CAN_ERR_BUSOFF = 0x00000040
 _CAN_ERR_RESTARTED = 0x00000100
 _CTRL_RX_WARNING, _CTRL_TX_WARNING, _CTRL_RX_PASSIVE, _CTRL_TX_PASSIVE, _CTRL_ACTIVE = 0x04, 0x08, 0x10, 0x20, 0x40
+
+
+_STATE_RANK = ["error active", "error warning", "error passive", "bus-off"]
+"""The controller states from the best to the worst."""
 
 
 def _queue_full(err: can.CanError) -> bool:

@@ -35,14 +35,14 @@ from hexapod.models.exceptions import InputError
 
 from .drive import DriveSimulator
 from .faultbus import FaultInjector
-from .faults import Fault
+from .faults import Fault, check_fault_buses
 from .link import CanLink
 from .master import Cia402Master, FrameLog
 from .schedule import check_schedule, check_schedules
 from .settings import HilSettings
 from .supervisor import Event, Events, HilSupervisor
 
-__all__ = ["Event", "HilResult", "LoopLike", "check_descriptions", "run_hil", "setup_record", "start_pose_check"]
+__all__ = ["Event", "HilResult", "LoopLike", "check_descriptions", "log_channels", "run_hil", "setup_record", "start_pose_check"]
 
 
 @dataclass
@@ -78,7 +78,7 @@ class HilResult:
 
 def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], settings: HilSettings, *,
             duration: float, plant: Plant | None = None, faults: Sequence[Fault] = (), realtime: bool = False,
-            can_writer: can.Listener | None = None, log_channel: str = "can0",
+            can_writer: can.Listener | None = None, log_channel: str | Sequence[str] | None = None,
             on_cycle: Callable[[int, int, CommandLike], None] | None = None, cpu: int | None = None,
             rt_priority: int | None = None, switch_interval: float = 1e-4,
             check_start: Callable[[np.ndarray], list[str]] | None = None,
@@ -88,7 +88,9 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
 
     ``make_loop(theta0)`` builds the controller from the drives' positions read at set-up.
     ``plant``: the simulated machine for ``settings.drives == "simulated"`` (required then).
-    ``can_writer``: a python-can writer for every frame (``can.Logger(path)``), or None.
+    ``can_writer``: a python-can writer for every frame (``can.Logger(path)``), or None;
+    ``log_channel``: the name each bus's frames are logged with (one, or one per bus), default
+    :func:`log_channels`.
     ``on_cycle(k, cycles, cmd)`` after each cycle (``cycles``: those of the requested duration).
     Real time (``realtime=True``): ``cpu`` pins the cyclic phase (the master's thread and the
     drives' thread, started in it) to that core; ``rt_priority`` (1..99) runs them SCHED_FIFO at
@@ -104,7 +106,10 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     faults = _checked(machine, settings, duration, plant, faults, realtime, cpu, rt_priority, switch_interval)
     cycle = float(machine.drive_cycle)
     injector = FaultInjector(faults, cycle, settings.seed) if faults else None
-    frame_log = FrameLog(can_writer, log_channel)
+    names = log_channels(settings) if log_channel is None else (log_channel,) if isinstance(log_channel, str) else tuple(log_channel)
+    if len(names) != len(settings.bus_nodes):
+        raise InputError(f"log_channel = {log_channel!r}: {len(names)} names for {len(settings.bus_nodes)} buses")
+    frame_log = FrameLog(can_writer, names)
     clock = RealtimeClock(cycle, idle=frame_log.flush) if realtime else Clock(cycle)
     events = Events()
     with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log, check_start) as link:
@@ -121,7 +126,7 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
             clock.idle = _both(frame_log.flush, recorder.idle)
         with _cyclic_phase(realtime, cpu, rt_priority, switch_interval, link.sim):
             cycles = run_cycles(loop, link, clock, supervisor, recorder, on_cycle)
-        frames, bus_load = _frames(link.master, settings), _bus_load(frame_log, cycles, cycle, settings, link.wires)
+        frames, bus_load = _frames(link.master, settings, names), _bus_load(frame_log, cycles, cycle, settings, link.wires)
         setup = setup_record(link.master)
     sp = recorder.setpoints()
     n = len(sp["t"])  # an aborted cycle sent its order but logged no row
@@ -174,6 +179,16 @@ def _both(first: Callable[[float], None], then: Callable[[float], None]) -> Call
         first(until)
         then(until)
     return idle
+
+
+def log_channels(settings: HilSettings) -> tuple[str, ...]:
+    """The name each bus's frames carry in the CAN log: the interface's channels (``can0``,
+    ``can1``, ...), or on the ``virtual`` interface (private channel names) ``can0``, ``can1``, ...
+    in bus order."""
+    n = len(settings.bus_nodes)
+    if settings.interface == "virtual":
+        return tuple(f"can{i}" for i in range(n))
+    return tuple(settings.channels) if settings.channels is not None else (str(settings.channel),) * n
 
 
 def start_pose_check(model: Any) -> Callable[[np.ndarray], list[str]]:
@@ -237,6 +252,7 @@ def _checked(machine: Machine, settings: HilSettings, duration: float, plant: Pl
         raise InputError("drives = 'external' needs real time (--realtime): real drives run on their own clock, "
                          "a lockstep master would run against them unpaced")
     faults = list(faults)
+    check_fault_buses(faults, len(settings.bus_nodes))
     if faults and not simulated:
         raise InputError(f"--fault {faults[0].describe()!r}: faults are injected into simulated drives only (drives = 'external')")
     if cpu is not None and (not hasattr(os, "sched_setaffinity") or cpu not in os.sched_getaffinity(0)):
@@ -290,7 +306,7 @@ def _drive_reaction(kind: str) -> str:
             "drive_state": "state machine transition", "nmt": "NMT state change"}.get(kind, "")
 
 
-def _frames(master: Cia402Master, s: HilSettings) -> dict[str, Any]:
+def _frames(master: Cia402Master, s: HilSettings, names: Sequence[str] = ()) -> dict[str, Any]:
     per = {nid: {"sent": master.sent[nid], "received": master.received[nid], "lost": master.lost[nid], "late": master.late_frames[nid]}
            for nid in s.node_ids}
     out = {"sent": sum(v for v in master.sent.values()), "received": sum(master.received.values()) + master.received_other,
@@ -302,10 +318,13 @@ def _frames(master: Cia402Master, s: HilSettings) -> dict[str, Any]:
                     "received fresh in it (late and repeated ones included); tx_queue_full: sends refused by a full transmit "
                     "queue (each retried once), tx_lost: frames still refused on the retry (lost, not bus-off); error_frames: "
                     "received from the interface, bus_state: the controller state they last reported"}
-    refused = getattr(master.bus, "refused", None)
-    if refused is not None:  # several buses (a BusGroup)
-        out["broadcast_refused"] = len(refused)
-        out["note"] += "; broadcast_refused: broadcasts (SYNC, NMT, heartbeat) some bus refused while the others took them"
+    if master.grouped:  # several buses, or CAN FD: each bus's state
+        out["buses"] = [{"bus": i + 1, "channel": names[i] if i < len(names) else None, "nodes": list(master.bus_nodes[i]),
+                         "state": master.bus_states[i], "failure": master.bus_failures[i],
+                         "error_frames": master.bus_error_frames[i]} for i in range(len(master.members))]
+        out["note"] += ("; buses: per bus, its name in the CAN log, its drives, the controller state its error frames last "
+                        "reported, why it failed (the master stops transmitting on it; null: it did not) and its error frames; "
+                        "bus_state: the worst of them")
     return out
 
 

@@ -108,6 +108,8 @@ class HilSupervisor(Supervisor):
         self.stop_time = self.rest_time = self.end_time = None
         self.bridged = self.clipped = self._emcy_seen = self._gated = self._bus_errors_seen = 0
         self._bus_off, self._last_sws = False, None
+        self._buses_off: set[int] = set()
+        """Several buses: the buses seen failed (the others still carry the stop)."""
         self._gap, self._gap_start, self._last_pos = [0] * 6, [0.0] * 6, [None] * 6
         self._late, self._stale, self._hb_lost, self._fe = ([False] * 6 for _ in range(4))
         self._states: list[DriveState | None] = [DriveState.OPERATION_ENABLED] * 6
@@ -157,6 +159,8 @@ class HilSupervisor(Supervisor):
         m = self.master
         if m.bus_failure is not None and not self._bus_off:
             self._bus_failed(t, m.bus_failure)
+        elif len(m.bus_failures) > 1 and len(self._buses_off) < sum(f is not None for f in m.bus_failures):
+            self._buses_failed(t)
         f1, f2 = reading.fresh
         sws = m.statusword
         quiet = (sws == self._last_sws and all(f1) and all(f2) and not any(self._gap) and not any(m.late)
@@ -195,6 +199,20 @@ class HilSupervisor(Supervisor):
                         + reaction, why)
         self.phase = Phase.OFF
         self.end_time = t + self.s.stop_tail
+
+    def _buses_failed(self, t: float) -> None:
+        """One bus of several failed: its drives are lost to the master (no setpoints, no
+        feedback: they stop on their own, on the RPDO deadline and the master's heartbeat); the
+        machine makes its controlled stop on the others."""
+        m = self.master
+        for bus, why in enumerate(m.bus_failures):
+            if why is None or bus in self._buses_off:
+                continue
+            self._buses_off.add(bus)
+            nodes = ", ".join(map(str, m.bus_nodes[bus]))
+            reaction = self.request_stop(t, f"bus failure on {m.bus_label(bus)}: {why}")
+            self.events.add(t, "bus_off", None, f"the master stops transmitting on bus {bus + 1}; nodes {nodes} lost (they stop "
+                            "on their RPDO deadline and the master heartbeat timeout); " + reaction, f"{m.bus_label(bus)}: {why}")
 
     def _leg(self, t: float, leg: int, fresh: bool) -> None:
         """One drive's feedback: gaps, state changes, following error, late and stale frames."""
