@@ -86,6 +86,9 @@ class DriveSimulator:
         if members is not None and len(members) > 1:
             self._on_bus = {m.index: [d for d in self.drives if d.node_id in m.nodes] for m in members}
         self.buses = 1 if self._on_bus is None else len(self._on_bus)
+        self._ticked: int | None = None
+        """Several buses: the SYNC counter of the last cycle ticked (a bus's SYNC of that cycle
+        arriving after the tick is too late for it: its drives miss that cycle's SYNC)."""
         self._master_hb = HEARTBEAT_BASE + settings.master_node_id
         self.k = -1
         """Index of the last drive cycle (-1 before the first)."""
@@ -155,6 +158,8 @@ class DriveSimulator:
         hearers = self.drives if self._on_bus is None else self._on_bus.get(msg.channel, self.drives)
         if cob == COB_SYNC:
             counter = data[0] if len(data) else 0
+            if counter == self._ticked and self._on_bus is not None:
+                return 0  # a SYNC of the cycle already ticked, later than the others (a stalled sender)
             for d in hearers:
                 if d.node_id not in lost:
                     self._sync_heard[d.node_id] = counter
@@ -211,6 +216,8 @@ class DriveSimulator:
                     break
             send, sent = self.bus.send, self._sent
             heard = self._sync_heard
+            if self._on_bus is not None:
+                self._ticked = next(iter(heard.values()), None)
             forces, targets, states = [], [], []
             for d in drives:
                 nid, leg = d.node_id, d.leg

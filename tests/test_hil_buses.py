@@ -142,3 +142,47 @@ def _machine_file(tmp_path):
     path = tmp_path / "fast.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def test_realtime_on_two_buses_ends_normally_with_every_frame_accounted_for(tmp_path):
+    # 1.5 s of wall-clock pacing on two buses (python-can's virtual bus, the drives in their own
+    # thread), the NMPC-free PoseLoop at the machine's 2 ms: a listener of its own on each bus.
+    # The host is shared: the watchdogs that judge timing (gaps, frame loss, heartbeats, and the
+    # drives' RPDO deadline, max_gap cycles) are relaxed, so that a slow cycle is no stop here
+    from hexapod.hil.baseline import PoseLoop
+
+    channels = _channels("rt")
+    settings = HilSettings(buses=2, channels=channels, max_gap=250, max_loss=1.0, heartbeat_timeout=1.0)
+    taps = [can.Bus(interface="virtual", channel=c) for c in channels]
+    sc = load_scenario("figure8")
+    model = Model(sc.machine)
+    q0, _ = sc.reference(0.0)
+    # the loop's compiled functions built (or loaded) before the clock runs
+    theta0 = model.num.ik(q0)["theta"]
+    warm = PoseLoop(model, theta0, [(0.0, q0)])
+    warm.log_row(0.0, q0, theta0, np.zeros(6), warm.step(0.0, theta0, np.zeros(6)))
+    try:
+        run = run_scenario(sc, settings, duration=1.5, realtime=True, out=tmp_path / "out",
+                           make_loop=lambda theta0: PoseLoop(model, theta0, [(0.0, q0)]))
+        heard = [list(iter(lambda tap=tap: tap.recv(0.0), None)) for tap in taps]
+    finally:
+        for tap in taps:
+            tap.shutdown()
+    res, s = run.result, run.summary
+    assert s["stop"]["normal_end"] and res.ending is None, s["stop"]
+    logged = _split(tmp_path / "out" / "can.log")
+    for name, carried in zip(("can0", "can1"), heard):
+        # every frame the bus carried up to the master's last (NMT pre-operational) is in the log
+        # with that bus, and nothing else; after it only the drives' heartbeats, which the master
+        # no longer reads
+        last = max(i for i, m in enumerate(carried) if m.arbitration_id == 0x000 and m.data[0] == 0x80)
+        assert collections.Counter(map(_key, logged[name])) - collections.Counter(map(_key, carried)) == collections.Counter()
+        assert collections.Counter(map(_key, carried[:last + 1])) - collections.Counter(map(_key, logged[name])) == collections.Counter()
+        assert all(0x700 < m.arbitration_id < 0x780 for m in carried[last + 1:] if _key(m) not in set(map(_key, logged[name])))
+    # one SYNC per cycle on each bus, and the drives ticked once per cycle (one TPDO1 each per
+    # cycle, the last SYNC's perhaps still on its way at the end)
+    for name in ("can0", "can1"):
+        assert sum(m.arbitration_id == 0x080 for m in logged[name]) == res.cycles
+    for node in range(1, 7):
+        tpdo = sum(m.arbitration_id == 0x180 + node for m in logged["can0" if node <= 3 else "can1"])
+        assert res.cycles - 1 <= tpdo <= res.cycles
