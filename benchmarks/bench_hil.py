@@ -6,7 +6,8 @@
     .venv/bin/python -m benchmarks.bench_hil [--lockstep-seconds 10] [--realtime-seconds 60]
                                              [--rt-priority 50] [--no-pin] [--no-spread] [--skip-pdo]
                                              [--skip-lockstep] [--skip-realtime] [--skip-transports]
-                                             [--skip-multibus]
+                                             [--skip-multibus] [--skip-realtime-buses]
+                                             [--realtime-buses-seconds S]
 
 1. The 1 kHz PDO path: canopen's PdoMap (variables set through the object dictionary, then
    ``transmit``; ``on_message`` then reading the variables) against struct + python-can, per
@@ -34,6 +35,10 @@
    for the lockstep seconds on one bus at 2 ms (the baseline), on two buses at 1 ms and on CAN
    FD at 1 ms, each bus on the wire model: wall time, bus time carried, tracking, and the ratios
    to the baseline (the 1 ms runs must track as well as the 2 ms one).
+6. Real time on two buses (``--skip-realtime-buses`` to leave out; ``--realtime-buses-seconds``):
+   figure8 at 1 ms on two buses of three drives, and as the baseline one bus of six at the same
+   1 ms (its load forced past the check), each with the NMPC in a worker and with the PoseLoop:
+   period, jitter p99, misses, work, frames, and the ratios two buses / one bus.
 
 Pinning (default; ``--no-pin`` to leave it to the scheduler): this process's cyclic phase on core
 0, the NMPC worker on core 1. ``--rt-priority P``: the real-time cyclic phase SCHED_FIFO at P
@@ -231,8 +236,6 @@ def bench_multibus(seconds: float, pin: bool) -> None:
 
 def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True,
                    machine: str | None = None, drive_cycle: float | None = None) -> None:
-    from hexapod.hil.baseline import PoseLoop
-    from hexapod.hil.report import run_scenario
     from hexapod.models import Model
 
     sc = _scenario(machine, drive_cycle)
@@ -241,28 +244,66 @@ def bench_realtime(seconds: float, pin: bool, rt_priority: int | None, spread: b
     q0, _ = sc.reference(0.0)
     print(f"3. Real time, {1e-3 / m.drive_cycle:g} kHz drive cycle, drives in a thread of this process, up to {seconds:g} s "
           f"(pinned: {pin}; SCHED_FIFO: {rt_priority}; NMPC work spread: {spread}; {_load()})")
-    for name, kwargs in (("NMPC in a worker (AsyncNMPC, 100 Hz)", {"nmpc_worker": True, "spread": spread, "worker_cpu": 1 if pin else None}),
-                         ("PoseLoop (no NMPC)", {"make_loop": lambda th: PoseLoop(model, th, [(0.0, q0)])})):
-        run = run_scenario(sc, duration=seconds, model=model, realtime=True, cpu=0 if pin else None, rt_priority=rt_priority,
-                           **kwargs)
-        res, tm = run.result, run.result.timing
-        print(f"   {name}: {res.cycles} cycles; period mean {tm['period_mean'] * 1e6:.0f} us min {tm['period_min'] * 1e6:.0f} "
-              f"max {tm['period_max'] * 1e6:.0f}; jitter p99 {tm['jitter_p99'] * 1e6:.0f} us (max {tm['jitter_max'] * 1e6:.0f}); "
-              f"deadline misses {tm['deadline_misses']} ({tm['deadline_miss_ratio'] * 100:.2f} %); work (SYNC to last RPDO) "
-              f"mean {tm['work_mean'] * 1e6:.0f} us p99 {tm['work_p99'] * 1e6:.0f} us; busy mean {tm['busy_mean'] * 1e6:.0f} us")
-        for key in ("work_nmpc_cycles", "work_other_cycles"):
-            if key in tm:
-                v = tm[key]
-                print(f"      {key}: {v['count']} cycles, mean {v['mean'] * 1e6:.0f} us, p99 {v['p99'] * 1e6:.0f} us, "
-                      f"misses {v['misses']}")
-        if "nmpc_worker" in kwargs:
-            nm = run.loop.nmpc
-            _print_neighbours(res.extra["cycle_times"], m.drive_cycle)
-            print(f"      NMPC: failures {nm.failures}, fallbacks {nm.fallbacks}, late {nm.late}, skipped {nm.skipped}, "
-                  f"worker error {nm.worker_error}")
-        if not res.stop["normal_end"]:
-            print(f"      the supervision stopped the run at t = {res.stop['time']:.3f} s: {res.stop['reason']}")
-        print(f"      {_load()}")
+    for name, kwargs in _realtime_loops(model, q0, spread, pin):
+        _realtime_run(sc, None, name, seconds, model, pin, rt_priority, kwargs)
+
+
+def _realtime_loops(model, q0, spread: bool, pin: bool) -> list[tuple[str, dict]]:
+    """The two controllers of a real-time section: the NMPC in a worker, and the PoseLoop."""
+    from hexapod.hil.baseline import PoseLoop
+
+    return [("NMPC in a worker (AsyncNMPC, 100 Hz)", {"nmpc_worker": True, "spread": spread, "worker_cpu": 1 if pin else None}),
+            ("PoseLoop (no NMPC)", {"make_loop": lambda th: PoseLoop(model, th, [(0.0, q0)])})]
+
+
+def _realtime_run(sc, settings, name: str, seconds: float, model, pin: bool, rt_priority: int | None, kwargs: dict) -> dict:
+    """One real-time run, its timing printed (period, jitter p99, misses, work); returns the timing."""
+    from hexapod.hil.report import run_scenario
+
+    run = run_scenario(sc, settings, duration=seconds, model=model, realtime=True, cpu=0 if pin else None,
+                       rt_priority=rt_priority, **kwargs)
+    res, tm = run.result, run.result.timing
+    load = _load()
+    print(f"   {name}: {res.cycles} cycles; period mean {tm['period_mean'] * 1e6:.0f} us min {tm['period_min'] * 1e6:.0f} "
+          f"max {tm['period_max'] * 1e6:.0f}; jitter p99 {tm['jitter_p99'] * 1e6:.0f} us (max {tm['jitter_max'] * 1e6:.0f}); "
+          f"deadline misses {tm['deadline_misses']} ({tm['deadline_miss_ratio'] * 100:.2f} %); work (SYNC to last RPDO) "
+          f"mean {tm['work_mean'] * 1e6:.0f} us p99 {tm['work_p99'] * 1e6:.0f} us; busy mean {tm['busy_mean'] * 1e6:.0f} us")
+    for key in ("work_nmpc_cycles", "work_other_cycles"):
+        if key in tm:
+            v = tm[key]
+            print(f"      {key}: {v['count']} cycles, mean {v['mean'] * 1e6:.0f} us, p99 {v['p99'] * 1e6:.0f} us, "
+                  f"misses {v['misses']}")
+    if "nmpc_worker" in kwargs:
+        nm = run.loop.nmpc
+        _print_neighbours(res.extra["cycle_times"], sc.machine.drive_cycle)
+        print(f"      NMPC: failures {nm.failures}, fallbacks {nm.fallbacks}, late {nm.late}, skipped {nm.skipped}, "
+              f"worker error {nm.worker_error}")
+    fr = run.summary["frames"]
+    print(f"      frames sent {fr['sent']}, received {fr['received']}, lost {fr['lost']} (late {fr['late']})")
+    if not res.stop["normal_end"]:
+        print(f"      the supervision stopped the run at t = {res.stop['time']:.3f} s: {res.stop['reason']}")
+    print(f"      {load}")
+    return {**tm, "stopped": not res.stop["normal_end"], "cycles": res.cycles}
+
+
+def bench_realtime_buses(seconds: float, pin: bool, rt_priority: int | None, spread: bool = True) -> None:
+    """Real time on the two-bus 1 ms schedule (two buses of three drives), against one bus at
+    the same 1 ms in the same run (its load forced past the check: python-can's virtual bus has
+    no bit rate), with the NMPC in a worker and with the PoseLoop; the ratios two buses / one bus."""
+    sc = _scenario(None, 0.001)
+    from hexapod.models import Model
+
+    model = Model(sc.machine)
+    q0, _ = sc.reference(0.0)
+    print(f"6. Real time on two buses: figure8 at 1 ms, two buses of three drives against one bus of six "
+          f"(forced), up to {seconds:g} s each (pinned: {pin}; SCHED_FIFO: {rt_priority}; {_load()})")
+    for name, kwargs in _realtime_loops(model, q0, spread, pin):
+        one = _realtime_run(sc, HilSettings(max_bus_load=2.0), f"one bus, {name}", seconds, model, pin, rt_priority, kwargs)
+        two = _realtime_run(sc, HilSettings(buses=2), f"two buses, {name}", seconds, model, pin, rt_priority, kwargs)
+        print(f"      two buses / one bus: work mean {two['work_mean'] / one['work_mean']:.2f}x, "
+              f"jitter p99 {two['jitter_p99'] / max(one['jitter_p99'], 1e-9):.2f}x, misses "
+              f"{two['deadline_miss_ratio'] * 100:.2f} % against {one['deadline_miss_ratio'] * 100:.2f} % "
+              f"(targets: misses <= 0.1 %, jitter p99 <= 200 us)")
 
 
 def _print_neighbours(ct: dict, dt: float) -> None:
@@ -388,6 +429,9 @@ def main() -> None:
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--skip-transports", action="store_true")
     ap.add_argument("--skip-multibus", action="store_true", help="leave out the lockstep runs on the shipped schedules (5.)")
+    ap.add_argument("--skip-realtime-buses", action="store_true", help="leave out real time on two buses (6.)")
+    ap.add_argument("--realtime-buses-seconds", type=float, default=None,
+                    help="seconds of each real-time run of section 6 (default --realtime-seconds)")
     ap.add_argument("--machine", default=None,
                     help="machine file for the lockstep and real-time runs; default the reference")
     ap.add_argument("--drive-cycle", type=float, default=None,
@@ -406,6 +450,9 @@ def main() -> None:
         bench_transports()
     if not args.skip_multibus:
         bench_multibus(args.lockstep_seconds, pin)
+    if not args.skip_realtime_buses:
+        bench_realtime_buses(args.realtime_buses_seconds or args.realtime_seconds, pin, args.rt_priority,
+                             spread=not args.no_spread)
 
 
 if __name__ == "__main__":
