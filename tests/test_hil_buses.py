@@ -186,3 +186,14 @@ def test_realtime_on_two_buses_ends_normally_with_every_frame_accounted_for(tmp_
     for node in range(1, 7):
         tpdo = sum(m.arbitration_id == 0x180 + node for m in logged["can0" if node <= 3 else "can1"])
         assert res.cycles - 1 <= tpdo <= res.cycles
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--buses", "2", "--fault", "bus-off:at=0.1,bus=3"], "--fault 'bus-off:at=0.1,bus=3': bus = 3: expected 1..2 (hil.buses = 2)"),
+    (["--fault", "bus-off:at=0.1,bus=2"], "--fault 'bus-off:at=0.1,bus=2': bus = 2: expected 1..1 (hil.buses = 1)"),
+])
+def test_a_bus_off_on_no_such_bus_exits_2_and_writes_nothing(tmp_path, capsys, argv, message):
+    out = tmp_path / "out"
+    assert main(["hil", "figure8", "--duration", "0.5", "--out", str(out), *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
