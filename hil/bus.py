@@ -168,8 +168,6 @@ class BusGroup(can.BusABC):
         self._fds: list[int] | None | bool = False  # not looked up yet
         self.refused: list[tuple[int, int, str]] = []
         """(COB-ID, bus index, error) of each broadcast some but not all buses refused (lost on those)."""
-        self.last_refused: list[tuple[int, can.CanError]] = []
-        """(bus index, error) of each bus that refused the last broadcast sent."""
         self.silenced: set[int] = set()
         """The indices of the buses broadcasts no longer go to."""
         super().__init__(channel=", ".join(m.channel_info for m in self.members), **kwargs)
@@ -197,7 +195,6 @@ class BusGroup(can.BusABC):
                 m.send(msg, timeout)
             except can.CanError as err:
                 errors.append((m.index, err))
-        self.last_refused = errors
         if len(errors) == len(live):
             if not live:
                 raise can.CanOperationError("every bus of the group is silenced (bus-off)")

@@ -139,16 +139,11 @@ class DriveSimulator:
                 if syncs >= self.buses:
                     break
                 msg = self.bus.recv(0.0)
-                if msg is None:
-                    msg = self._next_sync(syncs)
+                if msg is None:  # the other buses' SYNCs: waited for up to a tenth of the cycle
+                    msg = self.bus.recv(0.1 * self.cycle)
                 continue
             msg = self.bus.recv(0.0)
         return syncs
-
-    def _next_sync(self, syncs: int) -> can.Message | None:
-        """Several buses, after ``syncs`` of their SYNCs: the next frame, waited for up to a tenth
-        of the drive cycle from now."""
-        return self.bus.recv(0.1 * self.cycle)
 
     def _handle(self, msg: can.Message) -> int:
         if msg.is_error_frame or msg.is_remote_frame:
