@@ -106,7 +106,7 @@ class FrameLog:
     def log(self, msg: can.Message, rx: bool, bus: int = 0) -> None:
         """Log a frame sent (``rx`` False) or received on bus ``bus`` (index); it is stamped in
         place (it is the master's own: sent, or received from its own handle)."""
-        if self._setup is None:
+        if self._setup is None and not msg.is_error_frame:  # an error frame is the interface's notice, not bus time
             nominal, worst = _BITS[min(len(msg.data), 8)]
             bits = self.bits
             bits[0] += nominal
