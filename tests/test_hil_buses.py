@@ -6,7 +6,6 @@ every frame accounted for (its timing is benchmarks/bench_hil.py's, not tested h
 from __future__ import annotations
 
 import collections
-import dataclasses
 import itertools
 import json
 import struct
@@ -18,7 +17,6 @@ import pytest
 from hexapod.cli.main import main
 from hexapod.controller.scenario import load_scenario
 from hexapod.hil import HilSettings
-from hexapod.hil.faults import parse_fault
 from hexapod.hil.report import run_scenario
 from hexapod.hil.wire import WireBus
 from hexapod.models import Model
@@ -99,8 +97,9 @@ def test_bus_off_of_one_bus_at_speed_stops_the_others_inside_their_limits(tmp_pa
     assert code == 1 and "STOPPED at t = 1.500 s: bus failure on bus 2 of 2 (nodes 4, 5, 6)" in printed.out, printed.out + printed.err
     assert {"can.log", "loop.csv", "summary.json"} <= {p.name for p in out.iterdir()}
     (run,) = runs
-    lim, dt = run.result.settings, 0.001
-    limits = load_scenario("figure8_fast").machine.limits
+    settings, dt = run.result.settings, 0.001
+    machine = load_scenario("figure8_fast").machine  # the same limits and geometry as the 1 ms machine file
+    limits = machine.limits
     s = json.loads((out / "summary.json").read_text())
     assert s["stop"]["time"] == pytest.approx(1.5) and not s["stop"]["normal_end"]
     assert [(b["state"], b["failure"] is not None) for b in s["frames"]["buses"]] == [("error active", False), ("bus-off", True)]
@@ -112,7 +111,7 @@ def test_bus_off_of_one_bus_at_speed_stops_the_others_inside_their_limits(tmp_pa
     # the velocity and acceleration limits to rest, and the quick stop (controlword 0x0002) last
     logged = _split(out / "can.log")
     assert not [m for m in logged["can1"] if not m.is_rx and m.timestamp >= 1.5 - 1e-9]
-    scale = lim.count_scale
+    scale = settings.count_scale
     for node in (1, 2, 3):
         rpdo = [(m.timestamp, *struct.unpack_from("<Hi", m.data)) for m in logged["can0"] if m.arbitration_id == 0x200 + node]
         t = np.array([r[0] for r in rpdo])
@@ -131,7 +130,7 @@ def test_bus_off_of_one_bus_at_speed_stops_the_others_inside_their_limits(tmp_pa
     th = plant["theta"]
     assert np.abs(np.diff(th, axis=0)).max() / dt <= limits.velocity
     assert np.abs(np.diff(th[-20:, 3:], axis=0)).max() / dt < 1e-3
-    model = Model(run.result.settings and load_scenario("figure8_fast").machine)
+    model = Model(machine)
     assert not any(pose_violations(model.num.analysis(plant["q"]), limits, model.sigma))
 
 
