@@ -62,6 +62,15 @@ class Setpoint:
     """The target has been reached."""
 
 
+STOP_ACCELERATION = 0.75
+"""The controlled stop's deceleration, a fraction of the acceleration limit: the drives' servo
+overshoots a jerk-limited ramp's acceleration (by 18 % at full speed on the reference machine),
+and the mechanism, not only the setpoints, must stay inside the limit."""
+STOP_JERK = 0.5
+"""The controlled stop's jerk, a fraction of the jerk limit: the servo's overshoot of the ramp's
+acceleration grows with the jerk of its corners."""
+
+
 class SetpointGenerator:
     """Jerk-limited setpoints at the drive cycle toward the latest target (module docstring)."""
 
@@ -202,8 +211,11 @@ class SetpointGenerator:
         return traj
 
     def stop(self) -> None:
-        """Controlled stop: come to rest as fast as the jerk limit allows, where that leads."""
+        """Controlled stop: come to rest as fast as the jerk limit and :data:`STOP_ACCELERATION`
+        of the acceleration limit allow, where that leads."""
         self._timed = None
+        self._inp.max_acceleration = [STOP_ACCELERATION * self.limits.acceleration] * 6
+        self._inp.max_jerk = [STOP_JERK * self.limits.jerk] * 6
         self._inp.control_interface = ControlInterface.Velocity
         self._inp.minimum_duration = None
         self._inp.target_velocity = [0.0] * 6

@@ -130,6 +130,10 @@ def test_bus_off_of_one_bus_at_speed_stops_the_others_inside_their_limits(tmp_pa
     th = plant["theta"]
     assert np.abs(np.diff(th, axis=0)).max() / dt <= limits.velocity
     assert np.abs(np.diff(th[-20:, 3:], axis=0)).max() / dt < 1e-3
+    # the live bus's drives, on the controlled stop, inside the acceleration limit through it
+    # (the dead bus's stop on their own linear quick-stop ramps: docs/hil.md, "Limits")
+    after = plant["t"] >= 1.5 - 1e-9
+    assert np.abs(np.diff(th[after, :3], n=2, axis=0)).max() / dt**2 <= limits.acceleration
     model = Model(machine)
     assert not any(pose_violations(model.num.analysis(plant["q"]), limits, model.sigma))
 

@@ -430,3 +430,22 @@ def test_normal_end_disables_only_once_the_platform_is_at_rest(machine, model, t
     k = int(np.searchsorted(t, t_disable - 1e-9))
     speeds = np.abs(np.diff(th[k - 6:k], axis=0)) / DT  # the five cycles before
     assert speeds.max() < 1e-3 + SCALE / DT  # rest_velocity, plus one count per cycle of quantisation
+
+
+def test_the_stop_at_full_speed_keeps_the_mechanism_inside_the_acceleration_limit():
+    # figure8_fast ends at 1.1 s in full-speed motion: the controlled stop to rest, judged on the
+    # simulated mechanism (finite differences of the true slider positions), not the setpoints
+    from hexapod.controller.scenario import load_scenario
+    from hexapod.hil.report import run_scenario
+
+    sc = load_scenario("figure8_fast")
+    lim, dt = sc.machine.limits, sc.machine.drive_cycle
+    run = run_scenario(sc, duration=1.1)
+    th, t = run.result.plant["theta"], run.result.plant["t"]
+    after = t >= 1.1 - 1e-9
+    v = np.abs(np.diff(th[after], axis=0)) / dt
+    assert run.result.stop["normal_end"] and v[0].max() >= 0.6 * lim.velocity  # a stop from speed
+    assert v.max() <= lim.velocity
+    assert np.abs(np.diff(th[after], n=2, axis=0)).max() / dt**2 <= lim.acceleration
+    before = np.flatnonzero(t[after][1:] < run.result.stop["disabled"] - 1e-9)[-2:]
+    assert v[before].max() <= 1e-3  # at rest (1 mm/s) when the drives were disabled
