@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hexapod.models import Model
-from hexapod.models.figures import figure, finish, limit_lines, save
+from hexapod.models.figures import PLOT_ROWS, Envelope, figure, finish, limit_lines, save
 from hexapod.models.fileio import ResultSet
 from hexapod.models.kinematics import angle_between
 from hexapod.models.limits import POSE_CHECKS
@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 
     from .loop import LoopLike
 
-__all__ = ["LogSummary", "PlotLog", "constraints_figure", "margins_text", "save_figure", "subplots", "summarise", "tracking_figure", "write_log"]
+__all__ = ["ERROR_COLUMNS", "PLOT_ROWS", "LogSummary", "PlotLog", "constraints_figure", "margins_text", "save_figure", "subplots", "summarise", "tracking_figure", "write_log"]
 
 
 class LogSummary:
@@ -126,42 +126,63 @@ def summarise(log: np.ndarray, model: Model, loop: LoopLike, saturations: int) -
     return acc.result(loop, saturations)
 
 
-PLOT_ROWS = 10000
-"""Most rows a :class:`PlotLog` keeps for the plots (a run of up to this many cycles is plotted
-from every row)."""
+ERROR_COLUMNS = tuple(f"error_{name}" for name in ("x", "y", "z", "roll", "pitch", "yaw"))
+"""The tracking error reference - plant per pose axis (m, rad) a :class:`PlotLog` adds to the
+log's columns for its envelope."""
 
 
 class PlotLog:
-    """The rows of a streamed run kept for its plots: every ``stride``-th row (of the run's first
-    row, then every stride-th), the stride doubled whenever more than ``limit`` rows are kept (a
-    :class:`~hexapod.controller.runtime.Recorder` consumer)."""
+    """The rows of a run's plots (a :class:`~hexapod.controller.runtime.Recorder` consumer), in
+    memory that does not grow with the rows: an :class:`~hexapod.models.figures.Envelope` of the
+    log's columns and of the tracking error reference - plant per axis (NaN from ``until`` on:
+    the HIL's controlled stop is not tracking), at most ``limit`` rows. :meth:`envelope` is what
+    the PNGs draw (a one-cycle spike of any series is drawn); :meth:`log` every ``stride``-th
+    row (whole rows: report.html's scene and finite differences)."""
 
-    def __init__(self, limit: int = PLOT_ROWS):
-        self.limit = int(limit)
-        self.stride = 1
-        self.seen = 0
-        self._parts: list[np.ndarray] = []
-        self._kept = 0
+    def __init__(self, limit: int = PLOT_ROWS, until: float | None = None):
+        self.env = Envelope(limit)
+        self.until = until
         self.width = len(LOG_COLUMNS)
 
-    def add(self, block: np.ndarray, columns: Sequence[str] = ()) -> None:
+    @property
+    def stride(self) -> int:
+        return self.env.size
+
+    @property
+    def seen(self) -> int:
+        return self.env.seen
+
+    def add(self, block: np.ndarray, columns: Sequence[str] = LOG_COLUMNS) -> None:
+        block = np.asarray(block, dtype=float)
         self.width = block.shape[1]
-        first = (-self.seen) % self.stride  # the block's first row on the stride
-        rows = block[first::self.stride]
-        self.seen += len(block)
-        if len(rows):
-            self._parts.append(rows.copy())
-            self._kept += len(rows)
-        while self._kept > self.limit:
-            kept = self.log()[::2]
-            self._parts, self._kept, self.stride = [kept], len(kept), self.stride * 2
+        c = list(columns).index
+        ref, true = block[:, c("ref_x"):c("ref_x") + 6], block[:, c("x"):c("x") + 6]
+        err = ref - true
+        if self.until is not None:
+            err[block[:, 0] >= self.until - 1e-12] = np.nan
+        self.env.add(np.concatenate([block, err], axis=1))
+
+    def envelope(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows of the log's columns, the tracking error of each row (rows, 6)) to plot."""
+        rows = self.env.rows()
+        if not len(rows):
+            return np.zeros((0, self.width)), np.zeros((0, 6))
+        return rows[:, :-6], rows[:, -6:]
 
     def log(self) -> np.ndarray:
-        if not self._parts:
-            return np.zeros((0, self.width))
-        if len(self._parts) > 1:
-            self._parts = [np.concatenate(self._parts)]
-        return self._parts[0]
+        """Every ``stride``-th row of the log, from its first."""
+        rows = self.env.firsts()
+        return rows[:, :-6] if len(rows) else np.zeros((0, self.width))
+
+    @classmethod
+    def of(cls, log: np.ndarray, columns: Sequence[str] = LOG_COLUMNS, until: float | None = None,
+           limit: int = PLOT_ROWS) -> PlotLog:
+        """The plot rows of a whole log held in memory (the same as its run's, block by block)."""
+        plot = cls(limit, until)
+        log = np.asarray(log, dtype=float).reshape(-1, len(columns))
+        if len(log):
+            plot.add(log, columns)
+        return plot
 
 
 LOG_INT_COLUMNS = ("mpc_status",)
@@ -211,11 +232,14 @@ TRACKING_AXES = (("x", "mm", 1e3), ("y", "mm", 1e3), ("z", "mm", 1e3),
 """The pose axes of the tracking figure: name, unit on the figure, factor from SI."""
 
 
-def tracking_figure(log: np.ndarray, title: str, *, duration: float | None = None) -> Figure:
+def tracking_figure(log: np.ndarray, title: str, *, duration: float | None = None,
+                    error: np.ndarray | None = None) -> Figure:
     """Reference, plant and estimate per axis (left) from a log with :data:`LOG_COLUMNS`, and the
     tracking error reference - plant (right): position per axis in mm, orientation per axis in
     deg. ``duration``: when the run stopped following the reference (the start of ``hil``'s
-    controlled stop); the cycles after it are shaded and have no tracking error."""
+    controlled stop); the cycles after it are shaded and have no tracking error. ``error``: the
+    tracking error of each row (rows, 6), for rows that are an envelope (:meth:`PlotLog.envelope`,
+    whose errors are extremes of their own); default reference - plant of each row."""
     from matplotlib.figure import Figure
 
     c = LOG_COLUMNS.index
@@ -234,7 +258,9 @@ def tracking_figure(log: np.ndarray, title: str, *, duration: float | None = Non
     for ax, part, unit, what in ((errors[0], TRACKING_AXES[:3], "mm", "position"),
                                  (errors[1], TRACKING_AXES[3:], "deg", "orientation")):
         for k, (name, _, f) in enumerate(part):
-            ax.plot(t[run], (log[run, c(f"ref_{name}")] - log[run, c(name)]) * f, f"C{k}", lw=1, label=name)
+            e = (log[run, c(f"ref_{name}")] - log[run, c(name)] if error is None
+                 else error[run, ERROR_COLUMNS.index(f"error_{name}")])
+            ax.plot(t[run], e * f, f"C{k}", lw=1, label=name)
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(f"{what} error, reference - plant ({unit})")
         ax.legend(loc="upper right", fontsize=8, ncol=3)

@@ -26,7 +26,7 @@ import numpy as np
 if TYPE_CHECKING:
     from .loop import CommandLike, LoopLike
 
-__all__ = ["Clock", "EndKind", "Ending", "Link", "Reading", "RealtimeClock", "Recorder", "Supervisor", "run_cycles", "stats"]
+__all__ = ["Clock", "EndKind", "Ending", "Link", "Reading", "RealtimeClock", "Recorder", "Samples", "Supervisor", "run_cycles", "stats"]
 
 
 def stats(x: Sequence[float] | np.ndarray, keys: Sequence[str] = ("median", "p99", "max")) -> dict[str, float | None]:
@@ -117,20 +117,129 @@ def _wait_until(due: float, idle: Callable[[float], None] | None = None, margin:
         pass
 
 
+BLOCK_ROWS = 16384
+"""Rows a :class:`Recorder` holds before it hands them to its consumers (the summary's
+statistics, the plots' decimation) as one block: a run of up to this many cycles is summarised
+from one block, exactly as from the whole log."""
+
+FLUSH_ROWS = 100
+"""A streamed log is handed to the operating system every this many rows (lockstep; in real
+time: in each cycle's idle time): a killed run keeps its log up to the last of them."""
+
+
+HIST_LOW, HIST_RATIO, HIST_HIGH = 1e-7, 1.001, 100.0
+"""The histogram of :class:`Samples` beyond its exact part: geometric bins 0.1 % wide from
+0.1 µs to 100 s, one more below (values under 0.1 µs, taken as 0) and one above (taken as 100 s)."""
+HIST_BINS = int(math.ceil(math.log(HIST_HIGH / HIST_LOW) / math.log(HIST_RATIO)))
+
+
+class Samples:
+    """Durations of the cycles (s, >= 0), one a cycle, in bounded memory: count, sum, min and max
+    exactly; the values themselves while at most ``exact`` came (None: all are kept), so that the
+    statistics of :func:`stats` are exactly numpy's; beyond, the values are folded into a
+    histogram (:data:`HIST_RATIO`) and a percentile is the geometric middle of its bin (within
+    0.05 % of the exact value; 0 below 0.1 µs)."""
+
+    def __init__(self, exact: int | None = None):
+        self.exact = exact
+        self._values = array("d")
+        self.hist: np.ndarray | None = None
+        self.n = 0  # values folded into the histogram
+        self.total, self.low, self.high = 0.0, math.inf, -math.inf
+
+    def append(self, value: float) -> None:
+        self._values.append(value)
+        if self.exact is not None and len(self._values) >= self.exact:
+            self._fold()
+
+    def __len__(self) -> int:
+        return self.n + len(self._values)
+
+    def values(self) -> np.ndarray:
+        """Every value (only while none was folded: ``exact`` None or not reached)."""
+        if self.hist is not None:
+            raise RuntimeError("Samples.values: the values beyond the exact part were folded into a histogram")
+        return np.array(self._values)
+
+    def _fold(self) -> None:
+        a = np.array(self._values)
+        self._values = array("d")
+        if not len(a):
+            return
+        if self.hist is None:
+            self.hist = np.zeros(HIST_BINS + 2, dtype=np.int64)
+        self.n += len(a)
+        self.total += float(np.sum(a))
+        self.low, self.high = min(self.low, float(np.min(a))), max(self.high, float(np.max(a)))
+        np.add.at(self.hist, _bins(a), 1)
+
+    def stats(self, keys: Sequence[str], deviation_from: float | None = None) -> dict[str, float | None]:
+        """:func:`stats` of the values (of ``|value - deviation_from|`` with that), [0.0] when
+        there are none."""
+        if self.hist is None:
+            a = np.array(self._values) if len(self._values) else np.zeros(1)
+            return stats(a if deviation_from is None else np.abs(a - deviation_from), keys)
+        self._fold()
+        mids = np.concatenate([[0.0], HIST_LOW * HIST_RATIO ** (np.arange(HIST_BINS) + 0.5), [HIST_HIGH]])
+        counts = self.hist
+        if deviation_from is not None:
+            mids = np.abs(mids - deviation_from)
+            order = np.argsort(mids, kind="stable")
+            mids, counts = mids[order], counts[order]
+        out: dict[str, float | None] = {}
+        for k in keys:
+            if deviation_from is None and k in ("mean", "min", "max"):
+                out[k] = {"mean": self.total / self.n, "min": self.low, "max": self.high}[k]
+            elif k == "mean":
+                out[k] = float(np.sum(mids * counts) / self.n)
+            else:
+                q = {"median": 50.0, "min": 0.0, "max": 100.0}.get(k)
+                out[k] = _hist_percentile(mids, counts, float(k[1:]) if q is None else q, self.n)
+        return out
+
+
+def _bins(a: np.ndarray) -> np.ndarray:
+    """The histogram bin of each value (0: below 0.1 µs; HIST_BINS + 1: 100 s and more)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        i = np.floor(np.log(np.maximum(a, 0.0) / HIST_LOW) / math.log(HIST_RATIO)) + 1
+    return np.clip(np.nan_to_num(i, nan=0.0, neginf=0.0), 0, HIST_BINS + 1).astype(np.int64)
+
+
+def _hist_percentile(values: np.ndarray, counts: np.ndarray, p: float, n: int) -> float:
+    """numpy's (linear) percentile of ``n`` values given as sorted distinct ``values`` with
+    their ``counts``."""
+    h = (n - 1) * p / 100.0
+    lo, hi = math.floor(h), math.ceil(h)
+    cum = np.cumsum(counts)
+    a, b = values[np.searchsorted(cum, lo, side="right")], values[np.searchsorted(cum, hi, side="right")]
+    return float(a + (b - a) * (h - lo))
+
+
 class Clock:
     """Lockstep: the run's time is k * cycle, set at the start of cycle k; the wall-clock compute
-    time of each cycle is recorded."""
+    time of each cycle is recorded (:class:`Samples`: ``keep`` every value, else exactly the first
+    :data:`BLOCK_ROWS` and a histogram beyond, memory that does not grow with the cycles)."""
 
     realtime = False
 
-    def __init__(self, cycle: float):
+    def __init__(self, cycle: float, keep: bool = False):
         self.cycle = float(cycle)
         self.t = 0.0
         self.origin: float | None = None
         self.stamp = self.started = self.wall = 0.0
         """The CAN log's time of this cycle, its perf_counter start, the cycles' wall time (s)."""
-        # per cycle, s (8 bytes each: the only per-cycle figures a streamed run keeps)
-        self.starts, self.works, self.busy, self.jitter = array("d"), array("d"), array("d"), array("d")
+        self.keep = bool(keep)
+        exact = None if keep else BLOCK_ROWS
+        self.works, self.busy, self.jitter, self.periods = (Samples(exact) for _ in range(4))
+        """Per cycle, s: SYNC to the order written, to the end of the cycle's bookkeeping; real
+        time: |start - due|, start - the last start."""
+        self.split = {True: Samples(exact), False: Samples(exact)}
+        """The works of the cycles with an NMPC step (True) and of the others."""
+        self.misses = {True: 0, False: 0}
+        """Works longer than the cycle, of the cycles with an NMPC step and of the others."""
+        self.busy_over = 0
+        self.nmpc = bytearray()
+        """Per cycle (``keep`` only): 1 when it took an NMPC step."""
 
     def now(self) -> float:  # the run's time, s (what the master and the fault injection see)
         return self.t
@@ -144,25 +253,42 @@ class Clock:
         self.t = self.stamp = t
         return t
 
-    def worked(self) -> None:  # the order is written
-        self.works.append(time.perf_counter() - self.started)
+    def worked(self, mpc: bool = False) -> None:  # the order is written; mpc: the cycle took an NMPC step
+        w = time.perf_counter() - self.started
+        self.works.append(w)
+        self.split[mpc].append(w)
+        if w > self.cycle:
+            self.misses[mpc] += 1
+        if self.keep:
+            self.nmpc.append(mpc)
 
     def done(self) -> None:  # the log row is kept
-        self.busy.append(time.perf_counter() - self.started)
+        b = time.perf_counter() - self.started
+        self.busy.append(b)
+        if b > self.cycle:
+            self.busy_over += 1
 
     def stop(self) -> None:
         self.wall = time.perf_counter() - self._wall0
 
-    def timing(self, mpc_cycles: Sequence[bool]) -> dict[str, Any]:
-        w = self.busy if self.busy else [0.0]
-        s = stats(w, ("mean", "min", "max"))
-        dev = np.abs(np.asarray(w) - s["mean"])
-        over = np.asarray(w) > self.cycle
+    def cycle_times(self) -> dict[str, np.ndarray]:
+        """Per cycle (``keep``): work, busy, jitter (signed: start - due), nmpc."""
+        return {"work": self.works.values(), "busy": self.busy.values(), "jitter": self.jitter.values(),
+                "nmpc": np.array(self.nmpc, dtype=bool)}
+
+    def timing(self) -> dict[str, Any]:
+        s = self.busy.stats(("mean", "min", "max"))
+        n = len(self.busy)
         return {"mode": "lockstep", "period_mean": s["mean"], "period_min": s["min"], "period_max": s["max"],
-                "jitter_p99": stats(dev, ("p99",))["p99"], "deadline_misses": int(np.sum(over)),
-                "deadline_miss_ratio": float(np.mean(over)),
+                "jitter_p99": self.busy.stats(("p99",), deviation_from=s["mean"])["p99"],
+                "deadline_misses": self.busy_over, "deadline_miss_ratio": self.busy_over / max(1, n),
                 "note": "lockstep: wall-clock compute time per simulated drive cycle (no pacing); deadline_misses counts "
-                        "cycles that took longer than the drive cycle, as information"}
+                        "cycles that took longer than the drive cycle, as information" + _folded(self.busy)}
+
+
+def _folded(*samples: Samples) -> str:
+    return (f"; percentiles of the cycles beyond the first {BLOCK_ROWS} from a histogram in bins 0.1 % wide "
+            "(docs/outputs.md)") if any(x.hist is not None for x in samples) else ""
 
 
 class RealtimeClock(Clock):
@@ -172,10 +298,12 @@ class RealtimeClock(Clock):
 
     realtime = True
 
-    def __init__(self, cycle: float, idle: Callable[[float], None] | None = None):
-        super().__init__(cycle)
+    def __init__(self, cycle: float, idle: Callable[[float], None] | None = None, keep: bool = False):
+        super().__init__(cycle, keep)
         self.idle = idle
         self.margin = SLEEP_MARGIN
+        self._last_start: float | None = None
+        self._signed = array("d") if keep else None
 
     def now(self) -> float:
         if self.origin is None:
@@ -193,39 +321,46 @@ class RealtimeClock(Clock):
         due = self.origin + t
         _wait_until(due, self.idle, self.margin)
         self.started = start = time.perf_counter()
-        self.jitter.append(start - due)
-        self.starts.append(start)
+        self.jitter.append(abs(start - due))
+        if self._signed is not None:
+            self._signed.append(start - due)
+        if self._last_start is not None:
+            self.periods.append(start - self._last_start)
+        self._last_start = start
         self.stamp = start - self.origin
         return t
 
-    def timing(self, mpc_cycles: Sequence[bool]) -> dict[str, Any]:
+    def cycle_times(self) -> dict[str, np.ndarray]:
+        out = super().cycle_times()
+        out["jitter"] = np.array(self._signed if self._signed is not None else [])
+        return out
+
+    def timing(self) -> dict[str, Any]:
         dt = self.cycle
-        p = stats(np.diff(self.starts) if len(self.starts) > 1 else [dt], ("mean", "min", "max"))
-        j = stats(np.abs(self.jitter) if self.jitter else [0.0], ("p99", "max"))
-        w, b = np.asarray(self.works or [0.0]), np.asarray(self.busy or [0.0])
-        ws, bs = stats(w, ("mean", "p99", "max")), stats(b, ("mean", "p99"))
-        misses = int(np.sum(w > dt))
+        p = self.periods.stats(("mean", "min", "max")) if len(self.periods) else stats([dt], ("mean", "min", "max"))
+        j = self.jitter.stats(("p99", "max"))
+        ws, bs = self.works.stats(("mean", "p99", "max")), self.busy.stats(("mean", "p99"))
+        misses = self.misses[True] + self.misses[False]
         return {"mode": "realtime", "period_mean": p["mean"], "period_min": p["min"], "period_max": p["max"],
                 "jitter_p99": j["p99"], "jitter_max": j["max"], "deadline_misses": misses,
-                "deadline_miss_ratio": misses / max(1, len(w)), "work_mean": ws["mean"], "work_p99": ws["p99"],
-                "work_max": ws["max"], "busy_mean": bs["mean"], "busy_p99": bs["p99"], "busy_over_cycle": int(np.sum(b > dt)),
-                **_split(w, mpc_cycles, dt),
+                "deadline_miss_ratio": misses / max(1, len(self.works)), "work_mean": ws["mean"], "work_p99": ws["p99"],
+                "work_max": ws["max"], "busy_mean": bs["mean"], "busy_p99": bs["p99"], "busy_over_cycle": self.busy_over,
+                **self._split(),
                 "note": "period: between SYNCs; jitter: SYNC send time - due time; deadline miss: a cycle's work "
                         "(SYNC to the last RPDO sent) longer than the drive cycle; busy: SYNC to the end of the cycle's "
-                        "bookkeeping (log row, records), before the idle time in which the CAN log is written"}
+                        "bookkeeping (log row, records), before the idle time in which the CAN log is written"
+                        + _folded(self.periods, self.jitter, self.works, self.busy)}
 
-
-def _split(w: np.ndarray, mpc_cycles: Sequence[bool], dt: float) -> dict[str, Any]:
-    """Work of the cycles that took an NMPC step and of the others (the loop's ``cmd.mpc``)."""
-    m = np.array(mpc_cycles[:len(w)], dtype=bool)
-    if len(m) != len(w) or not m.any():
-        return {}
-    out = {}
-    for name, sel in (("nmpc", m), ("other", ~m)):
-        if sel.any():
-            out[f"work_{name}_cycles"] = {"count": int(sel.sum()), **stats(w[sel], ("mean", "p99")),
-                                          "misses": int(np.sum(w[sel] > dt))}
-    return out
+    def _split(self) -> dict[str, Any]:
+        """Work of the cycles that took an NMPC step and of the others (the loop's ``cmd.mpc``)."""
+        if not len(self.split[True]):
+            return {}
+        out = {}
+        for name, key in (("nmpc", True), ("other", False)):
+            sel = self.split[key]
+            if len(sel):
+                out[f"work_{name}_cycles"] = {"count": len(sel), **sel.stats(("mean", "p99")), "misses": self.misses[key]}
+        return out
 
 
 class EndKind(Enum):
@@ -245,16 +380,6 @@ class Ending:
     kind: EndKind
     time: float
     reason: str
-
-
-BLOCK_ROWS = 16384
-"""Rows a :class:`Recorder` holds before it hands them to its consumers (the summary's
-statistics, the plots' decimation) as one block: a run of up to this many cycles is summarised
-from one block, exactly as from the whole log."""
-
-FLUSH_ROWS = 100
-"""A streamed log is handed to the operating system every this many rows (lockstep; in real
-time: in each cycle's idle time): a killed run keeps its log up to the last of them."""
 
 
 class Recorder:
@@ -283,7 +408,7 @@ class Recorder:
         self.t_first = self.t_last = math.nan
         """The time of the first and of the last row recorded, s."""
         self.mpc = bytearray()
-        """Per cycle: 1 when it took an NMPC step."""
+        """Per cycle (``keep`` only): 1 when it took an NMPC step."""
         self.ending: Ending | None = None
         """Set by :func:`run_cycles` when the cycles ended early (None: the supervisor ended them)."""
         self._sp: tuple[list, list, list, list] | None = ([], [], [], []) if setpoints else None
@@ -307,7 +432,8 @@ class Recorder:
         self.t_last = float(buf[self._n, 0])
         self._n += 1
         self.count += 1
-        self.mpc.append(cmd.mpc is not None)
+        if self.keep:
+            self.mpc.append(cmd.mpc is not None)
         if self._sp is not None:
             ts, th, dth, ff = self._sp
             ts.append(t)
@@ -377,9 +503,17 @@ class Recorder:
         return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
 
     def setpoints(self) -> dict[str, np.ndarray]:
-        """Per cycle: t, theta, dtheta, Q_ff (what the loop commanded)."""
+        """Per cycle: t, theta, dtheta, Q_ff (what the loop commanded; those not taken yet)."""
         ts, th, dth, ff = self._sp if self._sp is not None else ([], [], [], [])
-        return {"t": np.array(ts), "theta": np.array(th), "dtheta": np.array(dth), "Q_ff": np.array(ff)}
+        return {"t": np.array(ts), "theta": np.array(th).reshape(-1, 6), "dtheta": np.array(dth).reshape(-1, 6),
+                "Q_ff": np.array(ff).reshape(-1, 6)}
+
+    def take_setpoints(self) -> dict[str, np.ndarray]:
+        """:meth:`setpoints`, no longer kept (a streamed run takes them as it goes)."""
+        out = self.setpoints()
+        if self._sp is not None:
+            self._sp = ([], [], [], [])
+        return out
 
 
 def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor, recorder: Recorder,
@@ -408,7 +542,7 @@ def run_cycles(loop: LoopLike, link: Link, clock: Clock, supervisor: Supervisor,
                 reading = inspect(t, read(k, t))
                 cmd = step(t, reading.theta, reading.Q_applied)
                 Q = write(order(t, cmd))
-                clock.worked()
+                clock.worked(cmd.mpc is not None)
                 recorder.record(t, link.pose(), reading.theta_log, Q, cmd)
                 clock.done()
                 if on_cycle is not None:

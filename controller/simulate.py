@@ -46,6 +46,8 @@ class SimulationResult:
     domain; the log ends before that cycle), None when they ran to the end."""
     log_stride: int = 1
     """1: ``log`` holds every row; else the stride of the rows it holds (a streamed run)."""
+    plot: PlotLog | None = None
+    """A streamed run's plot rows (the PNGs' envelope); None: made from ``log`` when plotted."""
 
     @property
     def stop(self) -> tuple[float, str] | None:
@@ -83,20 +85,22 @@ def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None 
         summary["ending"] = recorder.ending.kind.value
     if recorder.keep:
         return SimulationResult(scenario, solver, recorder.log(), summary, model, recorder.ending)
-    return SimulationResult(scenario, solver, plot.log(), summary, model, recorder.ending, log_stride=plot.stride)
+    return SimulationResult(scenario, solver, plot.log(), summary, model, recorder.ending, log_stride=plot.stride, plot=plot)
 
 
 def _write_report(rs: ResultSet, result: SimulationResult) -> None:
     """summary.json, the plots and report.html of a run into its result set (the log is written
-    already; in a streamed run ``result.log`` holds the plot rows)."""
+    already; in a streamed run ``result.log`` holds every stride-th row, ``result.plot`` the
+    envelope the PNGs draw)."""
     s = result.summary
     run = dict(duration=s["duration"], detail=s["solver"])
     title = run_title("simulate", s["scenario"], **run) + (
         f"\nrms tracking error: position {s['rms_position_error'] * 1e3:.3f} mm, orientation "
         f"{np.degrees(s['rms_orientation_error']):.3f} deg" if s["cycles"] else "\nno cycles")
     rs.write_json("summary.json", s)
-    save_figure(tracking_figure(result.log, title), rs.path("tracking.png"))
-    save_figure(constraints_figure(result.log, result.model, run_title("simulate", s["scenario"], **run)
+    rows, error = (result.plot or PlotLog.of(result.log, ControlLoop.columns)).envelope()
+    save_figure(tracking_figure(rows, title, error=error), rs.path("tracking.png"))
+    save_figure(constraints_figure(rows, result.model, run_title("simulate", s["scenario"], **run)
                                    + "\nthe plant's values and the limits they come near (red)"),
                 rs.path("constraints.png"))
     from hexapod.viz import write_run_report

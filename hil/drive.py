@@ -260,6 +260,20 @@ class DriveSimulator:
         """:attr:`history` as arrays (one row per drive cycle)."""
         return {k: np.array(v) for k, v in self.history.items()}
 
+    def take_history(self, keep_last: bool = True) -> dict[str, np.ndarray] | None:
+        """The cycles of :attr:`history` as arrays, no longer kept (a streamed run takes them as
+        it goes): all but the last with ``keep_last`` (its force is the cycle's mean only once
+        the plant has stepped through it, and the link reads its pose); None when there are none."""
+        with self._lock:
+            h = self.history
+            n = len(h["t"]) - (1 if keep_last else 0)
+            if n <= 0:
+                return None
+            out = {k: v[:n] for k, v in h.items()}
+            for v in h.values():
+                del v[:n]
+        return {k: np.array(v) for k, v in out.items()}
+
     # -- a thread of its own -------------------------------------------------------------------------
     def start_thread(self, ticking: bool = False) -> None:
         """Serve the bus from a background thread: answer NMT and SDO (set-up), and with

@@ -1,4 +1,5 @@
-"""The report of a HIL run: ``can.log``, ``loop.csv``, ``summary.json``, ``tracking.png``, ``hil.png``, ``report.html``;
+"""The report of a HIL run: ``can.log``, ``loop.csv``, ``setpoints.csv``, ``drives.csv``, ``summary.json``,
+``tracking.png``, ``hil.png``, ``report.html``;
 and :func:`run_scenario`, which assembles the run of a scenario (what ``hexapod hil`` runs).
 
 >>> run = run_scenario(load_scenario("figure8"), HilSettings(), out=Path("out/hil"), duration=3.0)
@@ -6,10 +7,11 @@ and :func:`run_scenario`, which assembles the run of a scenario (what ``hexapod 
 
 With ``out``, :func:`run_scenario` writes the run's files as one
 :class:`~hexapod.models.fileio.ResultSet`: the python-can writer (the format by the suffix of
-``can_log``: ``.log`` candump, ``.asc``, ``.blf``) and ``loop.csv`` are written into it during
-the run (streamed: the log's rows are not kept; the summary's figures are gathered as they
-come, :class:`~hexapod.controller.report.LogSummary`, the plots get decimated rows), the other
-files after it. A run that fails leaves none of its files behind (earlier runs' files stay).
+``can_log``: ``.log`` candump, ``.asc``, ``.blf``), ``loop.csv``, ``setpoints.csv`` and
+``drives.csv`` (:mod:`.trace`) are written into it during the run (streamed: their rows are not
+kept; the summary's figures are gathered as they come,
+:class:`~hexapod.controller.report.LogSummary` and :class:`~.trace.HilTrace`, the plots get an
+envelope of the rows, :class:`~hexapod.models.figures.Envelope`), the other files after it. A run that fails leaves none of its files behind (earlier runs' files stay).
 
 The summary (its keys: docs/hil.md) has the frames, events, timing, bus load, stop and
 setpoint figures of the run, and those of ``hexapod simulate``
@@ -42,6 +44,8 @@ from hexapod.models.fileio import ResultSet, plain
 from .faults import Fault
 from .runner import HilResult, run_hil, start_pose_check
 from .settings import HilSettings
+from .trace import (DRIVE_COLUMNS, DRIVE_INT_COLUMNS, SETPOINT_COLUMNS, SETPOINT_INT_COLUMNS, HilTrace,
+                    setpoint_extremes)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -73,8 +77,11 @@ def summary_of(result: HilResult, model: Model, loop: LoopLike, extra: dict[str,
     if figures is None:  # tracking over the requested run, not the stop after it
         figures = LogSummary(model, until=result.duration)
         figures.add(result.log, result.columns)
-    force = result.plant["force"] if result.plant else np.zeros((0, 6))
-    saturations = int(np.sum(np.any(np.abs(force.reshape(-1, 6)) >= machine.limits.force, axis=1)))
+    if result.trace is not None:  # gathered as the cycles ran
+        saturations = result.trace.saturations
+    else:
+        force = result.plant["force"] if result.plant else np.zeros((0, 6))
+        saturations = int(np.sum(np.any(np.abs(force.reshape(-1, 6)) >= machine.limits.force, axis=1)))
     return plain({
         "mode": result.mode, "interface": s.interface, "drives": s.drives, "node_ids": list(s.node_ids),
         "drive_cycle": machine.drive_cycle, "cycles": result.cycles, "duration": result.cycles * machine.drive_cycle,
@@ -138,12 +145,16 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
         return loops[-1]
 
     rs = None if out is None else ResultSet(out)
-    figures, plot = LogSummary(model, until=duration), PlotLog()
+    figures, plot = LogSummary(model, until=duration), PlotLog(until=duration)
     with rs or contextlib.nullcontext():
         if rs is not None:
             run_kwargs["can_writer"] = can.Logger(str(rs.path(can_log)))
             run_kwargs["log_stream"] = lambda columns: rs.stream_csv("loop.csv", columns, int_columns=LOG_INT_COLUMNS)
             run_kwargs["consumers"] = [figures.add, plot.add]
+            run_kwargs["trace"] = HilTrace(
+                machine, setpoints=rs.stream_csv("setpoints.csv", SETPOINT_COLUMNS, int_columns=SETPOINT_INT_COLUMNS),
+                drives=(rs.stream_csv("drives.csv", DRIVE_COLUMNS, int_columns=DRIVE_INT_COLUMNS)
+                        if settings.drives == "simulated" else None))
         try:
             run_kwargs.setdefault("check_start", start_pose_check(model))
             result = run_hil(machine, make, settings, duration=duration, plant=plant, faults=faults, realtime=realtime, **run_kwargs)
@@ -161,8 +172,9 @@ def run_scenario(scenario: Scenario, settings: HilSettings | None = None, *, out
         if rs is not None:
             rs.write_json("summary.json", summary)
             title = hil_title(result, summary)
-            save_figure(tracking_figure(result.log, title + "\nreference, plant, estimate and the tracking error",
-                                        duration=stop_start(result)), rs.path("tracking.png"))
+            rows, error = plot.envelope()
+            save_figure(tracking_figure(rows, title + "\nreference, plant, estimate and the tracking error",
+                                        duration=stop_start(result), error=error), rs.path("tracking.png"))
             save_figure(hil_figure(result, machine, title), rs.path("hil.png"))
             from hexapod.viz import write_run_report
 
@@ -189,17 +201,12 @@ def _nmpc_worker(scenario: Scenario, model: Model, solver: str, realtime: bool, 
 def setpoint_figures(result: HilResult, machine: Machine) -> dict[str, Any]:
     """Largest |velocity|, |acceleration| and |jerk| of the commanded setpoints by finite
     differences (of the floats the loop gave), and the extent of the targets sent."""
-    sp, dt, lim = result.setpoints, machine.drive_cycle, machine.limits
-    th = sp["theta"]
-    out: dict[str, Any] = {"limits": {"velocity": lim.velocity, "acceleration": lim.acceleration, "jerk": lim.jerk,
-                                      "stroke": [lim.stroke_min, lim.stroke_max]}}
-    for name, order in (("max_velocity", 1), ("max_acceleration", 2), ("max_jerk", 3)):
-        d = np.diff(th, n=order, axis=0) / dt**order if len(th) > order else np.zeros((1, 6))
-        out[name] = float(np.max(np.abs(d))) if d.size else 0.0
-    sent = sp["sent"]
-    out["sent_min"] = float(np.min(sent)) if sent.size else None
-    out["sent_max"] = float(np.max(sent)) if sent.size else None
-    return out
+    if result.trace is not None:  # gathered as the cycles ran
+        return result.trace.setpoint_figures()
+    sp, lim = result.setpoints, machine.limits
+    return {"limits": {"velocity": lim.velocity, "acceleration": lim.acceleration, "jerk": lim.jerk,
+                       "stroke": [lim.stroke_min, lim.stroke_max]},
+            **setpoint_extremes(sp["theta"], sp["sent"], machine.drive_cycle)}
 
 
 def hil_title(result: HilResult, summary: dict[str, Any]) -> str:

@@ -41,6 +41,7 @@ from .master import Cia402Master, FrameLog
 from .schedule import check_schedule, check_schedules
 from .settings import HilSettings
 from .supervisor import Event, Events, HilSupervisor
+from .trace import HilTrace
 
 __all__ = ["Event", "HilResult", "LoopLike", "check_descriptions", "run_hil", "setup_record", "start_pose_check"]
 
@@ -60,11 +61,13 @@ class HilResult:
     timing: dict[str, Any]
     setpoints: dict[str, np.ndarray]
     """Per cycle: t, theta, dtheta, Q_ff (what the loop commanded, before the stroke clip),
-    sent (the target actually sent), controlword."""
+    sent (the target actually sent), controlword. A traced run's (``trace``): t and sent only,
+    the rows of its plot (the envelope of the targets sent, :meth:`HilTrace.plot_setpoints`)."""
     stop: dict[str, Any]
     bus_load: dict[str, Any]
     plant: dict[str, np.ndarray] | None
-    """The simulated drives' history (``DriveSimulator.history``), None with external drives."""
+    """The simulated drives' history (``DriveSimulator.history``), None with external drives. A
+    traced run's: t and force only, the rows of its plot (:meth:`HilTrace.plot_drives`)."""
     cycles: int = 0
     wall_time: float = 0.0
     duration: float = 0.0
@@ -74,6 +77,9 @@ class HilResult:
     """Why the cycles ended early (Ctrl-C, an error), None when the supervisor ended them."""
     log_stride: int = 1
     """1: ``log`` holds every row; else a streamed run's: every ``log_stride``-th row (its plots')."""
+    trace: HilTrace | None = None
+    """A streamed run's setpoints, targets and drives' history, handed over as the cycles ran
+    (:class:`~hexapod.hil.trace.HilTrace`: the summary's figures of them), None: kept above."""
 
 
 def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], settings: HilSettings, *,
@@ -83,7 +89,8 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
             rt_priority: int | None = None, switch_interval: float = 1e-4,
             check_start: Callable[[np.ndarray], list[str]] | None = None,
             log_stream: Callable[[Sequence[str]], Any] | None = None,
-            consumers: Sequence[Callable[[np.ndarray, Sequence[str]], None]] = ()) -> HilResult:
+            consumers: Sequence[Callable[[np.ndarray, Sequence[str]], None]] = (),
+            trace: HilTrace | None = None) -> HilResult:
     """Run the HIL loop for ``duration`` s of HIL time (plus the controlled stop at the end).
 
     ``make_loop(theta0)`` builds the controller from the drives' positions read at set-up.
@@ -98,14 +105,19 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
     enabled. ``log_stream(columns)``: a :class:`~hexapod.models.fileio.CsvStream` the log rows
     are written to as the cycles run (flushed with ``can_writer``'s file; in real time in the
     cycles' idle time), not kept: the result's ``log`` is then empty; ``consumers`` get the rows
-    block by block (:class:`~hexapod.controller.runtime.Recorder`).
+    block by block (:class:`~hexapod.controller.runtime.Recorder`). ``trace``: the setpoints,
+    the targets sent and the simulated drives' history are handed to it as the cycles run (at
+    each flush of ``log_stream`` and each block of rows), not kept, and the clock keeps its
+    cycle times in bounded memory (:class:`~hexapod.controller.runtime.Samples`): with both, the
+    run's memory does not grow with its cycles.
     Raises InputError for bad arguments, BusError / ConfigurationError when set-up fails.
     """
     faults = _checked(machine, settings, duration, plant, faults, realtime, cpu, rt_priority, switch_interval)
     cycle = float(machine.drive_cycle)
     injector = FaultInjector(faults, cycle, settings.seed) if faults else None
     frame_log = FrameLog(can_writer, log_channel)
-    clock = RealtimeClock(cycle, idle=frame_log.flush) if realtime else Clock(cycle)
+    keep = trace is None
+    clock = RealtimeClock(cycle, idle=frame_log.flush, keep=keep) if realtime else Clock(cycle, keep=keep)
     events = Events()
     with CanLink.open(machine, settings, plant, faults, injector, clock, frame_log, check_start) as link:
         loop = make_loop(link.theta0)
@@ -115,31 +127,51 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
             events.add(f.at, f"injected:{f.kind}", f.node, "injected into the simulated drives" if f.kind != "bus-off"
                        else "injected at the master's bus handle", f.describe(), source="injector")
         supervisor = HilSupervisor(machine, settings, link.master, loop, duration, events)
-        stream = None if log_stream is None else _Flushed(log_stream(list(loop.columns)), can_writer)
-        recorder = Recorder(loop, setpoints=True, stream=stream, consumers=consumers, defer=realtime)
+        sim = link.sim
+
+        def drain(final: bool = False) -> None:
+            """The records of the cycles logged so far handed to the trace (final: all of them)."""
+            sp = recorder.take_setpoints()
+            sent, cws = supervisor.take_orders(sp["t"])
+            trace.add_setpoints(sp["t"], sp["theta"], sp["dtheta"], sp["Q_ff"], sent, cws)
+            h = sim.take_history(keep_last=not final) if sim is not None else None
+            if h is not None:
+                trace.add_drives(h["t"], h["force"].reshape(-1, 6), h["state"].reshape(-1, 6))
+            if final:
+                supervisor.orders.clear()  # an aborted cycle's order, its row not logged
+
+        extra_consumers = [] if trace is None else [lambda block, columns: drain()]
+        stream = None if log_stream is None else _Flushed(log_stream(list(loop.columns)), can_writer,
+                                                          None if trace is None else (drain, trace.flush))
+        recorder = Recorder(loop, setpoints=True, stream=stream, consumers=[*consumers, *extra_consumers], defer=realtime)
         if realtime:
             clock.idle = _both(frame_log.flush, recorder.idle)
         with _cyclic_phase(realtime, cpu, rt_priority, switch_interval, link.sim):
             cycles = run_cycles(loop, link, clock, supervisor, recorder, on_cycle)
         frames, bus_load = _frames(link.master, settings), _bus_load(frame_log, cycles, cycle, settings, link.wires)
         setup = setup_record(link.master)
-    sp = recorder.setpoints()
-    n = len(sp["t"])  # an aborted cycle sent its order but logged no row
-    sp.update(sent=np.array(supervisor.sent[:n]), controlword=np.array(supervisor.controlwords[:n]))
+    if trace is None:
+        sp = recorder.setpoints()
+        sent, cws = supervisor.take_orders(sp["t"])
+        sp.update(sent=sent, controlword=cws)
+    else:
+        drain(final=True)
+        trace.flush()
+        sp = trace.plot_setpoints()
     log = recorder.log() if recorder.keep else np.zeros((0, len(loop.columns)))
     result = HilResult("realtime" if realtime else "lockstep", settings, faults, list(loop.columns), log, [],
-                       frames, clock.timing(recorder.mpc), sp, supervisor.stop_record(), bus_load, None, cycles=cycles,
+                       frames, clock.timing(), sp, supervisor.stop_record(), bus_load, None, cycles=cycles,
                        ending=recorder.ending,
                        wall_time=clock.wall,
-                       duration=float(duration))
+                       duration=float(duration), trace=trace)
     result.extra["setup"] = setup
-    result.extra["cycle_times"] = {"work": np.array(clock.works), "busy": np.array(clock.busy), "jitter": np.array(clock.jitter),
-                                   "nmpc": np.array(recorder.mpc, dtype=bool)}
+    if clock.keep:
+        result.extra["cycle_times"] = clock.cycle_times()
     sim = link.sim
     if sim is not None:
         for e in sim.events:
             events.add(e["time"], e["kind"], e["node"], _drive_reaction(e["kind"]), e["detail"], source="drive")
-        result.plant = sim.history_arrays()
+        result.plant = sim.history_arrays() if trace is None else trace.plot_drives()
         result.frames["drives"] = {nid: {"sent": sim.frames_sent[nid], "received": sim.frames_received[nid],
                                          "tx_lost": sim.tx_lost[nid]} for nid in settings.node_ids}
     if injector is not None:
@@ -150,10 +182,12 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
 
 class _Flushed:
     """The log's stream, whose flush hands the CAN log's buffered frames to the operating system
-    too (a killed run keeps both up to the same cycle)."""
+    too (a killed run keeps both up to the same cycle); ``trace``: (drain, flush) of a
+    :class:`~.trace.HilTrace`, whose files are flushed with it."""
 
-    def __init__(self, stream: Any, can_writer: Any):
+    def __init__(self, stream: Any, can_writer: Any, trace: tuple[Callable[[], None], Callable[[], None]] | None = None):
         self.stream, self.can_file = stream, getattr(can_writer, "file", None)
+        self.trace = trace
 
     @property
     def rows(self) -> int:
@@ -163,6 +197,10 @@ class _Flushed:
         self.stream.write(rows)
 
     def flush(self) -> None:
+        if self.trace is not None:
+            drain, flush = self.trace
+            drain()
+            flush()
         self.stream.flush()
         f = self.can_file
         if f is not None and not f.closed:

@@ -120,8 +120,10 @@ class HilSupervisor(Supervisor):
         """The largest actuator speed between the last two readings, m/s."""
         self._settled = 0
         self.disable_time: float | None = None
-        self.sent: list[np.ndarray] = []  # the targets and controlwords sent, per cycle
-        self.controlwords: list[int] = []
+        self.orders: list[tuple[float, np.ndarray, int]] = []
+        """Per cycle: its time, the targets and the controlword sent (those not taken yet:
+        :meth:`take_orders`)."""
+        self.last_sent: np.ndarray | None = None
 
     def request_stop(self, t: float, reason: str) -> str:
         """Controlled stop of all drives (once); returns the reaction text for the event."""
@@ -321,9 +323,32 @@ class HilSupervisor(Supervisor):
             self.clipped += 1
             self.events.add(t, "setpoint_outside_stroke", None, "clipped into the stroke",
                             f"max excess {float(np.max(np.abs(target - cmd.theta))) * 1e3:.4f} mm")
-        self.sent.append(target)
-        self.controlwords.append(int(cw))
+        self.orders.append((t, target, int(cw)))
+        self.last_sent = target
         return Order(cw, sent, cmd.Q_ff.tolist(), self.phase != Phase.OFF)
+
+    def take_orders(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The targets (n, 6) and controlwords (n,) sent in the cycles of ``times`` (the rows
+        logged: an order is taken with its cycle's row; a cycle interrupted after its order and
+        run again counts with its last order), no longer kept; the orders of later cycles stay."""
+        n = len(times)
+        sent, cws = np.full((n, 6), np.nan), np.zeros(n, dtype=np.int64)
+        if not n:
+            return sent, cws
+        last = float(times[-1])
+        done = 0
+        by_time: dict[float, tuple[np.ndarray, int]] = {}
+        for t, target, cw in self.orders:
+            if t > last:
+                break
+            by_time[t] = (target, cw)
+            done += 1
+        del self.orders[:done]
+        for i, t in enumerate(times.tolist()):
+            got = by_time.get(t)
+            if got is not None:
+                sent[i], cws[i] = got
+        return sent, cws
 
     def finished(self, k: int, t: float) -> bool:
         if self.end_time is not None and t >= self.end_time - 1e-12:
@@ -336,9 +361,9 @@ class HilSupervisor(Supervisor):
         """The cycles ended at t (Ctrl-C, an error): a quick stop to every drive if the bus still
         takes frames; the run's stop is this one."""
         self.stop_reason, self.stop_time, self.normal_end = reason, t, False
-        if self.phase != Phase.OFF and self.sent:
+        if self.phase != Phase.OFF and self.last_sent is not None:
             try:
-                self.master.send_setpoints(int(Controlword.QUICK_STOP), self.sent[-1].tolist(), [0.0] * 6)
+                self.master.send_setpoints(int(Controlword.QUICK_STOP), self.last_sent.tolist(), [0.0] * 6)
                 self.events.add(t, "aborted", None, "quick stop command to all drives", reason)
             except Exception as err:  # noqa: BLE001 - the bus may be gone; the run's files are still written
                 self.events.add(t, "aborted", None, "quick stop could not be sent", f"{reason}; {err}")

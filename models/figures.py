@@ -21,11 +21,150 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["LIMIT_SPAN", "figure", "finish", "limit_lines", "plain_ticks", "run_title", "save"]
+__all__ = ["LIMIT_SPAN", "PLOT_ROWS", "Envelope", "figure", "finish", "limit_lines", "plain_ticks", "run_title", "save"]
 
 LIMIT_SPAN = 3.0
 """A limit line is drawn only while the range of the data and the lines drawn stays within this
 many times the data's own range: the data then fill at least a third of the panel's height."""
+
+
+PLOT_ROWS = 10000
+"""Most rows an :class:`Envelope` gives a plot: a series of up to this many rows is plotted from
+every row."""
+
+
+class Envelope:
+    """The rows to plot of a table that comes in blocks (``add``; column 0 the time, rising), in
+    memory that does not grow with its rows: every row while there are at most ``limit``; beyond,
+    per bucket of ``size`` consecutive rows (a power of two, doubled as the rows come, the first
+    bucket starting at the first row) the smallest and the largest value of each column, in the
+    order they came, so that a one-row spike is drawn whatever the table's length. NaN values are
+    ignored (a bucket of NaN only stays NaN).
+
+    :meth:`rows` gives two rows per bucket (one for a bucket of one row): the first holds each
+    column's earlier extreme, the second its later one; their times are the bucket's first and
+    last (a bucket spans at most 2 / ``limit`` of the table). :meth:`firsts` gives the first row
+    of each bucket: every ``size``-th row, whole rows for what needs them (finite differences, a
+    3-D scene)."""
+
+    def __init__(self, limit: int = PLOT_ROWS):
+        if int(limit) < 4:
+            raise ValueError(f"Envelope: limit = {limit!r}: expected at least 4 rows")
+        self.limit = int(limit)
+        self.size = 1
+        """Rows per bucket."""
+        self.seen = 0
+        """Rows added."""
+        self.width: int | None = None
+        self._chunks: list[tuple[np.ndarray, ...]] = []  # complete buckets: lo, hi, ilo, ihi, count, first
+        self._buckets = 0
+        self._open: tuple[np.ndarray, ...] | None = None  # the last bucket while it has fewer than size rows
+
+    def add(self, block: Any, columns: Sequence[str] = ()) -> None:
+        """Rows (a 2-D array) after those added before; ``columns`` is ignored (the signature of
+        a :class:`~hexapod.controller.runtime.Recorder` consumer)."""
+        block = np.asarray(block, dtype=float)
+        if block.ndim != 2 or (self.width is not None and block.shape[1] != self.width):
+            raise ValueError(f"Envelope.add: block of shape {block.shape}; expected (rows, {self.width or 'columns'})")
+        n = len(block)
+        if not n:
+            return
+        self.width = block.shape[1]
+        start, i = self.seen, 0
+        self.seen += n
+        if self._open is not None:
+            take = min(self.size - int(self._open[4][0]), n)
+            self._open = _merged(self._open, _reduced(block[None, :take], start))
+            i = take
+            if int(self._open[4][0]) == self.size:
+                self._push(self._open)
+                self._open = None
+        full = (n - i) // self.size
+        if full:
+            self._push(_reduced(block[i:i + full * self.size].reshape(full, self.size, -1), start + i))
+            i += full * self.size
+        if i < n:
+            self._open = _reduced(block[None, i:], start + i)
+        while self._count() > self.limit:
+            self._double()
+
+    def _push(self, buckets: tuple[np.ndarray, ...]) -> None:
+        self._chunks.append(buckets)
+        self._buckets += len(buckets[0])
+
+    def _count(self) -> int:
+        """The rows :meth:`rows` gives now."""
+        per = min(self.size, 2)
+        return self._buckets * per + (0 if self._open is None else min(int(self._open[4][0]), 2))
+
+    def _all(self) -> tuple[np.ndarray, ...] | None:
+        if not self._chunks:
+            return None
+        if len(self._chunks) > 1:
+            self._chunks = [tuple(np.concatenate(parts) for parts in zip(*self._chunks))]
+        return self._chunks[0]
+
+    def _double(self) -> None:
+        """Buckets of twice the size: each pair of neighbours merged (an odd last one merged
+        with the open bucket, which it then is)."""
+        every = self._all()
+        self.size *= 2
+        if every is None:
+            return
+        nb = len(every[0])
+        pairs = nb - nb % 2
+        merged = _merged(tuple(a[0:pairs:2] for a in every), tuple(a[1:pairs:2] for a in every))
+        if nb % 2:
+            last = tuple(a[-1:] for a in every)
+            self._open = last if self._open is None else _merged(last, self._open)
+        self._chunks, self._buckets = ([merged] if pairs else []), pairs // 2
+
+    def _buckets_now(self) -> tuple[np.ndarray, ...] | None:
+        every = self._all()
+        parts = [p for p in (every, self._open) if p is not None]
+        if not parts:
+            return None
+        return parts[0] if len(parts) == 1 else tuple(np.concatenate(x) for x in zip(*parts))
+
+    def rows(self) -> np.ndarray:
+        """The rows to plot (class docstring), in time order."""
+        b = self._buckets_now()
+        if b is None:
+            return np.zeros((0, self.width or 0))
+        lo, hi, ilo, ihi, count, _ = b
+        early = ilo <= ihi
+        one, two = np.where(early, lo, hi), np.where(early, hi, lo)
+        out = np.stack([one, two], axis=1).reshape(-1, lo.shape[1])
+        keep = np.ones(len(out), dtype=bool)
+        keep[1::2] = count > 1  # a bucket of one row: that row once
+        return out[keep]
+
+    def firsts(self) -> np.ndarray:
+        """The first row of each bucket: every ``size``-th row from the first."""
+        b = self._buckets_now()
+        return np.zeros((0, self.width or 0)) if b is None else b[5].copy()
+
+
+def _reduced(part: np.ndarray, start: int) -> tuple[np.ndarray, ...]:
+    """(buckets, size, columns) rows, the first of them row ``start``: per bucket and column the
+    smallest and largest value (NaN ignored), their row numbers, the bucket's rows, its first row."""
+    k, size, _ = part.shape
+    nan = np.isnan(part)
+    a = np.where(nan, np.inf, part).argmin(axis=1)
+    b = np.where(nan, -np.inf, part).argmax(axis=1)
+    lo = np.take_along_axis(part, a[:, None, :], axis=1)[:, 0, :]
+    hi = np.take_along_axis(part, b[:, None, :], axis=1)[:, 0, :]
+    base = start + np.arange(k)[:, None] * size
+    return lo, hi, base + a, base + b, np.full(k, size), part[:, 0, :].copy()
+
+
+def _merged(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    """Buckets ``a`` and the buckets ``b`` right after them as one each (ties: the earlier)."""
+    lo_a, lo_b = np.where(np.isnan(a[0]), np.inf, a[0]), np.where(np.isnan(b[0]), np.inf, b[0])
+    hi_a, hi_b = np.where(np.isnan(a[1]), -np.inf, a[1]), np.where(np.isnan(b[1]), -np.inf, b[1])
+    low, high = lo_b < lo_a, hi_b > hi_a
+    return (np.where(low, b[0], a[0]), np.where(high, b[1], a[1]), np.where(low, b[2], a[2]),
+            np.where(high, b[3], a[3]), a[4] + b[4], a[5])
 
 
 def figure(rows: int, cols: int = 1, *, size: tuple[float, float], sharex: bool | str = True,
