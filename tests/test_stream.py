@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -117,8 +118,25 @@ def test_the_recorder_streams_in_blocks_and_keeps_no_rows(tmp_path, model_vm):
     solve = solve[np.isfinite(solve)]
     assert s["solve_time"] == {"median": np.median(solve), "p99": np.percentile(solve, 99), "max": np.max(solve)}
     assert s["max_slack"] == np.max(log[:, c("slack")])
-    # the plots' rows: every stride-th row of the log, at most the limit
-    assert plot.stride == 16 and np.array_equal(plot.log(), log[::16], equal_nan=True)
+    # the plots' rows: at most the limit; per bucket of stride rows the extremes of each column
+    # and of the tracking error (a plain numpy computation); log(): every stride-th row
+    rows, error = plot.envelope()
+    assert plot.stride == 32 and len(rows) <= 300 < 2 * len(range(0, n, 16))
+    lo, hi = _bucket_extremes(np.concatenate([log, ref - true], axis=1), plot.stride)
+    got = np.concatenate([rows, error], axis=1)
+    assert np.array_equal(np.fmin(got[0::2], got[1::2]), lo, equal_nan=True)
+    assert np.array_equal(np.fmax(got[0::2], got[1::2]), hi, equal_nan=True)
+    assert np.array_equal(plot.log(), log[::32], equal_nan=True)
+
+
+def _bucket_extremes(x: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per bucket of ``size`` rows (the last one shorter), the smallest and largest value of each
+    column, NaN ignored (np.nanmin, np.nanmax)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a bucket of NaN only: NaN
+        lo = np.array([np.nanmin(x[i:i + size], axis=0) for i in range(0, len(x), size)])
+        hi = np.array([np.nanmax(x[i:i + size], axis=0) for i in range(0, len(x), size)])
+    return lo, hi
 
 
 def test_a_short_run_is_summarised_to_the_bit_as_one_block(model_vm):
