@@ -11,8 +11,17 @@ Measures in one run:
   the in-memory baseline (a list append per cycle, the CSV text of all rows at the end), both
   including the file's writing; the ratio streamed / in memory.
 
-Usage: ``python -m benchmarks.bench_stream [--durations 10 60] [--cycles 30000]`` from the
-repository root (the two durations take a few minutes of simulation each way).
+- peak resident memory of ``hil figure8`` in lockstep (each run in its own process) for two
+  durations, streamed as ``hexapod hil`` runs it (:func:`hexapod.hil.report.run_scenario` with
+  ``out``: the log, the CAN log, setpoints.csv and drives.csv written as the cycles run, the
+  setpoints, targets and drives' history handed to a :class:`~hexapod.hil.trace.HilTrace`, the
+  cycle times in bounded :class:`~hexapod.controller.runtime.Samples`) and with the baseline:
+  the same run with the histories held in memory for the figures (``run_hil`` without its
+  ``trace``, what ``hexapod hil`` did before), the log still streamed.
+
+Usage: ``python -m benchmarks.bench_stream [--durations 10 60] [--cycles 30000] [--skip-simulate]
+[--skip-hil]`` from the repository root (the two durations take a few minutes of simulation each
+way).
 """
 
 from __future__ import annotations
@@ -65,6 +74,21 @@ def child(mode: str, duration: float, out: str) -> None:
 
     scenario = load_scenario("figure8")
     t0 = time.perf_counter()
+    if mode.startswith("hil"):
+        from hexapod.hil import report
+
+        if mode == "hil-held":  # the baseline: no trace, so the runner holds every history
+            run_hil = report.run_hil
+
+            def held(*args: Any, trace: Any = None, **kwargs: Any) -> Any:
+                return run_hil(*args, **kwargs)
+
+            report.run_hil = held
+        run = report.run_scenario(scenario, out=Path(out), duration=duration)
+        wall = time.perf_counter() - t0
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        print(json.dumps({"peak": peak, "wall": wall, "cycles": run.summary["cycles"]}))
+        return
     if mode == "stream":
         result, _ = sim.run_simulation(scenario, Path(out), duration=duration)
     else:
@@ -76,23 +100,28 @@ def child(mode: str, duration: float, out: str) -> None:
     print(json.dumps({"peak": peak, "wall": wall, "cycles": result.summary["cycles"]}))
 
 
-def peak_memory(durations: list[float]) -> None:
-    print("peak resident memory of simulate figure8 (one process per run)")
+NAMES = {"memory": "in memory (baseline)", "stream": "streamed", "hil-held": "histories held (baseline)",
+         "hil-stream": "streamed"}
+
+
+def peak_memory(durations: list[float], modes: tuple[str, str] = ("memory", "stream"), what: str = "simulate figure8") -> None:
+    print(f"peak resident memory of {what} (one process per run)")
     peaks: dict[str, list[int]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for mode in ("memory", "stream"):
+        for mode in modes:
             for d in durations:
                 out = Path(tmp) / f"{mode}_{d:g}"
                 res = subprocess.run([sys.executable, "-m", "benchmarks.bench_stream", "--child", mode, str(d), str(out)],
                                      capture_output=True, text=True, check=True)
                 r = json.loads(res.stdout.strip().splitlines()[-1])
                 peaks.setdefault(mode, []).append(r["peak"])
-                print(f"  {'in memory (baseline)' if mode == 'memory' else 'streamed':>20}  {d:6g} s  {r['cycles']:7d} cycles  "
+                print(f"  {NAMES[mode]:>26}  {d:6g} s  {r['cycles']:7d} cycles  "
                       f"peak {r['peak'] / 2**20:8.1f} MiB  wall {r['wall']:6.1f} s")
     for mode, p in peaks.items():
-        print(f"  {mode:>6}: peak at {durations[-1]:g} s / at {durations[0]:g} s = {p[-1] / p[0]:.3f}, "
+        print(f"  {NAMES[mode]:>26}: peak at {durations[-1]:g} s / at {durations[0]:g} s = {p[-1] / p[0]:.3f}, "
               f"growth {(p[-1] - p[0]) / 2**20:.1f} MiB")
-    print(f"  streamed / in memory at {durations[-1]:g} s: {peaks['stream'][-1] / peaks['memory'][-1]:.3f}")
+    base, new = modes
+    print(f"  streamed / baseline at {durations[-1]:g} s: {peaks[new][-1] / peaks[base][-1]:.3f}")
 
 
 class _Cmd:
@@ -157,9 +186,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--durations", type=float, nargs=2, default=[10.0, 60.0], metavar="S")
     p.add_argument("--cycles", type=int, default=30000)
+    p.add_argument("--skip-simulate", action="store_true", help="only the HIL's memory")
+    p.add_argument("--skip-hil", action="store_true", help="only simulate's cost and memory")
     args = p.parse_args()
-    write_cost(args.cycles)
-    peak_memory(list(args.durations))
+    if not args.skip_simulate:
+        write_cost(args.cycles)
+        peak_memory(list(args.durations))
+    if not args.skip_hil:
+        peak_memory(list(args.durations), ("hil-held", "hil-stream"), "hil figure8, lockstep")
 
 
 if __name__ == "__main__":

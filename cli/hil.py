@@ -132,7 +132,7 @@ def run_hil_command(args: argparse.Namespace) -> int:
                        nmpc_worker=nmpc_worker(args), faults=faults, can_log=args.can_log)
     s, t = run.summary, run.summary["timing"]
     rms, rms_angle = s.get("rms_position_error"), s.get("rms_orientation_error")
-    print(f"hil {run.result.mode} {scenario.name} on {settings.interface}: {cycles_text(run.result.log[:, 0], s['stop'], machine.drive_cycle)}; "
+    print(f"hil {run.result.mode} {scenario.name} on {settings.interface}: {cycles_text([k * machine.drive_cycle for k in range(s['cycles'])], s['stop'], machine.drive_cycle)}; "
           f"frames sent {s['frames']['sent']:,}, received {s['frames']['received']:,}, lost {s['frames']['lost']:,}; "
           f"{plural(len(s['events']), 'event')}")
     if rms is not None:

@@ -107,12 +107,12 @@ def whole(text: str) -> int:
     return int(t)
 
 
-MAX_RUN_CYCLES = {"simulate": 10_000_000, "hil": 360_000}
-"""Most drive cycles of one closed-loop run (docs/outputs.md, "Long runs"). ``simulate`` streams
-its log and keeps 17 bytes a cycle in memory (the cycle times, the NMPC flags; 8 a solve): its
-bound is the log's size, about 0.6 kB a cycle (6 GB). ``hil`` streams its log and CAN log too
-but keeps the setpoints, the targets sent and the simulated drives' history for its figures,
-about 3 kB a cycle: its bound keeps that near 1 GB."""
+MAX_RUN_CYCLES = {"simulate": 10_000_000, "hil": 4_000_000}
+"""Most drive cycles of one closed-loop run (docs/outputs.md, "Long runs"). Both commands stream
+their logs and keep memory that does not grow with the cycles (the plots' envelope, the cycle
+times' histogram; 8 bytes an NMPC solve time): the bounds are the size of the files written
+during the run, about 0.6 kB a cycle for ``simulate`` (6 GB) and 1.6 kB a cycle for ``hil``
+(loop.csv, setpoints.csv, drives.csv and the CAN log: 6.4 GB)."""
 
 
 def checked_run(duration: float | None, out: str, command: str | None = None, drive_cycle: float | None = None,
