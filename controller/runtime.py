@@ -138,7 +138,12 @@ class Samples:
     exactly; the values themselves while at most ``exact`` came (None: all are kept), so that the
     statistics of :func:`stats` are exactly numpy's; beyond, the values are folded into a
     histogram (:data:`HIST_RATIO`) and a percentile is the geometric middle of its bin (within
-    0.05 % of the exact value; 0 below 0.1 µs)."""
+    0.05 % of the exact value; 0 below 0.1 µs). The owner folds when :meth:`due` says so, at a
+    time of its choosing (the clock: before waiting for the next cycle, one series a cycle); an
+    append folds only when four times that many values wait."""
+
+    FOLD_EVERY = 1024
+    """Values folded at a time once the histogram exists."""
 
     def __init__(self, exact: int | None = None):
         self.exact = exact
@@ -149,8 +154,12 @@ class Samples:
 
     def append(self, value: float) -> None:
         self._values.append(value)
-        if self.exact is not None and len(self._values) >= self.exact:
-            self._fold()
+        if self.exact is not None and len(self._values) >= 4 * max(self.exact, self.FOLD_EVERY):
+            self.fold()
+
+    def due(self) -> bool:
+        """Values wait to be folded: the exact part is full, or FOLD_EVERY came after it."""
+        return self.exact is not None and len(self._values) >= (self.exact if self.hist is None else self.FOLD_EVERY)
 
     def __len__(self) -> int:
         return self.n + len(self._values)
@@ -161,7 +170,8 @@ class Samples:
             raise RuntimeError("Samples.values: the values beyond the exact part were folded into a histogram")
         return np.array(self._values)
 
-    def _fold(self) -> None:
+    def fold(self) -> None:
+        """The values kept into the histogram."""
         a = np.array(self._values)
         self._values = array("d")
         if not len(a):
@@ -171,7 +181,7 @@ class Samples:
         self.n += len(a)
         self.total += float(np.sum(a))
         self.low, self.high = min(self.low, float(np.min(a))), max(self.high, float(np.max(a)))
-        np.add.at(self.hist, _bins(a), 1)
+        self.hist += np.bincount(_bins(a), minlength=len(self.hist))
 
     def stats(self, keys: Sequence[str], deviation_from: float | None = None) -> dict[str, float | None]:
         """:func:`stats` of the values (of ``|value - deviation_from|`` with that), [0.0] when
@@ -179,7 +189,7 @@ class Samples:
         if self.hist is None:
             a = np.array(self._values) if len(self._values) else np.zeros(1)
             return stats(a if deviation_from is None else np.abs(a - deviation_from), keys)
-        self._fold()
+        self.fold()
         mids = np.concatenate([[0.0], HIST_LOW * HIST_RATIO ** (np.arange(HIST_BINS) + 0.5), [HIST_HIGH]])
         counts = self.hist
         if deviation_from is not None:
@@ -249,9 +259,17 @@ class Clock:
 
     def tick(self, k: int) -> float:
         t = k * self.cycle
+        self.fold_one()
         self.started = time.perf_counter()
         self.t = self.stamp = t
         return t
+
+    def fold_one(self) -> None:
+        """Fold the first series whose values are due (:meth:`Samples.due`), outside the cycles' work."""
+        for series in (self.works, self.busy, self.jitter, self.periods, self.split[True], self.split[False]):
+            if series.due():
+                series.fold()
+                return
 
     def worked(self, mpc: bool = False) -> None:  # the order is written; mpc: the cycle took an NMPC step
         w = time.perf_counter() - self.started
@@ -319,6 +337,8 @@ class RealtimeClock(Clock):
     def tick(self, k: int) -> float:
         t = k * self.cycle
         due = self.origin + t
+        if due - time.perf_counter() > 2e-3:  # time to spare before the cycle: a fold (at most 0.5 ms)
+            self.fold_one()
         _wait_until(due, self.idle, self.margin)
         self.started = start = time.perf_counter()
         self.jitter.append(abs(start - due))

@@ -45,7 +45,8 @@ class Envelope:
     column's earlier extreme, the second its later one; their times are the bucket's first and
     last (a bucket spans at most 2 / ``limit`` of the table). :meth:`firsts` gives the first row
     of each bucket: every ``size``-th row, whole rows for what needs them (finite differences, a
-    3-D scene)."""
+    3-D scene). Memory: the rows themselves up to ``limit`` (8 bytes a value), then 25 bytes a
+    value of at most ``limit / 2`` buckets."""
 
     def __init__(self, limit: int = PLOT_ROWS):
         if int(limit) < 4:
@@ -56,7 +57,8 @@ class Envelope:
         self.seen = 0
         """Rows added."""
         self.width: int | None = None
-        self._chunks: list[tuple[np.ndarray, ...]] = []  # complete buckets: lo, hi, ilo, ihi, count, first
+        self._raw: list[np.ndarray] = []  # the rows while size is 1
+        self._chunks: list[tuple[np.ndarray, ...]] = []  # complete buckets: lo, hi, first, lo_first, count
         self._buckets = 0
         self._open: tuple[np.ndarray, ...] | None = None  # the last bucket while it has fewer than size rows
 
@@ -70,23 +72,37 @@ class Envelope:
         if not n:
             return
         self.width = block.shape[1]
-        start, i = self.seen, 0
+        if self.size == 1:
+            self._raw.append(block.copy())
+            self.seen += n
+            if self.seen > self.limit:  # the rows into the smallest buckets that fit
+                raw, self._raw = np.concatenate(self._raw), []
+                size = 4
+                while 2 * -(-self.seen // size) > self.limit:
+                    size *= 2
+                self.size, self.seen = size, 0
+                self._bucket(raw)
+            return
+        self._bucket(block)
+        while self._count() > self.limit:
+            self._double()
+
+    def _bucket(self, block: np.ndarray) -> None:
+        n, i = len(block), 0
         self.seen += n
         if self._open is not None:
             take = min(self.size - int(self._open[4][0]), n)
-            self._open = _merged(self._open, _reduced(block[None, :take], start))
+            self._open = _merged(self._open, _reduced(block[None, :take]))
             i = take
             if int(self._open[4][0]) == self.size:
                 self._push(self._open)
                 self._open = None
         full = (n - i) // self.size
         if full:
-            self._push(_reduced(block[i:i + full * self.size].reshape(full, self.size, -1), start + i))
+            self._push(_reduced(block[i:i + full * self.size].reshape(full, self.size, -1)))
             i += full * self.size
         if i < n:
-            self._open = _reduced(block[None, i:], start + i)
-        while self._count() > self.limit:
-            self._double()
+            self._open = _reduced(block[None, i:])
 
     def _push(self, buckets: tuple[np.ndarray, ...]) -> None:
         self._chunks.append(buckets)
@@ -94,8 +110,7 @@ class Envelope:
 
     def _count(self) -> int:
         """The rows :meth:`rows` gives now."""
-        per = min(self.size, 2)
-        return self._buckets * per + (0 if self._open is None else min(int(self._open[4][0]), 2))
+        return self._buckets * 2 + (0 if self._open is None else min(int(self._open[4][0]), 2))
 
     def _all(self) -> tuple[np.ndarray, ...] | None:
         if not self._chunks:
@@ -126,45 +141,53 @@ class Envelope:
             return None
         return parts[0] if len(parts) == 1 else tuple(np.concatenate(x) for x in zip(*parts))
 
+    def _rows_raw(self) -> np.ndarray:
+        if len(self._raw) > 1:
+            self._raw = [np.concatenate(self._raw)]
+        return self._raw[0] if self._raw else np.zeros((0, self.width or 0))
+
     def rows(self) -> np.ndarray:
         """The rows to plot (class docstring), in time order."""
+        if self.size == 1:
+            return self._rows_raw()
         b = self._buckets_now()
         if b is None:
             return np.zeros((0, self.width or 0))
-        lo, hi, ilo, ihi, count, _ = b
-        early = ilo <= ihi
-        one, two = np.where(early, lo, hi), np.where(early, hi, lo)
-        out = np.stack([one, two], axis=1).reshape(-1, lo.shape[1])
+        lo, hi, _, early, count = b
+        out = np.stack([np.where(early, lo, hi), np.where(early, hi, lo)], axis=1).reshape(-1, lo.shape[1])
         keep = np.ones(len(out), dtype=bool)
         keep[1::2] = count > 1  # a bucket of one row: that row once
         return out[keep]
 
     def firsts(self) -> np.ndarray:
         """The first row of each bucket: every ``size``-th row from the first."""
+        if self.size == 1:
+            return self._rows_raw()
         b = self._buckets_now()
-        return np.zeros((0, self.width or 0)) if b is None else b[5].copy()
+        return np.zeros((0, self.width or 0)) if b is None else b[2].copy()
 
 
-def _reduced(part: np.ndarray, start: int) -> tuple[np.ndarray, ...]:
-    """(buckets, size, columns) rows, the first of them row ``start``: per bucket and column the
-    smallest and largest value (NaN ignored), their row numbers, the bucket's rows, its first row."""
+def _reduced(part: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(buckets, size, columns) rows: per bucket and column the smallest and largest value (NaN
+    ignored), the bucket's first row, whether the smallest came first (or with the largest),
+    the bucket's rows."""
     k, size, _ = part.shape
     nan = np.isnan(part)
     a = np.where(nan, np.inf, part).argmin(axis=1)
     b = np.where(nan, -np.inf, part).argmax(axis=1)
     lo = np.take_along_axis(part, a[:, None, :], axis=1)[:, 0, :]
     hi = np.take_along_axis(part, b[:, None, :], axis=1)[:, 0, :]
-    base = start + np.arange(k)[:, None] * size
-    return lo, hi, base + a, base + b, np.full(k, size), part[:, 0, :].copy()
+    return lo, hi, part[:, 0, :].copy(), a <= b, np.full(k, size)
 
 
 def _merged(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
     """Buckets ``a`` and the buckets ``b`` right after them as one each (ties: the earlier)."""
     lo_a, lo_b = np.where(np.isnan(a[0]), np.inf, a[0]), np.where(np.isnan(b[0]), np.inf, b[0])
     hi_a, hi_b = np.where(np.isnan(a[1]), -np.inf, a[1]), np.where(np.isnan(b[1]), -np.inf, b[1])
-    low, high = lo_b < lo_a, hi_b > hi_a
-    return (np.where(low, b[0], a[0]), np.where(high, b[1], a[1]), np.where(low, b[2], a[2]),
-            np.where(high, b[3], a[3]), a[4] + b[4], a[5])
+    low, high = lo_b < lo_a, hi_b > hi_a  # the extreme from the later bucket
+    # the smallest first: both from one bucket, as in it; else the one from the earlier bucket
+    early = np.where(low == high, np.where(low, b[3], a[3]), high)
+    return np.where(low, b[0], a[0]), np.where(high, b[1], a[1]), a[2], early, a[4] + b[4]
 
 
 def figure(rows: int, cols: int = 1, *, size: tuple[float, float], sharex: bool | str = True,

@@ -56,6 +56,9 @@ def test_the_envelope_of_a_million_rows_keeps_a_one_row_spike(seed):
     assert np.array_equal(np.fmin(first, second), lo, equal_nan=True)
     assert np.array_equal(np.fmax(first, second), hi, equal_nan=True)
     assert np.array_equal(first[:, 0], b[:, 0, 0]) and np.array_equal(second[:, 0], b[:, -1, 0])
+    # in the order they came (column 1 has no gaps): the earlier of each bucket's extremes first
+    early = np.argmin(b[:, :, 1], axis=1) <= np.argmax(b[:, :, 1], axis=1)
+    assert np.array_equal(first[:, 1], np.where(early, lo[:, 1], hi[:, 1]))
     assert np.array_equal(env.firsts(), x[::size], equal_nan=True)
 
 
@@ -104,6 +107,8 @@ def test_cycle_times_are_exact_up_to_a_block_and_within_the_histogram_bin_beyond
     for v in x:
         kept.append(float(v))
         long.append(float(v))
+        if long.due():  # what the clock does between cycles
+            long.fold()
     keys = ("mean", "min", "max", "median", "p99")
     ref = {"mean": np.mean, "min": np.min, "max": np.max, "median": np.median, "p99": lambda a: np.percentile(a, 99)}
     assert short.stats(keys) == {k: float(ref[k](x[:BLOCK_ROWS - 1])) for k in keys}  # numpy's, to the bit
@@ -155,9 +160,12 @@ def test_a_streamed_hil_run_writes_what_a_run_held_in_memory_keeps(tmp_path):
     from hexapod.controller.scenario import load_scenario
     from hexapod.hil.report import run_scenario
 
+    from hexapod.models import Model
+
     scenario = load_scenario("figure8")
-    held = run_scenario(scenario, duration=0.2)
-    streamed = run_scenario(scenario, out=tmp_path / "o", duration=0.2)
+    model = Model(scenario.machine)
+    held = run_scenario(scenario, duration=0.2, model=model)
+    streamed = run_scenario(scenario, out=tmp_path / "o", duration=0.2, model=model)
     assert held.result.trace is None and streamed.result.trace is not None
     sp, plant = held.result.setpoints, held.result.plant
     head, rows = _csv(tmp_path / "o" / "setpoints.csv")
