@@ -132,6 +132,10 @@ HIST_LOW, HIST_RATIO, HIST_HIGH = 1e-7, 1.001, 100.0
 0.1 µs to 100 s, one more below (values under 0.1 µs, taken as 0) and one above (taken as 100 s)."""
 HIST_BINS = int(math.ceil(math.log(HIST_HIGH / HIST_LOW) / math.log(HIST_RATIO)))
 
+FOLD_TIME = 0.3e-3
+"""Real time: the clock folds cycle times only with at least this long left before the next
+cycle is due (a fold of :attr:`Samples.FOLD_EVERY` values takes well under it)."""
+
 
 class Samples:
     """Durations of the cycles (s, >= 0), one a cycle, in bounded memory: count, sum, min and max
@@ -139,11 +143,11 @@ class Samples:
     statistics of :func:`stats` are exactly numpy's; beyond, the values are folded into a
     histogram (:data:`HIST_RATIO`) and a percentile is the geometric middle of its bin (within
     0.05 % of the exact value; 0 below 0.1 µs). The owner folds when :meth:`due` says so, at a
-    time of its choosing (the clock: before waiting for the next cycle, one series a cycle); an
-    append folds only when four times that many values wait."""
+    time of its choosing (the clock: :data:`Samples.FOLD_EVERY` values of one series before
+    waiting for the next cycle); an append folds all only when four times ``exact`` values wait."""
 
     FOLD_EVERY = 1024
-    """Values folded at a time once the histogram exists."""
+    """Values folded at a time (by the clock) once the exact part is full."""
 
     def __init__(self, exact: int | None = None):
         self.exact = exact
@@ -170,12 +174,13 @@ class Samples:
             raise RuntimeError("Samples.values: the values beyond the exact part were folded into a histogram")
         return np.array(self._values)
 
-    def fold(self) -> None:
-        """The values kept into the histogram."""
-        a = np.array(self._values)
-        self._values = array("d")
-        if not len(a):
+    def fold(self, most: int | None = None) -> None:
+        """The values kept (the first ``most`` of them) into the histogram."""
+        k = len(self._values) if most is None else min(int(most), len(self._values))
+        if not k:
             return
+        a = np.array(self._values[:k])
+        del self._values[:k]
         if self.hist is None:
             self.hist = np.zeros(HIST_BINS + 2, dtype=np.int64)
         self.n += len(a)
@@ -265,10 +270,11 @@ class Clock:
         return t
 
     def fold_one(self) -> None:
-        """Fold the first series whose values are due (:meth:`Samples.due`), outside the cycles' work."""
+        """Fold :attr:`Samples.FOLD_EVERY` values of the first series whose values are due
+        (:meth:`Samples.due`), outside the cycles' work."""
         for series in (self.works, self.busy, self.jitter, self.periods, self.split[True], self.split[False]):
             if series.due():
-                series.fold()
+                series.fold(Samples.FOLD_EVERY)
                 return
 
     def worked(self, mpc: bool = False) -> None:  # the order is written; mpc: the cycle took an NMPC step
@@ -337,7 +343,7 @@ class RealtimeClock(Clock):
     def tick(self, k: int) -> float:
         t = k * self.cycle
         due = self.origin + t
-        if due - time.perf_counter() > 2e-3:  # time to spare before the cycle: a fold (at most 0.5 ms)
+        if due - time.perf_counter() > FOLD_TIME:  # time to spare before the cycle: a fold
             self.fold_one()
         _wait_until(due, self.idle, self.margin)
         self.started = start = time.perf_counter()

@@ -38,7 +38,8 @@ class SimulationResult:
     solver: str
     log: np.ndarray
     """(cycles, len(LOG_COLUMNS)); solve_time is NaN between NMPC steps. A streamed run (its log
-    written to a file as it ran): every ``log_stride``-th row only, the rows of its plots."""
+    written to a file as it ran): every ``log_stride``-th row only (report.html's rows; the PNGs
+    draw ``plot``'s envelope)."""
     summary: dict
     model: Model
     ending: Ending | None = None
@@ -62,8 +63,8 @@ def simulate(scenario: Scenario, solver: str = "rti", *, duration: float | None 
              stream: CsvStream | None = None) -> SimulationResult:
     """Run the scenario's closed loop for ``duration`` (default: the scenario's) seconds;
     ``on_cycle(k, cycles, cmd)`` after each cycle. ``stream``: the log's rows are written to it
-    as they come, not kept (the result's ``log``: the decimated rows of the plots,
-    :class:`~hexapod.controller.report.PlotLog`); the summary is the same either way."""
+    as they come, not kept (the result's ``log``: every stride-th row, ``plot``: the rows of the
+    PNGs, :class:`~hexapod.controller.report.PlotLog`); the summary is the same either way."""
     machine = scenario.machine
     model = Model(machine, backend=backend)
     q0, _ = scenario.reference(0.0)

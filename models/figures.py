@@ -1,5 +1,6 @@
 """What every PNG of the project shares: figures without pyplot, plain tick labels, limit lines
-that do not flatten the data, and a title naming the run.
+that do not flatten the data, a title naming the run, and the rows a long series is drawn from
+(:class:`Envelope`: every row, or each bucket's extremes, so that no spike is lost).
 
 >>> fig, axes = figure(2, size=(9, 6))
 >>> axes[0].plot(t, force); limit_lines(axes[0], force, [(-400.0, "force limit"), (400.0, "force limit")], "N")
