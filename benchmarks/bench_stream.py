@@ -19,7 +19,7 @@ Measures in one run:
   the same run with the histories held in memory for the figures (``run_hil`` without its
   ``trace``, what ``hexapod hil`` did before), the log still streamed.
 
-Usage: ``python -m benchmarks.bench_stream [--durations 10 60] [--cycles 30000] [--skip-simulate]
+Usage: ``python -m benchmarks.bench_stream [--durations 10 60 ...] [--cycles 30000] [--skip-simulate]
 [--skip-hil]`` from the repository root (the two durations take a few minutes of simulation each
 way).
 """
@@ -118,8 +118,9 @@ def peak_memory(durations: list[float], modes: tuple[str, str] = ("memory", "str
                 print(f"  {NAMES[mode]:>26}  {d:6g} s  {r['cycles']:7d} cycles  "
                       f"peak {r['peak'] / 2**20:8.1f} MiB  wall {r['wall']:6.1f} s")
     for mode, p in peaks.items():
-        print(f"  {NAMES[mode]:>26}: peak at {durations[-1]:g} s / at {durations[0]:g} s = {p[-1] / p[0]:.3f}, "
-              f"growth {(p[-1] - p[0]) / 2**20:.1f} MiB")
+        for i in range(1, len(durations)):
+            print(f"  {NAMES[mode]:>26}: peak at {durations[i]:g} s / at {durations[i - 1]:g} s = {p[i] / p[i - 1]:.3f}, "
+                  f"growth {(p[i] - p[i - 1]) / 2**20:.1f} MiB")
     base, new = modes
     print(f"  streamed / baseline at {durations[-1]:g} s: {peaks[new][-1] / peaks[base][-1]:.3f}")
 
@@ -184,11 +185,14 @@ def main() -> None:
         child(sys.argv[2], float(sys.argv[3]), sys.argv[4])
         return
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--durations", type=float, nargs=2, default=[10.0, 60.0], metavar="S")
+    p.add_argument("--durations", type=float, nargs="+", default=[10.0, 60.0], metavar="S",
+                   help="two or more durations, s (default 10 60)")
     p.add_argument("--cycles", type=int, default=30000)
     p.add_argument("--skip-simulate", action="store_true", help="only the HIL's memory")
     p.add_argument("--skip-hil", action="store_true", help="only simulate's cost and memory")
     args = p.parse_args()
+    if len(args.durations) < 2:
+        p.error("--durations: expected at least two")
     if not args.skip_simulate:
         write_cost(args.cycles)
         peak_memory(list(args.durations))

@@ -18,7 +18,9 @@ from __future__ import annotations
 import gc
 import math
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -130,15 +132,18 @@ def run_hil(machine: Machine, make_loop: Callable[[np.ndarray], LoopLike], setti
         sim = link.sim
 
         def drain(final: bool = False) -> None:
-            """The records of the cycles logged so far handed to the trace (final: all of them)."""
-            sp = recorder.take_setpoints()
-            sent, cws = supervisor.take_orders(sp["t"])
-            trace.add_setpoints(sp["t"], sp["theta"], sp["dtheta"], sp["Q_ff"], sent, cws)
-            h = sim.take_history(keep_last=not final) if sim is not None else None
-            if h is not None:
-                trace.add_drives(h["t"], h["force"].reshape(-1, 6), h["state"].reshape(-1, 6))
-            if final:
-                supervisor.orders.clear()  # an aborted cycle's order, its row not logged
+            """The records of the cycles logged so far handed to the trace (final: all of them),
+            a Ctrl-C meanwhile raised after it (taken from their lists and not handed over, the
+            records would be lost)."""
+            with _interrupt_after():
+                sp = recorder.take_setpoints()
+                sent, cws = supervisor.take_orders(sp["t"])
+                trace.add_setpoints(sp["t"], sp["theta"], sp["dtheta"], sp["Q_ff"], sent, cws)
+                h = sim.take_history(keep_last=not final) if sim is not None else None
+                if h is not None:
+                    trace.add_drives(h["t"], h["force"].reshape(-1, 6), h["state"].reshape(-1, 6))
+                if final:
+                    supervisor.orders.clear()  # an aborted cycle's order, its row not logged
 
         extra_consumers = [] if trace is None else [lambda block, columns: drain()]
         stream = None if log_stream is None else _Flushed(log_stream(list(loop.columns)), can_writer,
@@ -205,6 +210,23 @@ class _Flushed:
         f = self.can_file
         if f is not None and not f.closed:
             f.flush()
+
+
+@contextmanager
+def _interrupt_after() -> Iterator[None]:
+    """A SIGINT within the block raises its KeyboardInterrupt at the block's end (main thread,
+    Python's own SIGINT handler; otherwise the block runs as it is)."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    got: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if got:
+        raise KeyboardInterrupt
 
 
 def _both(first: Callable[[float], None], then: Callable[[float], None]) -> Callable[[float], None]:
