@@ -136,7 +136,7 @@ PROFILE_HEAD = "t,x,y,z,roll,pitch,yaw\n"
 def _loop_cases() -> list[tuple[str, list, list[str]]]:
     """simulate, hil, fk and calibrate: bad input found before any cycle runs."""
     cases = []
-    for command, too_long in (("simulate", "30000"), ("hil", "800")):
+    for command, too_long in (("simulate", "30000"), ("hil", "9000")):
         run = [command, "figure8"]
         for value, words in (("0", "> 0 s"), ("-1", "> 0 s"), ("nan", "not finite"), ("inf", "not finite"),
                              ("-inf", "not finite"), ("1e308", "expected at most"), ("abc", "not a number"),
