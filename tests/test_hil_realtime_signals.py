@@ -42,29 +42,35 @@ def _staged(out: Path, name: str) -> Path | None:
     return next(iter(out.glob(f".staging.*/{name}")), None)
 
 
-def _start(out: Path) -> tuple[subprocess.Popen, float, int]:
+def _start(out: Path, attempts: int = 3) -> tuple[subprocess.Popen, float, int, Path]:
     """The child running a real-time HIL run, once its staged loop.csv holds ROWS rows: (child,
-    its start on the monotonic clock, the rows seen then)."""
-    start = time.monotonic()
-    child = subprocess.Popen([str(EXE), "hil", "figure8", "--realtime", "--duration", "3", "--out", str(out)],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    seen = 0
-    while child.poll() is None and time.monotonic() - start < 120:
-        staged = _staged(out, "loop.csv")
-        seen = staged.read_text().count("\n") - 1 if staged is not None else 0
-        if seen >= ROWS:
+    its start on the monotonic clock, the rows seen then, its output folder). On a loaded
+    machine a real-time run can end before that (its drives fault on late setpoints, and with
+    no idle time nothing is flushed before the end): then it is run again, into a new folder."""
+    for attempt in range(attempts):
+        folder = out.with_name(f"{out.name}{attempt}")
+        start = time.monotonic()
+        child = subprocess.Popen([str(EXE), "hil", "figure8", "--realtime", "--duration", "3", "--out", str(folder)],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        seen = 0
+        while child.poll() is None and time.monotonic() - start < 120:
+            staged = _staged(folder, "loop.csv")
+            seen = staged.read_text().count("\n") - 1 if staged is not None else 0
+            if seen >= ROWS:
+                return child, start, seen, folder
+            time.sleep(0.02)
+        if child.poll() is None:
             break
-        time.sleep(0.02)
-    return child, start, seen
+        child.communicate(timeout=60)
+    return child, start, seen, folder
 
 
 def test_a_killed_real_time_run_leaves_whole_rows_up_to_its_last_flush(tmp_path, warm):
-    out = tmp_path / "o"
-    child, start, seen = _start(out)
+    child, start, seen, out = _start(tmp_path / "o")
     child.send_signal(signal.SIGKILL)
     elapsed = time.monotonic() - start
-    child.communicate(timeout=60)
-    assert child.returncode == -signal.SIGKILL and seen >= ROWS, "the run ended before it was killed"
+    stdout, stderr = child.communicate(timeout=60)
+    assert child.returncode == -signal.SIGKILL and seen >= ROWS, f"the run ended before it was killed: {stdout}, {stderr}"
     staged = _staged(out, "loop.csv")
     assert staged is not None and not (out / "loop.csv").exists()
     dt = load_machine().drive_cycle
@@ -88,11 +94,10 @@ def test_a_killed_real_time_run_leaves_whole_rows_up_to_its_last_flush(tmp_path,
 
 
 def test_ctrl_c_in_a_real_time_run_stops_the_drives_exits_130_and_writes_its_files(tmp_path, warm):
-    out = tmp_path / "o"
-    child, _, seen = _start(out)
+    child, _, seen, out = _start(tmp_path / "o")
     child.send_signal(signal.SIGINT)
     stdout, stderr = child.communicate(timeout=120)
-    assert seen >= ROWS, "the run ended before it was interrupted"
+    assert seen >= ROWS, f"the run ended before it was interrupted: {child.returncode}, {stdout[-2000:]}, {stderr[-2000:]}"
     assert child.returncode == 130, (stdout, stderr)
     assert "Traceback" not in stderr
     lines = stderr.strip().splitlines()
