@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 
 from hexapod.cli.main import main
+from tests import reference_numpy as rn
+from tests.conftest import REF
 from hexapod.controller.scenario import load_scenario
 from hexapod.hil import HilSettings
 from hexapod.hil.report import run_scenario
@@ -126,16 +128,21 @@ def test_bus_off_of_one_bus_at_speed_stops_the_others_inside_their_limits(tmp_pa
     # the dead bus at rest on their own ramps by the end, the platform inside every pose limit
     from hexapod.models.limits import pose_violations
 
-    plant = run.result.plant
-    th = plant["theta"]
+    # the plant's true pose per cycle from loop.csv, its slider positions by the plain numpy IK
+    log = np.genfromtxt(out / "loop.csv", delimiter=",", names=True)
+    t_log = log["t"]
+    q = np.column_stack([log[a] for a in ("x", "y", "z", "roll", "pitch", "yaw")])
+    th = np.array([rn.ik(qk, REF.a, REF.b, REF.l)[0] for qk in q])
+    assert np.allclose(np.diff(t_log), dt, atol=1e-9)
     assert np.abs(np.diff(th, axis=0)).max() / dt <= limits.velocity
     assert np.abs(np.diff(th[-20:, 3:], axis=0)).max() / dt < 1e-3
     # the live bus's drives, on the controlled stop, inside the acceleration limit through it
-    # (the dead bus's stop on their own linear quick-stop ramps: docs/hil.md, "Limits")
-    after = plant["t"] >= 1.5 - 1e-9
+    # (the dead bus's stop on their own linear quick-stop ramps: docs/hil.md, "The controlled
+    # stop's ramp")
+    after = t_log >= 1.5 - 1e-9
     assert np.abs(np.diff(th[after, :3], n=2, axis=0)).max() / dt**2 <= limits.acceleration
     model = Model(machine)
-    assert not any(pose_violations(model.num.analysis(plant["q"]), limits, model.sigma))
+    assert not any(pose_violations(model.num.analysis(q), limits, model.sigma))
 
 
 def _machine_file(tmp_path):
