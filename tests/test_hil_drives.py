@@ -150,12 +150,16 @@ def test_a_description_without_a_required_object_is_refused_naming_it(tmp_path):
         check_description(load_description(path, 1), path, "csp-ff")
 
 
-def _setup(settings, *, eds=None, incremental=False, plant=None):
+def _setup(settings, *, eds=None, incremental=False, plant=None, prepare=None, **drive_kwargs):
+    """The master's set-up against simulated drives on a virtual bus: (theta0, master, drives).
+    ``prepare(drives)`` before they start; ``drive_kwargs`` go to DriveSimulator."""
     machine = load_machine()
     kwargs = settings.bus_kwargs()
     master_bus, drive_bus = can.Bus(**kwargs), can.Bus(**kwargs)
     plant = Plant(machine) if plant is None else plant
-    sim = DriveSimulator(machine, settings, drive_bus, plant=plant, eds=eds, incremental=incremental)
+    sim = DriveSimulator(machine, settings, drive_bus, plant=plant, eds=eds, incremental=incremental, **drive_kwargs)
+    if prepare is not None:
+        prepare(sim)
     sim.start_thread()
     try:
         master = Cia402Master(settings, machine.limits, machine.drive_cycle, master_bus)

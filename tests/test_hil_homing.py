@@ -10,17 +10,17 @@ from __future__ import annotations
 
 import time
 
-import can
 import numpy as np
 import pytest
 
 from hexapod.controller.sim import Plant
-from hexapod.hil import Cia402Master, DriveSimulator, HilSettings
+from hexapod.hil import HilSettings
 from hexapod.hil.exceptions import ConfigurationError
 from hexapod.hil.master import homing_timeout
 from hexapod.hil.profiles import load_profiles
 from hexapod.models import load_machine
 from hexapod.models.exceptions import InputError
+from tests.test_hil_drives import _setup as drive_setup
 
 FAST, SLOW, ACCEL = 0.25, 0.02, 10.0  # m/s, m/s, m/s^2 of the test profile
 SWITCH = 0.005  # m: the negative limit switch's edge of the drive model
@@ -36,21 +36,11 @@ def _profiles(tmp_path, method=17, extra="") -> str:
 
 
 def _setup(settings, plant, *, switches=(SWITCH, None), max_homing_speed=None):
-    machine = load_machine()
-    kwargs = settings.bus_kwargs()
-    master_bus, drive_bus = can.Bus(**kwargs), can.Bus(**kwargs)
-    sim = DriveSimulator(machine, settings, drive_bus, plant=plant, incremental=True, switches=switches)
-    for d in sim.drives:
-        d.max_homing_speed = max_homing_speed
-    sim.start_thread()
-    try:
-        master = Cia402Master(settings, machine.limits, machine.drive_cycle, master_bus)
-        with master.receiving():
-            return master.setup(), master, sim
-    finally:
-        sim.stop_thread()
-        master_bus.shutdown()
-        drive_bus.shutdown()
+    def cap(sim):
+        for d in sim.drives:
+            d.max_homing_speed = max_homing_speed
+
+    return drive_setup(settings, plant=plant, incremental=True, switches=switches, prepare=cap)
 
 
 def test_homing_on_the_negative_limit_switch_establishes_theta0_at_the_switch(tmp_path):
