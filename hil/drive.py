@@ -54,6 +54,10 @@ def _on_wire(bus: can.BusABC) -> bool:
     return isinstance(bus, WireBus) or (inner is not None and _on_wire(inner))
 
 
+OWN_CYCLES_KEPT = 8
+"""Cycles run on the drives' own clock whose reports are kept for their late SYNCs."""
+
+
 class DriveSimulator:
     """The simulated drives of one machine and the plant they move, on one bus handle."""
 
@@ -131,8 +135,10 @@ class DriveSimulator:
         self._overflow = int(settings.sync_overflow)
         self.syncs_passed = 0
         """SYNCs that came for a cycle the drives had already run on their own clock (real time: a
-        master's cycle late by more than half a cycle): answered with that cycle's sample, or by
-        nothing when the drives ran past it."""
+        master's cycle late by more than half a cycle): answered with that cycle's sample, kept
+        when they ran it."""
+        self._own_cycles: dict[int, dict[int, list[tuple[int, bytes]]]] = {}
+        """Per SYNC counter, the TPDOs of a cycle the drives ran on their own clock."""
         self.events: list[dict[str, Any]] = []
         """What happened in the drives (ground truth): faults, state changes, quick stops."""
         self._sent: dict[int, int] = {d.node_id: 0 for d in self.drives}
@@ -349,15 +355,27 @@ class DriveSimulator:
             return
         self._sent[node] += 1
 
-    def report_late(self, counter: int) -> None:
-        """The TPDOs of the present cycle's sample, for a SYNC that came after the drives ran the
-        cycle on their own clock (no new sample, no servo step)."""
+    def keep_own_cycle(self, counter: int) -> None:
+        """A cycle run on the drives' own clock (no SYNC yet): its TPDOs kept under the SYNC
+        counter it stands for (the last :data:`OWN_CYCLES_KEPT`), for the SYNC if it comes late."""
         with self._lock:
+            own = self._own_cycles
+            own[counter] = {d.node_id: d.late_report(self.k, counter) for d in self.drives}
+            while len(own) > OWN_CYCLES_KEPT:
+                own.pop(next(iter(own)))
+
+    def report_late(self, counter: int) -> None:
+        """The TPDOs of the cycle a late SYNC (``counter``) stands for, sampled when the drives ran
+        it on their own clock (no new sample, no servo step); nothing if it is not kept."""
+        with self._lock:
+            reports = self._own_cycles.pop(counter, None)
+            if reports is None:
+                return
             heard, send, sent = self._sync_heard, self.bus.send, self._sent
             for d in self.drives:
                 if d.node_id not in heard:
                     continue
-                for cob, data in d.late_report(self.k, counter):
+                for cob, data in reports[d.node_id]:
                     try:
                         send(frame(cob, data))
                     except can.CanOperationError:  # the drive's transmit queue is full: the frame is lost
@@ -438,18 +456,21 @@ class DriveSimulator:
                     counter = self._sync_counter
                     if slot is not None and counter is not None and self._passed(counter, slot):
                         # the SYNC of a cycle the drives already ran on their own clock (the master
-                        # was late): no second plant step for it; answered with the latest sample
-                        # (the master's to judge), the SYNCs after the master caught up are in step
+                        # was late): no second plant step for it; answered with that cycle's
+                        # sample, the SYNCs after the master caught up are in step
                         self.syncs_passed += 1
                         self.report_late(counter)
                         self._sync_heard.clear()
                         continue
                     self.tick(defer_plant=True)
                     last_tick, slot = now, counter
+                    self._own_cycles.clear()
                 elif last_tick is not None and now - last_tick >= 1.5 * self.cycle:
                     self.tick(defer_plant=True)  # SYNC lost: the drives' clocks go on
                     last_tick += self.cycle
                     slot = None if slot is None else slot % self._overflow + 1
+                    if slot is not None:
+                        self.keep_own_cycle(slot)
                 elif self._pending_forces is not None:
                     # woken by the master's frames after this cycle's reports: now the plant
                     # moves through the cycle (the master has what it needs; the next sample
