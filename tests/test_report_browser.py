@@ -99,19 +99,20 @@ def _drawn_pose(state: dict) -> tuple[np.ndarray, np.ndarray]:
     return A, C
 
 
-def _log_pose(path: Path, t: float) -> np.ndarray:
-    """The logged plant pose of the row nearest t."""
+def _pose_at(path: Path, t: float) -> np.ndarray:
+    """The pose (x .. yaw) of the row nearest t of a CSV with those columns (a log, a profile)."""
     with open(path) as f:
         rows = list(csv.DictReader(f))
     row = min(rows, key=lambda r: abs(float(r["t"]) - t))
     return np.array([float(row[k]) for k in ("x", "y", "z", "roll", "pitch", "yaw")])
 
 
-def _profile_pose(path: Path, t: float) -> np.ndarray:
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    row = min(rows, key=lambda r: abs(float(r["t"]) - t))
-    return np.array([float(row[k]) for k in ("x", "y", "z", "roll", "pitch", "yaw")])
+def _rendered_scene(browser: Browser, path: Path) -> dict:
+    """The scene of a report page, opened without a script error or a remote request."""
+    state = _scene_state(_open(browser, path))
+    assert browser.errors == [] and browser.remote == []
+    assert state["scene"] and state["canvas"] >= 1
+    return state
 
 
 @pytest.mark.parametrize("kind", ["simulate", "hil", "plan", "workspace", "sweep"])
@@ -142,7 +143,7 @@ def test_run_report_slider_moves_the_machine(reports, browser, ref, kind, log, r
     k = after["active"]
     assert k > len(after["steps"]) // 2
     t = float(after["steps"][k])
-    q = (_profile_pose if kind == "plan" else _log_pose)(reports / kind / log, t)
+    q = _pose_at(reports / kind / log, t)
 
     # the drawn pose is the logged pose at the frame's time, by the plain numpy geometry
     A, C = _drawn_pose(after)
@@ -150,7 +151,7 @@ def test_run_report_slider_moves_the_machine(reports, browser, ref, kind, log, r
     theta, _ = rn.ik(q, ref.a, ref.b, ref.l)
     np.testing.assert_allclose(C, rn.slider_points(theta, ref.b), atol=1e-9)
     A0, _ = _drawn_pose(before)
-    q0 = (_profile_pose if kind == "plan" else _log_pose)(reports / kind / log, float(before["steps"][0]))
+    q0 = _pose_at(reports / kind / log, float(before["steps"][0]))
     np.testing.assert_allclose(A0, rn.platform_points(q0, ref.a), atol=1e-9)
     assert np.max(np.abs(A - A0)) > 1e-4  # the machine moved
     if shot0 is not None:
@@ -171,10 +172,7 @@ def test_run_report_slider_moves_the_machine(reports, browser, ref, kind, log, r
 
 
 def test_workspace_report_colours_every_point(reports, browser):
-    page = _open(browser, reports / "workspace" / "report.html")
-    state = _scene_state(page)
-    assert browser.errors == [] and browser.remote == []
-    assert state["scene"] and state["canvas"] >= 1
+    state = _rendered_scene(browser, reports / "workspace" / "report.html")
     with open(reports / "workspace" / "workspace.csv") as f:
         rows = list(csv.DictReader(f))
     counts: dict[str, int] = {}
@@ -189,10 +187,7 @@ def test_workspace_report_colours_every_point(reports, browser):
 
 
 def test_sweep_report_names_every_design(reports, browser):
-    page = _open(browser, reports / "sweep" / "report.html")
-    state = _scene_state(page)
-    assert browser.errors == [] and browser.remote == []
-    assert state["scene"] and state["canvas"] >= 1
+    state = _rendered_scene(browser, reports / "sweep" / "report.html")
     with open(reports / "sweep" / "pareto.csv") as f:
         pareto = list(csv.DictReader(f))
     eps = sorted({float(r["eps"]) for r in pareto})
